@@ -1,0 +1,87 @@
+"""Linear state-space models of a plant around an operating point, and their discretization."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """ẋ = A (x − x_op) + B (u − u_op),  y = C (x − x_op) + D (u − u_op)  (continuous, dt = 0)
+    or x[k+1] = A x[k] + B u[k] in deviation variables (discrete, dt > 0 [s]).
+
+    Shapes: A (n_x, n_x), B (n_x, n_u), C (n_y, n_x), D (n_y, n_u), x_op (n_x,), u_op (n_u,).
+    ``input_names`` names the columns of B (usually only the control input), ``output_names``
+    the rows of C.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+    x_op: np.ndarray
+    u_op: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        n_x = self.A.shape[0]
+        checks = {
+            "A": (self.A, (n_x, n_x)),
+            "B": (self.B, (n_x, self.B.shape[1] if self.B.ndim == 2 else -1)),
+            "C": (self.C, (self.C.shape[0] if self.C.ndim == 2 else -1, n_x)),
+        }
+        for name, (mat, shape) in checks.items():
+            if mat.ndim != 2 or mat.shape != shape:
+                raise ValueError(f"LinearModel.{name} has shape {mat.shape}, expected {shape}")
+        if self.D.shape != (self.C.shape[0], self.B.shape[1]):
+            raise ValueError(f"LinearModel.D has shape {self.D.shape}, expected {(self.C.shape[0], self.B.shape[1])}")
+        if len(self.state_names) != n_x or len(self.input_names) != self.B.shape[1] or len(self.output_names) != self.C.shape[0]:
+            raise ValueError("LinearModel names do not match the matrix sizes")
+        if self.dt < 0:
+            raise ValueError(f"LinearModel.dt must be >= 0 (0 = continuous), got {self.dt}")
+
+    @property
+    def n_x(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_u(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def n_y(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.dt > 0
+
+    def with_outputs(self, names: tuple[str, ...] | list[str]) -> "LinearModel":
+        """The same model measuring only the named states (C selects them, D = 0)."""
+        idx = []
+        for n in names:
+            if n not in self.state_names:
+                raise ValueError(f"output {n!r} is not a state; states are {list(self.state_names)}")
+            idx.append(self.state_names.index(n))
+        C = np.eye(self.n_x)[idx]
+        return replace(self, C=C, D=np.zeros((len(idx), self.n_u)), output_names=tuple(names))
+
+
+def discretize(model: LinearModel, dt: float) -> LinearModel:
+    """Exact zero-order-hold discretization with sample time ``dt`` [s] (matrix exponential)."""
+    if model.is_discrete:
+        raise ValueError("discretize: model is already discrete")
+    if not dt > 0:
+        raise ValueError(f"discretize: dt must be > 0 [s], got {dt}")
+    n_x, n_u = model.n_x, model.n_u
+    block = np.zeros((n_x + n_u, n_x + n_u))
+    block[:n_x, :n_x] = model.A
+    block[:n_x, n_x:] = model.B
+    phi = scipy.linalg.expm(block * dt)
+    return replace(model, A=phi[:n_x, :n_x], B=phi[:n_x, n_x:], dt=float(dt))

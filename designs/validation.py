@@ -1,0 +1,76 @@
+"""Checks shared by the designs: shapes, symmetry, definiteness and stabilizability."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_matrix(name: str, value, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """``value`` as a 2-D float array, scalars and 1-D rows promoted; checks finiteness and shape."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        arr = arr.reshape(1, -1) if shape is None or shape[0] == 1 else arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got an array of {arr.ndim} dimensions")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has non-finite entries (NaN or inf)")
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+    return arr
+
+
+def check_symmetric_psd(name: str, M: np.ndarray, strict: bool) -> None:
+    if M.shape[0] != M.shape[1]:
+        raise ValueError(f"{name} must be square, got shape {M.shape}")
+    if not np.allclose(M, M.T, atol=1e-12 * max(1.0, np.abs(M).max())):
+        raise ValueError(f"{name} must be symmetric")
+    eig = np.linalg.eigvalsh(M)
+    tol = 1e-12 * max(1.0, np.abs(M).max())
+    if strict and eig.min() <= tol:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {eig.min():.3g})")
+    if not strict and eig.min() < -tol:
+        raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue {eig.min():.3g})")
+
+
+def unstabilizable_modes(A: np.ndarray, B: np.ndarray, discrete: bool) -> list[complex]:
+    """Eigenvalues of A that are unstable (Re ≥ 0, or |λ| ≥ 1 if discrete) and uncontrollable (PBH test)."""
+    n = A.shape[0]
+    bad = []
+    for lam in np.linalg.eigvals(A):
+        unstable = abs(lam) >= 1 - 1e-9 if discrete else lam.real >= -1e-9
+        if not unstable:
+            continue
+        pbh = np.hstack([lam * np.eye(n) - A, B])
+        if np.linalg.matrix_rank(pbh, tol=1e-9 * max(1.0, np.abs(pbh).max())) < n:
+            bad.append(complex(lam))
+    return bad
+
+
+def check_weights(A, B, Q, R, N, discrete: bool):
+    """Validate (A, B, Q, R, N) for an LQR and return them as float arrays (N = 0 when None)."""
+    A = as_matrix("A", A)
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A must be square, got shape {A.shape}")
+    B = as_matrix("B", B, None)
+    if B.shape[0] != n:
+        if B.shape == (1, n):
+            raise ValueError(f"B has shape {B.shape}, expected ({n}, m): pass B as a column")
+        raise ValueError(f"B has {B.shape[0]} rows, expected {n} (rows of A)")
+    m = B.shape[1]
+    Q = as_matrix("Q", Q)
+    if Q.shape != (n, n):
+        raise ValueError(f"Q has shape {Q.shape}, expected ({n}, {n}) for {n} states")
+    check_symmetric_psd("Q", Q, strict=False)
+    R = as_matrix("R", R)
+    if R.shape != (m, m):
+        raise ValueError(f"R has shape {R.shape}, expected ({m}, {m}) for {m} inputs")
+    check_symmetric_psd("R", R, strict=True)
+    N = np.zeros((n, m)) if N is None else as_matrix("N", N, (n, m))
+    bad = unstabilizable_modes(A, B, discrete)
+    if bad:
+        modes = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in bad)
+        raise ValueError(f"(A, B) is not stabilizable: uncontrollable unstable mode(s) {modes}")
+    return A, B, Q, R, N
