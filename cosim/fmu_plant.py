@@ -1,0 +1,550 @@
+"""A plant FMU (FMI 2.0 or 3.0 Co-Simulation) driven by variable *names*.
+
+The FMU is read and extracted once; ``reset()`` brings the same instance back to the start of a
+run (``fmi2Reset``/``fmi3Reset``, then start values, parameters and initialization again), so a
+batch of runs never re-extracts or reloads the shared library. The caller names which variables
+are the states (in the order the designs use), the control input(s), the disturbance inputs and
+the measured outputs; the defaults fit our CartPole FMU.
+
+The master loop uses :meth:`FmuPlant.hot_path` — the raw ctypes entry points with value
+references and buffers prepared once — so that a communication step costs little more than
+the FMU's own ``doStep``.
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import hashlib
+import math
+import os
+import shutil
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import fmpy
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+
+from plants.casadi_model import CONTROL_INPUT, DISTURBANCE_INPUTS, STATE_NAMES
+
+__all__ = ["FmuPlant", "FmuError", "HotPath"]
+
+_OK, _WARNING, _DISCARD = 0, 1, 2
+_STATUS_LABEL = ("ok", "warning", "discard", "error", "fatal", "pending")
+_REAL_TYPES = ("Real", "Float64")
+
+
+class FmuError(RuntimeError):
+    """The FMU returned an error status (or refused a call) at run time."""
+
+
+def _label(status: int) -> str:
+    return _STATUS_LABEL[status] if 0 <= status < len(_STATUS_LABEL) else f"status {status}"
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class HotPath:
+    """Raw per-step entry points of an initialized FMU, for the master loop.
+
+    ``inputs`` is a ctypes double array holding the control inputs followed by the disturbance
+    inputs (``FmuPlant.input_names + FmuPlant.disturbance_names``); write into it, then call
+    ``set_inputs()``. ``do_step(t, h)`` returns the FMI status (0 ok, 1 warning, >= 2 failed)
+    and, for FMI 3.0, whether the FMU asked to terminate. ``read()`` returns the values of
+    ``FmuPlant.read_names`` (states first, then outputs that are not states) as a list of floats.
+    """
+
+    inputs: ctypes.Array
+    set_inputs: Callable[[], int]
+    do_step: Callable[[float, float], int]
+    read: Callable[[], list]
+
+
+class FmuPlant:
+    """A Co-Simulation FMU as a plant with named states, inputs and outputs.
+
+    Parameters
+    ----------
+    fmu_path : path of the ``.fmu`` file (FMI 2.0 or 3.0 with Co-Simulation)
+    states : names of the state variables in design order (their start values must be
+        settable when ``reset`` is given ``x0``); default ``("x", "v", "theta", "omega")``
+    control_input : name (or names) of the control input(s), causality ``input``; default ``"F"``
+    disturbance_inputs : names of the disturbance inputs, causality ``input``;
+        default ``("F_dist", "tau_dist")``
+    outputs : names of the measured variables, default = ``states``
+    parameters : start values of parameters (causality ``parameter``) by name, e.g.
+        ``{"M": 1.2}``; overridable per run in :meth:`reset`. Others keep the FMU's defaults.
+    instance_name : FMU instance name (default: the model identifier)
+
+    Raises
+    ------
+    ValueError
+        naming the FMU and the variable when a name is unknown, has the wrong causality or is
+        not a real variable, or when the FMU does not support Co-Simulation.
+
+    Use as a context manager (or call :meth:`close`) to free the instance and delete the
+    extracted directory.
+    """
+
+    def __init__(
+        self,
+        fmu_path: str | os.PathLike,
+        states: Sequence[str] = STATE_NAMES,
+        control_input: str | Sequence[str] = CONTROL_INPUT,
+        disturbance_inputs: Sequence[str] = DISTURBANCE_INPUTS,
+        outputs: Sequence[str] | None = None,
+        parameters: Mapping[str, float] | None = None,
+        instance_name: str | None = None,
+    ) -> None:
+        path = Path(fmu_path)
+        if not path.is_file():
+            raise ValueError(f"fmu_path: no FMU file at {str(path)!r}")
+        self.fmu_path = path.resolve()
+        self._label = self.fmu_path.name
+        try:
+            md = read_model_description(str(self.fmu_path), validate=False)
+        except Exception as exc:  # a broken archive or XML
+            raise ValueError(f"{self._label}: cannot read modelDescription.xml: {exc}") from exc
+        self.model_description = md
+        if md.coSimulation is None:
+            raise ValueError(
+                f"{self._label}: the FMU does not support Co-Simulation (model '{md.modelName}' "
+                f"offers only Model Exchange); FmuPlant needs an FMI 2.0/3.0 Co-Simulation FMU"
+            )
+        self.fmi_version = md.fmiVersion
+        if not (self.fmi_version.startswith("2.") or self.fmi_version.startswith("3.")):
+            raise ValueError(f"{self._label}: FMI version {self.fmi_version} is not supported (2.0 or 3.0)")
+        self.model_name = md.modelName
+        self._vars = {v.name: v for v in md.modelVariables}
+
+        self.state_names = self._names_arg("states", states)
+        self.input_names = self._names_arg("control_input", (control_input,) if isinstance(control_input, str) else control_input)
+        self.disturbance_names = self._names_arg("disturbance_inputs", disturbance_inputs, allow_empty=True)
+        self.output_names = self.state_names if outputs is None else self._names_arg("outputs", outputs)
+        if not self.input_names:
+            raise ValueError(f"{self._label}: control_input must name at least one input")
+        for arg, names in (("control_input", self.input_names), ("disturbance_inputs", self.disturbance_names)):
+            for n in names:
+                self._require(n, arg, causality=("input",))
+        for arg, names in (("states", self.state_names), ("outputs", self.output_names)):
+            for n in names:
+                self._require(n, arg)
+        overlap = set(self.input_names) & set(self.disturbance_names)
+        if overlap:
+            raise ValueError(f"{self._label}: {sorted(overlap)} named both as control_input and disturbance_inputs")
+
+        #: names read after every step: the states, then the outputs that are not states
+        self.read_names = self.state_names + tuple(n for n in self.output_names if n not in self.state_names)
+        self.state_index = tuple(range(len(self.state_names)))
+        self.output_index = tuple(self.read_names.index(n) for n in self.output_names)
+
+        self._param_names = tuple(v.name for v in md.modelVariables if v.causality == "parameter")
+        self._base_parameters = self._check_parameters("parameters", parameters or {})
+        self.parameters: dict[str, float] = {}
+
+        self._instance_name = instance_name
+        self._unzipdir: str | None = None
+        self._fmu = None
+        self._initialized = False
+        self._finalizer = None
+        self.messages: collections.deque[str] = collections.deque(maxlen=20)
+        self._sha256: str | None = None
+
+    # ------------------------------------------------------------------ names
+    def _var(self, name: str, arg: str):
+        var = self._vars.get(name)
+        if var is None:
+            known = sorted(self._vars)
+            shown = ", ".join(known[:30]) + (", ..." if len(known) > 30 else "")
+            raise ValueError(f"{self._label}: no variable named {name!r} (argument {arg}); variables are: {shown}")
+        return var
+
+    def _require(self, name: str, arg: str, causality: tuple[str, ...] | None = None):
+        var = self._var(name, arg)
+        if causality is not None and var.causality not in causality:
+            raise ValueError(
+                f"{self._label}: variable {name!r} (argument {arg}) has causality {var.causality!r}, "
+                f"expected {' or '.join(repr(c) for c in causality)}"
+            )
+        if var.type not in _REAL_TYPES:
+            raise ValueError(f"{self._label}: variable {name!r} (argument {arg}) is of type {var.type}, expected a real variable")
+        if var.dimensions:
+            raise ValueError(f"{self._label}: variable {name!r} (argument {arg}) is an array; only scalars are supported")
+        return var
+
+    def _names_arg(self, arg: str, names, allow_empty: bool = False) -> tuple[str, ...]:
+        if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            raise ValueError(f"{self._label}: {arg} must be a sequence of variable names, got {names!r}")
+        names = tuple(names)
+        if len(set(names)) != len(names):
+            raise ValueError(f"{self._label}: {arg} repeats a name: {list(names)}")
+        if not names and not allow_empty:
+            raise ValueError(f"{self._label}: {arg} must not be empty")
+        return names
+
+    def _check_parameters(self, arg: str, parameters: Mapping[str, float]) -> dict[str, float]:
+        out = {}
+        for name, value in dict(parameters).items():
+            var = self._var(name, arg)
+            if var.causality != "parameter":
+                raise ValueError(
+                    f"{self._label}: variable {name!r} (argument {arg}) has causality {var.causality!r}, "
+                    f"expected 'parameter'"
+                )
+            if var.variability == "constant":
+                raise ValueError(f"{self._label}: parameter {name!r} (argument {arg}) is a constant and cannot be set")
+            try:
+                fvalue = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{self._label}: parameter {name!r} (argument {arg}) must be a number, got {value!r}") from None
+            if not math.isfinite(fvalue):
+                raise ValueError(f"{self._label}: parameter {name!r} (argument {arg}) must be finite, got {value!r}")
+            out[name] = fvalue
+        return out
+
+    def value_reference(self, name: str) -> int:
+        """Value reference of the variable called ``name``."""
+        return self._var(name, "name").valueReference
+
+    # ------------------------------------------------------------------ provenance
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of the FMU file (computed once)."""
+        if self._sha256 is None:
+            self._sha256 = file_sha256(self.fmu_path)
+        return self._sha256
+
+    @property
+    def n_x(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_u(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def n_d(self) -> int:
+        return len(self.disturbance_names)
+
+    @property
+    def n_y(self) -> int:
+        return len(self.output_names)
+
+    def default_parameters(self) -> dict[str, float]:
+        """Start values of all real parameters as declared in the model description."""
+        out = {}
+        for name in self._param_names:
+            var = self._vars[name]
+            if var.type in _REAL_TYPES and var.start is not None and not var.dimensions:
+                out[name] = float(var.start)
+        return out
+
+    def describe(self) -> dict:
+        """JSON-serializable provenance: path, sha256, FMI version, model, names, parameters."""
+        return {
+            "path": str(self.fmu_path),
+            "sha256": self.sha256,
+            "fmi_version": self.fmi_version,
+            "model_name": self.model_name,
+            "generation_tool": self.model_description.generationTool,
+            "states": list(self.state_names),
+            "control_input": list(self.input_names),
+            "disturbance_inputs": list(self.disturbance_names),
+            "outputs": list(self.output_names),
+        }
+
+    # ------------------------------------------------------------------ lifecycle
+    def _log(self, status: int, message: bytes | str) -> None:
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        self.messages.append(f"[{_label(status)}] {text}")
+
+    def _instantiate(self) -> None:
+        if self._unzipdir is None:
+            self._unzipdir = extract(str(self.fmu_path))
+            self._finalizer = weakref.finalize(self, shutil.rmtree, self._unzipdir, True)
+        md = self.model_description
+        kwargs = dict(
+            guid=md.guid,
+            unzipDirectory=self._unzipdir,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=self._instance_name,
+        )
+        if self.fmi_version.startswith("2."):
+            from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
+                fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+            from fmpy import calloc, free
+
+            fmu = FMU2Slave(**kwargs)
+
+            def logger(component, instance_name, status, category, message):
+                self._log(status, message)
+
+            callbacks = fmi2CallbackFunctions()
+            callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+            callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(callbacks))
+            except Exception:  # pragma: no cover - the proxy only formats varargs
+                pass
+            fmu.instantiate(callbacks=callbacks)
+        else:
+            from fmpy.fmi3 import FMU3Slave
+
+            fmu = FMU3Slave(**kwargs)
+
+            def log_message(env, status, category, message):
+                self._log(status, message)
+
+            fmu.instantiate(logMessage=log_message)
+        self._fmu = fmu
+
+    def _free(self) -> None:
+        if self._fmu is not None:
+            fmu, self._fmu = self._fmu, None
+            if self._initialized:
+                try:
+                    fmu.terminate()
+                except Exception:
+                    pass
+            self._initialized = False
+            try:
+                fmu.freeInstance()
+            except Exception:
+                pass
+
+    def reset(
+        self,
+        x0: Sequence[float] | None = None,
+        parameters: Mapping[str, float] | None = None,
+        start_time: float = 0.0,
+        inputs: Sequence[float] | None = None,
+    ) -> None:
+        """Bring the FMU to the start of a run and initialize it.
+
+        Parameters
+        ----------
+        x0 : initial values of ``states`` (design order), shape (n_x,); None keeps the FMU's
+            start values
+        parameters : parameter values by name for this run, on top of the constructor's
+        start_time : start time of the run [s]
+        inputs : initial control inputs followed by disturbance inputs, shape (n_u + n_d,);
+            default zeros
+
+        The first call instantiates the FMU; later calls use ``fmi2Reset``/``fmi3Reset`` and
+        fall back to a new instance (same extracted files) when the FMU cannot reset.
+        Raises ``ValueError`` for bad arguments and :class:`FmuError` when the FMU refuses.
+        """
+        params = dict(self._base_parameters)
+        params.update(self._check_parameters("parameters", parameters or {}))
+        start_values: dict[str, float] = dict(params)
+        if x0 is not None:
+            x0 = [float(v) for v in x0]
+            if len(x0) != self.n_x:
+                raise ValueError(f"{self._label}: x0 has {len(x0)} values, expected {self.n_x} for states {list(self.state_names)}")
+            for name, value in zip(self.state_names, x0):
+                var = self._vars[name]
+                if var.variability == "constant" or var.initial not in ("exact", "approx"):
+                    raise ValueError(
+                        f"{self._label}: cannot set the start value of state {name!r} (argument x0): "
+                        f"variability {var.variability!r}, initial {var.initial!r}"
+                    )
+                if not math.isfinite(value):
+                    raise ValueError(f"{self._label}: x0[{name!r}] must be finite, got {value}")
+                start_values[name] = value
+        n_in = self.n_u + self.n_d
+        in_values = [0.0] * n_in if inputs is None else [float(v) for v in inputs]
+        if len(in_values) != n_in:
+            raise ValueError(f"{self._label}: inputs has {len(in_values)} values, expected {n_in}")
+
+        try:
+            if self._fmu is None:
+                self._instantiate()
+            else:
+                try:
+                    self._fmu.reset()
+                except Exception:
+                    self._free()
+                    self._instantiate()
+            self._initialized = False
+            fmu = self._fmu
+            in_vrs = [self._vars[n].valueReference for n in self.input_names + self.disturbance_names]
+            names, vrs = list(start_values), [self._vars[n].valueReference for n in start_values]
+            values = [start_values[n] for n in names]
+            if self.fmi_version.startswith("2."):
+                fmu.setupExperiment(startTime=start_time)
+                if vrs:
+                    fmu.setReal(vrs, values)
+                fmu.enterInitializationMode()
+                fmu.setReal(in_vrs, in_values)
+                fmu.exitInitializationMode()
+            else:
+                if vrs:
+                    fmu.setFloat64(vrs, values)
+                fmu.enterInitializationMode(startTime=start_time)
+                fmu.setFloat64(in_vrs, in_values)
+                fmu.exitInitializationMode()
+            self._initialized = True
+        except FMICallException as exc:
+            raise FmuError(f"{self._label}: initialization failed: {exc}{self._last_message()}") from exc
+        except OSError as exc:
+            raise FmuError(f"{self._label}: initialization failed: {exc}{self._last_message()}") from exc
+        full = self.default_parameters()
+        full.update(params)
+        self.parameters = full
+        self._time = float(start_time)
+
+    def _last_message(self) -> str:
+        return f" (FMU log: {self.messages[-1]})" if self.messages else ""
+
+    def close(self) -> None:
+        """Terminate and free the instance, unload the library and delete the extracted files."""
+        self._free()
+        if self._finalizer is not None:
+            self._finalizer()
+            self._finalizer = None
+        self._unzipdir = None
+
+    def __enter__(self) -> "FmuPlant":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort at interpreter exit
+        try:
+            self._free()
+        except Exception:
+            pass
+
+    def _require_initialized(self) -> None:
+        if self._fmu is None or not self._initialized:
+            raise RuntimeError(f"{self._label}: call reset() before stepping or reading the FMU")
+
+    # ------------------------------------------------------------------ by name
+    def get(self, name: str) -> float:
+        """Current value of the real variable ``name``."""
+        return self.get_many((name,))[0]
+
+    def get_many(self, names: Sequence[str]) -> list[float]:
+        """Current values of the real variables ``names``."""
+        self._require_initialized()
+        vrs = [self._require(n, "names").valueReference for n in names]
+        try:
+            if self.fmi_version.startswith("2."):
+                return self._fmu.getReal(vrs)
+            return self._fmu.getFloat64(vrs)
+        except FMICallException as exc:
+            raise FmuError(f"{self._label}: reading {list(names)} failed: {exc}{self._last_message()}") from exc
+
+    def set(self, name: str, value: float) -> None:
+        """Set the input (or tunable parameter) ``name`` to ``value``."""
+        self.set_many({name: value})
+
+    def set_many(self, values: Mapping[str, float]) -> None:
+        """Set several inputs or tunable parameters by name."""
+        self._require_initialized()
+        vrs, vals = [], []
+        for name, value in values.items():
+            var = self._require(name, "name")
+            if not (var.causality == "input" or var.variability == "tunable"):
+                raise ValueError(
+                    f"{self._label}: cannot set {name!r} during a run: causality {var.causality!r}, "
+                    f"variability {var.variability!r} (only inputs and tunable parameters)"
+                )
+            vrs.append(var.valueReference)
+            vals.append(float(value))
+        try:
+            if self.fmi_version.startswith("2."):
+                self._fmu.setReal(vrs, vals)
+            else:
+                self._fmu.setFloat64(vrs, vals)
+        except FMICallException as exc:
+            raise FmuError(f"{self._label}: setting {list(values)} failed: {exc}{self._last_message()}") from exc
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from communication point ``t`` [s] by ``h`` [s]; raises :class:`FmuError`."""
+        self._require_initialized()
+        try:
+            result = self._fmu.doStep(t, h)
+        except FMICallException as exc:
+            raise FmuError(f"{self._label}: doStep(t={t:.9g}, h={h:.9g}) failed: {exc}{self._last_message()}") from exc
+        if self.fmi_version.startswith("3.") and result[1]:
+            raise FmuError(f"{self._label}: doStep(t={t:.9g}) asked to terminate the simulation{self._last_message()}")
+
+    def states(self) -> list[float]:
+        """Current values of ``states`` in design order."""
+        return self.get_many(self.state_names)
+
+    def outputs(self) -> list[float]:
+        """Current values of the measured ``outputs``."""
+        return self.get_many(self.output_names)
+
+    # ------------------------------------------------------------------ hot path
+    def hot_path(self) -> HotPath:
+        """Raw entry points for the master loop (valid until the next ``reset`` or ``close``)."""
+        self._require_initialized()
+        fmu = self._fmu
+        comp = fmu.component
+        dll = fmu.dll
+        c_uint, c_double = ctypes.c_uint32, ctypes.c_double
+        in_names = self.input_names + self.disturbance_names
+        n_in, n_read = len(in_names), len(self.read_names)
+        in_vr = (c_uint * n_in)(*[self._vars[n].valueReference for n in in_names])
+        in_buf = (c_double * n_in)()
+        rd_vr = (c_uint * n_read)(*[self._vars[n].valueReference for n in self.read_names])
+        rd_buf = (c_double * n_read)()
+        if self.fmi_version.startswith("2."):
+            f_set, f_get, f_step = dll.fmi2SetReal, dll.fmi2GetReal, dll.fmi2DoStep
+
+            def set_inputs() -> int:
+                return f_set(comp, in_vr, n_in, in_buf)
+
+            def do_step(t: float, h: float) -> int:
+                return f_step(comp, t, h, 1)
+
+            def read() -> list:
+                if f_get(comp, rd_vr, n_read, rd_buf) > _WARNING:
+                    return [math.nan] * n_read
+                return rd_buf[:]
+        else:
+            f_set, f_get, f_step = dll.fmi3SetFloat64, dll.fmi3GetFloat64, dll.fmi3DoStep
+            event, terminate, early = ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()
+            last = ctypes.c_double()
+            p_event, p_term, p_early, p_last = (ctypes.byref(v) for v in (event, terminate, early, last))
+
+            def set_inputs() -> int:
+                return f_set(comp, in_vr, n_in, in_buf, n_in)
+
+            def do_step(t: float, h: float) -> int:
+                status = f_step(comp, t, h, True, p_event, p_term, p_early, p_last)
+                if terminate.value and status <= _WARNING:
+                    return _DISCARD
+                return status
+
+            def read() -> list:
+                if f_get(comp, rd_vr, n_read, rd_buf, n_read) > _WARNING:
+                    return [math.nan] * n_read
+                return rd_buf[:]
+
+        return HotPath(inputs=in_buf, set_inputs=set_inputs, do_step=do_step, read=read)
+
+    def status_message(self, function: str, status: int, t: float) -> str:
+        """Failure text for a raw call that returned ``status`` at time ``t`` [s]."""
+        return f"{self._label}: {function} at t={t:.9g} s returned {_label(status)}{self._last_message()}"
+
+    def __repr__(self) -> str:
+        return (f"FmuPlant({str(self.fmu_path)!r}, FMI {self.fmi_version}, states={list(self.state_names)}, "
+                f"control_input={list(self.input_names)}, disturbance_inputs={list(self.disturbance_names)})")
