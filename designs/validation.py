@@ -74,3 +74,63 @@ def check_weights(A, B, Q, R, N, discrete: bool):
         modes = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in bad)
         raise ValueError(f"(A, B) is not stabilizable: uncontrollable unstable mode(s) {modes}")
     return A, B, Q, R, N
+
+
+# ---------------------------------------------------------------------------------------------
+# Controllability, observability, stabilizability, detectability (PBH eigenvector tests)
+# ---------------------------------------------------------------------------------------------
+
+def _format_modes(modes: list[complex]) -> str:
+    return ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in modes)
+
+
+def uncontrollable_modes(A, B) -> list[complex]:
+    """Eigenvalues λ of A with rank [λI − A, B] < n (Popov–Belevitch–Hautus test).
+
+    ``A`` (n, n), ``B`` (n, m). The rank is decided on the smallest singular value relative to
+    the norm of [A, B], so near-uncontrollable modes count as uncontrollable.
+    """
+    A = as_matrix("A", A)
+    B = as_matrix("B", B)
+    n = A.shape[0]
+    if A.shape != (n, n) or B.shape[0] != n:
+        raise ValueError(f"A {A.shape} must be square and B {B.shape} must have {n} rows")
+    scale = max(1.0, np.linalg.norm(np.hstack([A, B]), 2))
+    bad = []
+    for lam in np.linalg.eigvals(A):
+        pbh = np.hstack([lam * np.eye(n) - A, B])
+        if np.linalg.svd(pbh, compute_uv=False)[-1] < 1e-9 * scale:
+            bad.append(complex(lam))
+    return bad
+
+
+def _is_unstable(lam: complex, discrete: bool) -> bool:
+    return abs(lam) >= 1 - 1e-9 if discrete else lam.real >= -1e-9
+
+
+def check_controllable(A, B, what: str = "(A, B)") -> None:
+    """Raise ``ValueError`` naming the uncontrollable modes if (A, B) is not controllable."""
+    bad = uncontrollable_modes(A, B)
+    if bad:
+        raise ValueError(f"{what} is not controllable: uncontrollable mode(s) {_format_modes(bad)}")
+
+
+def check_stabilizable(A, B, discrete: bool, what: str = "(A, B)") -> None:
+    """Raise ``ValueError`` if an unstable mode (Re λ ≥ 0, or |λ| ≥ 1 if ``discrete``) is uncontrollable."""
+    bad = [z for z in uncontrollable_modes(A, B) if _is_unstable(z, discrete)]
+    if bad:
+        raise ValueError(f"{what} is not stabilizable: uncontrollable unstable mode(s) {_format_modes(bad)}")
+
+
+def check_observable(A, C, what: str = "(A, C)") -> None:
+    """Raise ``ValueError`` naming the unobservable modes if (A, C) is not observable (dual PBH test)."""
+    bad = uncontrollable_modes(as_matrix("A", A).T, as_matrix("C", C).T)
+    if bad:
+        raise ValueError(f"{what} is not observable: unobservable mode(s) {_format_modes(bad)}")
+
+
+def check_detectable(A, C, discrete: bool, what: str = "(A, C)") -> None:
+    """Raise ``ValueError`` if an unstable mode of A is unobservable through C."""
+    bad = [z for z in uncontrollable_modes(as_matrix("A", A).T, as_matrix("C", C).T) if _is_unstable(z, discrete)]
+    if bad:
+        raise ValueError(f"{what} is not detectable: unobservable unstable mode(s) {_format_modes(bad)}")

@@ -1,0 +1,183 @@
+"""Closed-loop eigenvalues and stability margins of a state-feedback loop broken at the plant input.
+
+For u = −K x the loop transfer function at the plant input is
+
+    L(s) = K (sI − A)⁻¹ B            (continuous design)
+    L(z) = K (zI − Ad)⁻¹ Bd          (sampled loop: ZOH plant at the sample time, gain applied
+                                     at the samples, no computation delay)
+
+and the loop is stable for a gain k inserted at the input iff eig(A − k B K) is stable.
+
+Gain margin of an open-loop-unstable plant
+    The stable gains form an interval [gm_low, gm_high] around 1 (gm_low > 0 because k = 0 is the
+    unstable open loop). Its ends are the gains k = −1/L(jω) at the phase crossovers (L real and
+    negative), including ω = π/dt for a sampled loop, where L is real. We find them on a dense
+    frequency grid refined by root finding and report the crossover nearest to 1 on each side;
+    tests confirm both ends with eigenvalues just inside and outside.
+    python-control's ``stability_margins`` returns the same lower end for the cart-pole but, for the
+    sampled loop, misses the Nyquist-frequency crossover that sets gm_high (control 0.10.2).
+
+Phase margin: 180° + ∠L(jω) at the gain crossover(s) |L| = 1 (the smallest is reported).
+Stability (disk) margin: min_ω |1 + L(jω)|; an LQR loop has ≥ 1, hence GM ⊇ [0.5, ∞), PM ≥ 60°.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+
+from designs.linear_model import LinearModel, discretize
+from designs.validation import as_matrix
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Stability margins of the loop broken at the (single) plant input.
+
+    Attributes
+    ----------
+    gm_low, gm_high : the loop stays stable for input gains k in (gm_low, gm_high); gm_high may be inf
+    pm_deg : smallest phase margin [deg] over the gain crossovers (nan if |L| never crosses 1)
+    wgc : gain crossover frequency of ``pm_deg`` [rad/s]
+    wpc_low, wpc_high : phase crossover frequencies setting gm_low / gm_high [rad/s] (nan if none)
+    sm : stability margin min_ω |1 + L(jω)| (dimensionless)
+    dt : 0 continuous, else the sample time [s]
+    """
+
+    gm_low: float
+    gm_high: float
+    pm_deg: float
+    wgc: float
+    wpc_low: float
+    wpc_high: float
+    sm: float
+    dt: float
+
+    @property
+    def gm_low_db(self) -> float:
+        return 20 * math.log10(self.gm_low) if self.gm_low > 0 else -math.inf
+
+    @property
+    def gm_high_db(self) -> float:
+        return 20 * math.log10(self.gm_high) if math.isfinite(self.gm_high) else math.inf
+
+    def as_dict(self) -> dict[str, float]:
+        """Plain floats for JSON manifests (inf stays inf; json writes Infinity)."""
+        return {
+            "gm_low": self.gm_low, "gm_high": self.gm_high, "gm_low_db": self.gm_low_db,
+            "gm_high_db": self.gm_high_db, "pm_deg": self.pm_deg, "wgc_rad_s": self.wgc,
+            "wpc_low_rad_s": self.wpc_low, "wpc_high_rad_s": self.wpc_high, "sm": self.sm, "dt": self.dt,
+        }
+
+
+def closed_loop_poles(A, B, K, dt: float = 0.0) -> np.ndarray:
+    """Eigenvalues of A − B K (s-plane if ``dt`` = 0, z-plane otherwise), sorted by real part."""
+    A, B, K = as_matrix("A", A), as_matrix("B", B), as_matrix("K", K)
+    if K.shape != (B.shape[1], A.shape[0]):
+        raise ValueError(f"K has shape {K.shape}, expected {(B.shape[1], A.shape[0])}")
+    p = np.linalg.eigvals(A - B @ K)
+    return p[np.lexsort((p.imag, p.real))]
+
+
+def is_stable(A, B, K, gain: float = 1.0, dt: float = 0.0) -> bool:
+    """Whether eig(A − gain·B K) is stable (open left half-plane, or inside the unit circle if dt > 0)."""
+    p = np.linalg.eigvals(A - gain * B @ K)
+    return bool(np.all(np.abs(p) < 1.0)) if dt > 0 else bool(np.all(p.real < 0.0))
+
+
+def _loop_response(A, B, K, dt: float, w: np.ndarray) -> np.ndarray:
+    """L at frequencies w [rad/s]: s = jω, or z = e^{jω dt}."""
+    n = A.shape[0]
+    pts = np.exp(1j * w * dt) if dt > 0 else 1j * w
+    mats = pts[:, None, None] * np.eye(n)[None] - A[None]
+    rhs = np.broadcast_to(B[None].astype(complex), (len(w), n, 1))
+    x = np.linalg.solve(mats, rhs)
+    return (K[None] @ x)[:, 0, 0]
+
+
+def _roots_on_grid(func, w: np.ndarray, vals: np.ndarray) -> list[float]:
+    roots = []
+    sign = np.sign(vals)
+    for i in np.nonzero(sign[:-1] * sign[1:] < 0)[0]:
+        try:
+            roots.append(scipy.optimize.brentq(func, w[i], w[i + 1], xtol=1e-14, rtol=1e-13))
+        except ValueError:
+            continue
+    return roots
+
+
+def loop_margins(A, B, K, dt: float = 0.0, n_grid: int = 20000) -> Margins:
+    """Gain interval, phase margin and stability margin of L = K (sI − A)⁻¹ B (or the z-domain one).
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, 1), K : (1, n) — continuous matrices if ``dt`` = 0, else the ZOH-discrete
+        Ad, Bd of sample time ``dt`` [s]
+    n_grid : frequency grid size before root refinement
+
+    Raises
+    ------
+    ValueError
+        If the system has more than one input, or the nominal loop (k = 1) is unstable.
+    """
+    A, B, K = as_matrix("A", A), as_matrix("B", B), as_matrix("K", K)
+    n = A.shape[0]
+    if B.shape != (n, 1) or K.shape != (1, n):
+        raise ValueError(f"loop_margins needs a single input: B {B.shape} must be ({n}, 1), K {K.shape} must be (1, {n})")
+    if not is_stable(A, B, K, 1.0, dt):
+        raise ValueError("loop_margins: the nominal closed loop A − B K is unstable; margins are undefined")
+    if dt > 0:
+        w_max = math.pi / dt
+        w = np.concatenate([np.geomspace(1e-6 * w_max, w_max, n_grid)])
+    else:
+        scale = max(1.0, np.abs(np.linalg.eigvals(A)).max(), np.abs(np.linalg.eigvals(A - B @ K)).max())
+        w = np.geomspace(1e-4 * scale, 1e4 * scale, n_grid)
+    Lw = _loop_response(A, B, K, dt, w)
+
+    def L_at(x: float) -> complex:
+        return complex(_loop_response(A, B, K, dt, np.array([x]))[0])
+
+    # Phase crossovers: Im L = 0 with Re L < 0 -> critical gain k = -1/Re L.
+    w_pc = _roots_on_grid(lambda x: L_at(x).imag, w, Lw.imag)
+    if dt > 0:
+        w_pc.append(w[-1])  # z = −1: L is real
+    crit = []
+    for wc in w_pc:
+        Lc = L_at(wc)
+        if Lc.real < 0 and abs(Lc.imag) <= 1e-8 * max(1.0, abs(Lc)):
+            crit.append((-1.0 / Lc.real, wc))
+    below = [c for c in crit if c[0] < 1.0]
+    above = [c for c in crit if c[0] > 1.0]
+    gm_low, wpc_low = max(below) if below else (0.0, math.nan)
+    gm_high, wpc_high = min(above) if above else (math.inf, math.nan)
+
+    # Gain crossovers: |L| = 1.
+    w_gc = _roots_on_grid(lambda x: abs(L_at(x)) - 1.0, w, np.abs(Lw) - 1.0)
+    pms = [(math.degrees(np.angle(-L_at(x))), x) for x in w_gc]  # 180° + ∠L wrapped to (−180, 180]
+    pm_deg, wgc = min(pms) if pms else (math.nan, math.nan)
+
+    dist = np.abs(1.0 + Lw)
+    i = int(np.argmin(dist))
+    lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
+    res = scipy.optimize.minimize_scalar(lambda x: abs(1.0 + L_at(x)), bounds=(lo, hi), method="bounded")
+    sm = float(min(dist[i], res.fun))
+    return Margins(
+        gm_low=float(gm_low), gm_high=float(gm_high), pm_deg=float(pm_deg), wgc=float(wgc),
+        wpc_low=float(wpc_low), wpc_high=float(wpc_high), sm=sm, dt=float(dt),
+    )
+
+
+def margins(model: LinearModel, K, dt: float | None = None) -> Margins:
+    """Margins of u = −K x on ``model`` at its own time base, or of the sampled loop at ``dt`` [s].
+
+    A continuous ``model`` with ``dt`` given is discretized (exact ZOH) first, giving the
+    margins of the same gain applied by a sampled controller.
+    """
+    if dt is not None and not model.is_discrete:
+        model = discretize(model, dt)
+    elif dt is not None and not np.isclose(dt, model.dt):
+        raise ValueError(f"dt={dt} differs from the discrete model's dt={model.dt}")
+    return loop_margins(model.A, model.B, K, model.dt)
