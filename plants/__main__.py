@@ -1,0 +1,40 @@
+"""Command line of the plant: ``python -m plants build --out build/fmus``.
+
+Writes ``CartPole.fmu`` (FMI 2.0, Model Exchange + Co-Simulation) and ``CartPole-fmi3.fmu``
+(FMI 3.0). ``--plant DIR`` builds another plant folder (with its own ``model.toml``) instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from plants.build import build_cartpole, build_fmu
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m plants", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    build = commands.add_parser("build", help="build the plant FMUs (FMI 2.0 and FMI 3.0)")
+    build.add_argument("--out", type=Path, default=Path("build/fmus"), help="output folder (default build/fmus)")
+    build.add_argument("--plant", type=Path, default=None,
+                       help="plant folder with model.toml (default: the cart-pole)")
+    args = parser.parse_args(argv)
+
+    if args.command == "build":
+        try:
+            if args.plant is None:
+                paths = build_cartpole(args.out)
+            else:
+                paths = (build_fmu(args.plant, args.out, 2), build_fmu(args.plant, args.out, 3))
+        except (ValueError, RuntimeError, FileNotFoundError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        for path in paths:
+            print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
