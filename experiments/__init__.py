@@ -1,0 +1,1 @@
+"""Declarative experiments: TOML files, validated configs, metrics, the batch runner and CLI."""

@@ -1,0 +1,160 @@
+"""One run, from its resolved description to metrics: what a batch worker executes.
+
+``execute_run(task)`` builds the design model, the controller, the FMU plant (extracted once per
+worker process and reset between runs), the schedule and the signals, calls
+``cosim.run_closed_loop`` and computes the metrics. It never raises: a design or set-up error
+becomes a failed run with its reason, so one bad run cannot lose the others' results.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from typing import Any
+
+import numpy as np
+
+from experiments.metrics import MetricSettings, compute_metrics, failed_metrics
+from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignContext
+
+#: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
+_PLANTS: dict[tuple, Any] = {}
+
+
+def metric_settings(run: dict) -> MetricSettings:
+    """The :class:`MetricSettings` of a resolved run description."""
+    c, st = run["constraints"], run["settling"]
+    return MetricSettings(
+        states=tuple(run["plant"]["states"]), control_input=run["plant"]["input"],
+        control_period=run["control_period"], force_limit=c["force"], track_limit=c["track"],
+        angle_limit=c["angle"], Q=tuple(tuple(r) for r in run["cost"]["Q"]),
+        R=float(run["cost"]["R"][0][0]),
+        setpoints=tuple((float(a), float(b)) for a, b in run["scenario"]["setpoints"]),
+        band=st["band"], x_abs=st["x_abs"], theta_abs=st["theta_abs"], final_window=st["final_window"],
+    )
+
+
+def reference_function(setpoints):
+    """t [s] -> cart setpoint [m], piecewise constant, 0 before the first step; None if no steps."""
+    steps = tuple((float(a), float(b)) for a, b in setpoints)
+    if not steps:
+        return None
+
+    def reference(t: float) -> float:
+        value = 0.0
+        for time_, v in steps:
+            if t >= time_ - 1e-12:
+                value = v
+        return value
+
+    return reference
+
+
+def design_context(run: dict, fmu_path: str) -> DesignContext:
+    """Linearize the design model at upright and discretize it at the control period."""
+    from dataclasses import replace
+
+    from designs import discretize, linearize, linearize_fmu
+
+    plant, design = run["plant"], run["design"]
+    nonlinear = None
+    if design["model"] == "casadi":
+        from plants import CartPoleParams, cartpole_model
+
+        nonlinear = cartpole_model(CartPoleParams(**design["parameters"]))
+        lin = linearize(nonlinear, inputs=(DESIGN_INPUT,))
+    else:
+        lin = linearize_fmu(fmu_path, states=plant["states"], inputs=(plant["input"],),
+                            parameters=design["parameters"])
+        lin = replace(lin, state_names=DESIGN_STATES, input_names=(DESIGN_INPUT,),
+                      output_names=DESIGN_STATES)
+    c = run["constraints"]
+    return DesignContext(
+        linear=lin, linear_d=discretize(lin, run["control_period"]), nonlinear=nonlinear,
+        control_period=run["control_period"], Q=np.asarray(run["cost"]["Q"], dtype=float),
+        R=np.asarray(run["cost"]["R"], dtype=float), force=c["force"], track=c["track"],
+        angle=c["angle"], rate=c["rate"], reference=reference_function(run["scenario"]["setpoints"]),
+        plant_states=tuple(plant["states"]),
+    )
+
+
+def _plant(run: dict, fmu_path: str, outputs: tuple[str, ...]):
+    from cosim import FmuPlant
+
+    p = run["plant"]
+    key = (fmu_path, tuple(p["states"]), p["input"], tuple(p["disturbance_inputs"]), outputs)
+    if key not in _PLANTS:
+        _PLANTS[key] = FmuPlant(fmu_path, states=p["states"], control_input=p["input"],
+                                disturbance_inputs=p["disturbance_inputs"], outputs=outputs)
+    return _PLANTS[key]
+
+
+def _signals(run: dict, outputs: tuple[str, ...]):
+    from cosim import Pulse, SampledNoise, Signals, Sine, Step
+
+    sc, c = run["scenario"], run["constraints"]
+    profiles: dict[str, list] = {}
+    for d in sc["disturbances"]:
+        kind = d["kind"]
+        if kind == "step":
+            prof = Step(time=d.get("time", 0.0), amplitude=d["amplitude"])
+        elif kind == "pulse":
+            prof = Pulse(start=d["start"], duration=d["duration"], amplitude=d["amplitude"])
+        elif kind == "sine":
+            prof = Sine(amplitude=d["amplitude"], frequency=d["frequency"], phase=d.get("phase", 0.0),
+                        offset=d.get("offset", 0.0), start=d.get("start", 0.0))
+        else:
+            prof = SampledNoise(std=d["std"], period=d.get("period", run["comm_step"]), start=d.get("start", 0.0))
+        profiles.setdefault(d["input"], []).append(prof)
+    noise = {k: v for k, v in sc["noise"].items() if k in outputs and v > 0}
+    return Signals(noise_std=noise, seed=run["seed"], disturbances=profiles, u_max=c["force"],
+                   rate_limit=c["rate"], delay_periods=run["delay_periods"],
+                   safe_set=dict(run["plant"]["safe_set"]))
+
+
+def execute_run(task: dict) -> dict:
+    """Run one task ``{"key", "run", "fmu_path", "fmu_sha256"}``; never raises.
+
+    Returns ``{"key", "row": {metric columns}, "success", "failure_reason", "design": {...},
+    "trajectory": Trajectory | None, "wall_time_s"}``.
+    """
+    from cosim import Schedule, run_closed_loop
+
+    wall = time.perf_counter()
+    run = task["run"]
+    design_info: dict = {}
+    traj = None
+    try:
+        ctx = design_context(run, task["fmu_path"])
+        ctl = run["controller"]
+        built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
+        design_info = {"kind": ctl["kind"], **built.design}
+        states = tuple(run["plant"]["states"])
+        outputs = tuple(states[DESIGN_STATES.index(m)] for m in built.measured)
+        plant = _plant(run, task["fmu_path"], outputs)
+        schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
+                            comm_step=run["comm_step"])
+        x0 = [run["scenario"]["x0"][s] for s in states]
+        traj = run_closed_loop(
+            plant, built.controller, schedule, _signals(run, outputs), x0=x0,
+            parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
+            meta={"experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
+                  "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
+                  "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"]},
+        )
+        metrics = compute_metrics(traj, metric_settings(run))
+        success, reason = bool(traj.success), str(traj.failure_reason)
+    except Exception as exc:  # a design that cannot be made, a bad combination, ...
+        metrics = failed_metrics()
+        success = False
+        reason = f"setup_error: {type(exc).__name__}: {exc}"
+        design_info.setdefault("error", traceback.format_exc(limit=4))
+        traj = None
+    return {"key": task["key"], "metrics": metrics, "success": success, "failure_reason": reason,
+            "design": design_info, "trajectory": traj, "wall_time_s": time.perf_counter() - wall}
+
+
+def nan_safe(value: float) -> float | None:
+    """JSON has no NaN in strict mode; None stands for it in result files."""
+    return None if isinstance(value, float) and math.isnan(value) else value

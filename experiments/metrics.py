@@ -1,0 +1,400 @@
+"""Metrics of one closed-loop run: pure functions of a :class:`cosim.trajectory.Trajectory`.
+
+Each metric column of ``metrics.csv`` is computed by one function below, and that function's
+docstring is its definition (:func:`metric_definitions` collects them for the reports).
+
+Conventions shared by all metrics
+---------------------------------
+* Time integrals use the rectangle rule on the communication grid,
+  ``∫ g dt ≈ Σ_{k=0}^{K-2} g(t_k) (t_{k+1} − t_k)``: exact for the zero-order-held force, a
+  first-order approximation for the states (the grid is the FMU communication step).
+* "Force" is the control input the plant received (``Trajectory.u``, after saturation, rate
+  limit and delay) unless the definition says *commanded* (``Trajectory.u_cmd``).
+* The cart reference r(t) is the scenario's piecewise-constant setpoint (0 before the first
+  step), so every controller is judged against the same reference.
+* Behaviour metrics (settling times, overshoot, steady-state error, cost) are NaN for a run
+  that failed (``success`` false): a truncated run must not look cheap or settled.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from cosim.protocol import STATUS_ERROR, STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_SOLVER_FAILED
+from cosim.trajectory import Trajectory
+
+#: Controller statuses counted by ``solver_failures``.
+FAILURE_STATUSES = (STATUS_SOLVER_FAILED, STATUS_HOLD_LAST, STATUS_FALLBACK_LQR, STATUS_ERROR)
+#: The three constraints with violation metrics, and the unit of their signal.
+CONSTRAINTS = {"force": "N", "track": "m", "angle": "rad"}
+#: Relative tolerance for "the applied force is at its bound" (saturation_frac).
+SATURATION_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class MetricSettings:
+    """What the metrics need besides the trajectory (all from the experiment file).
+
+    Attributes
+    ----------
+    states : FMU names of (cart position, cart velocity, pole angle, angular rate), design order
+    control_input : FMU name of the control force
+    control_period : controller period [s] (the deadline of one ``step`` call)
+    force_limit, track_limit, angle_limit : |F| [N], |x| [m], |θ| [rad] bounds; None = none
+    Q : (4, 4) state weight of ``cost_J`` in design order; R : weight of the force [1/N²]
+    setpoints : ((time [s], cart position [m]), ...), piecewise constant, 0 before the first
+    band : relative settling band (fraction of the peak error), e.g. 0.02
+    x_abs, theta_abs : absolute floors of the settling bands [m], [rad]
+    final_window : fraction of the run at its end over which ``ss_error_x`` averages
+    """
+
+    states: tuple[str, ...] = ("x", "v", "theta", "omega")
+    control_input: str = "F"
+    control_period: float = 0.02
+    force_limit: float | None = None
+    track_limit: float | None = None
+    angle_limit: float | None = None
+    Q: tuple[tuple[float, ...], ...] = ((4.0, 0, 0, 0), (0, 0.25, 0, 0), (0, 0, 100.0, 0), (0, 0, 0, 1.0))
+    R: float = 1 / 400
+    setpoints: tuple[tuple[float, float], ...] = ()
+    band: float = 0.02
+    x_abs: float = 0.005
+    theta_abs: float = 0.002
+    final_window: float = 0.1
+
+    @property
+    def position(self) -> str:
+        return self.states[0]
+
+    @property
+    def angle(self) -> str:
+        return self.states[2]
+
+
+# --------------------------------------------------------------------------- building blocks
+
+def _dt(t: np.ndarray) -> np.ndarray:
+    """Interval lengths t_{k+1} − t_k, shape (K−1,) [s]."""
+    return np.diff(np.asarray(t, dtype=float))
+
+
+def rect_integral(t: np.ndarray, g: np.ndarray) -> float:
+    """Σ_{k<K−1} g_k (t_{k+1} − t_k): the zero-order-hold integral of samples ``g`` (K,)."""
+    g = np.asarray(g, dtype=float)
+    if g.size < 2:
+        return 0.0
+    return float(np.sum(g[:-1] * _dt(t)))
+
+
+def settling_time(t: np.ndarray, e: np.ndarray, band: float, band_abs: float) -> float:
+    """Settling time of the error ``e`` (K,) sampled at ``t`` (K,) [s].
+
+    The band is ``max(band · max_k |e_k|, band_abs)``. The settling time is the first sample
+    time after the last sample outside the band, measured from ``t[0]``: 0 if the error never
+    leaves the band, NaN if it is still outside at the last sample (never settles).
+    """
+    e = np.abs(np.asarray(e, dtype=float))
+    if e.size == 0 or not np.all(np.isfinite(e)):
+        return math.nan
+    width = max(band * float(e.max()), band_abs)
+    outside = np.flatnonzero(e > width)
+    if outside.size == 0:
+        return 0.0
+    last = int(outside[-1])
+    if last == e.size - 1:
+        return math.nan
+    return float(t[last + 1] - t[0])
+
+
+def violation_stats(t: np.ndarray, s: np.ndarray, limit: float | None) -> tuple[float, float, float, float]:
+    """(count, time [s], max, integral) of the excess ``max(0, |s_k| − limit)`` of samples ``s``.
+
+    count: samples with excess > 0; time: Σ Δt over intervals whose left sample is in
+    excess; max: largest excess (0 if none); integral: rectangle-rule ∫ excess dt.
+    All NaN when ``limit`` is None (no such constraint configured).
+    """
+    if limit is None:
+        return (math.nan,) * 4
+    excess = np.maximum(np.abs(np.asarray(s, dtype=float)) - limit, 0.0)
+    over = excess > 0
+    count = float(np.count_nonzero(over))
+    time = rect_integral(t, over.astype(float))
+    peak = float(excess.max()) if excess.size else 0.0
+    return count, time, peak, rect_integral(t, excess)
+
+
+# --------------------------------------------------------------------------- signals of a run
+
+def _column(traj: Trajectory, group: str, name: str, array: np.ndarray) -> np.ndarray:
+    names = tuple(traj.names.get(group, ()))
+    array = np.asarray(array, dtype=float)
+    if array.ndim == 1:
+        return array
+    if name in names:
+        return array[:, names.index(name)]
+    if array.shape[1] == 1:
+        return array[:, 0]
+    raise KeyError(f"{name!r} is not one of the trajectory's {group}: {list(names)}")
+
+
+def force_applied(traj: Trajectory, s: MetricSettings) -> np.ndarray:
+    """Applied control force F_k [N], shape (K,)."""
+    return _column(traj, "input_names", s.control_input, traj.u)
+
+
+def force_commanded(traj: Trajectory, s: MetricSettings) -> np.ndarray:
+    """Commanded control force [N], shape (K,)."""
+    return _column(traj, "input_names", s.control_input, traj.u_cmd)
+
+
+def cart_reference(traj: Trajectory, s: MetricSettings) -> np.ndarray:
+    """r(t_k): the scenario's cart setpoint [m] at each sample, shape (K,)."""
+    t = np.asarray(traj.t, dtype=float)
+    r = np.zeros_like(t)
+    for time, value in s.setpoints:
+        r[t >= time - 1e-12] = value
+    return r
+
+
+def position_error(traj: Trajectory, s: MetricSettings) -> np.ndarray:
+    """x_k − r_k [m], shape (K,)."""
+    return traj.state(s.position) - cart_reference(traj, s)
+
+
+# --------------------------------------------------------------------------- the metric columns
+# Each function (traj, settings) -> number; its docstring is the definition shown in reports.
+
+def effort_u2(traj: Trajectory, s: MetricSettings) -> float:
+    """Control energy ∫ F² dt of the applied force over the run."""
+    return rect_integral(traj.t, force_applied(traj, s) ** 2)
+
+
+def effort_abs(traj: Trajectory, s: MetricSettings) -> float:
+    """Control effort ∫ |F| dt of the applied force over the run."""
+    return rect_integral(traj.t, np.abs(force_applied(traj, s)))
+
+
+def u_peak(traj: Trajectory, s: MetricSettings) -> float:
+    """Peak applied force max_k |F_k|."""
+    f = force_applied(traj, s)
+    return float(np.max(np.abs(f))) if f.size else math.nan
+
+
+def saturation_frac(traj: Trajectory, s: MetricSettings) -> float:
+    """Fraction of the run time during which the applied force is at the force limit
+    (|F| ≥ (1 − 1e-6) F_max); 0 without a force limit."""
+    if s.force_limit is None or traj.t.size < 2:
+        return 0.0
+    at_bound = np.abs(force_applied(traj, s)) >= (1 - SATURATION_RTOL) * s.force_limit
+    return rect_integral(traj.t, at_bound.astype(float)) / float(traj.t[-1] - traj.t[0])
+
+
+def u_variation(traj: Trajectory, s: MetricSettings) -> float:
+    """Total variation Σ_k |F_{k+1} − F_k| of the applied force (actuator wear)."""
+    return float(np.sum(np.abs(np.diff(force_applied(traj, s)))))
+
+
+def settling_time_x(traj: Trajectory, s: MetricSettings) -> float:
+    """Settling time of the cart-position error e = x − r, from the start of the run: the
+    first sample after the last one where |e| exceeds max(band · max|e|, x_abs), band = 2 %
+    by default. NaN if |e| is outside the band at the end (never settles) or the run failed.
+    Differs from MATLAB's ``stepinfo`` (band = 2 % of the peak |y − y_final| around the
+    final *DC value*, interpolated between samples) and python-control's ``step_info``
+    (band = 2 % of |y_final| or of the step size): the latter is a zero-width band when
+    regulating to zero, and neither has an absolute floor, so measurement-level wiggles
+    after a small excursion count as "not settled"."""
+    if not traj.success:
+        return math.nan
+    return settling_time(traj.t, position_error(traj, s), s.band, s.x_abs)
+
+
+def settling_time_theta(traj: Trajectory, s: MetricSettings) -> float:
+    """Settling time of the pole angle θ (reference 0), from the start of the run: the first
+    sample after the last one where |θ| exceeds max(band · max|θ|, theta_abs), band = 2 % by
+    default. NaN if never settles or the run failed (same definition as settling_time_x)."""
+    if not traj.success:
+        return math.nan
+    return settling_time(traj.t, traj.state(s.angle), s.band, s.theta_abs)
+
+
+def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
+    """Largest excursion of the cart past its final reference r_end, in the direction of
+    travel d = sign(r_end − x_0): max(0, max_k d (x_k − r_end)). With no net travel (d = 0,
+    regulation) the peak deviation max_k |x_k − r_end|. NaN if the run failed."""
+    if not traj.success:
+        return math.nan
+    x = traj.state(s.position)
+    r_end = float(cart_reference(traj, s)[-1])
+    d = np.sign(r_end - x[0])
+    if d == 0:
+        return float(np.max(np.abs(x - r_end)))
+    return float(max(0.0, np.max(d * (x - r_end))))
+
+
+def ss_error_x(traj: Trajectory, s: MetricSettings) -> float:
+    """Steady-state cart-position error |mean(x − r)| over the samples in the final
+    ``final_window`` (10 % by default) of the run. NaN if the run failed."""
+    if not traj.success:
+        return math.nan
+    t = np.asarray(traj.t, dtype=float)
+    start = t[-1] - s.final_window * (t[-1] - t[0])
+    sel = t >= start - 1e-12
+    return float(abs(np.mean(position_error(traj, s)[sel])))
+
+
+def _constraint_signal(traj: Trajectory, s: MetricSettings, c: str) -> tuple[np.ndarray, float | None]:
+    if c == "force":
+        return force_commanded(traj, s), s.force_limit
+    if c == "track":
+        return traj.state(s.position), s.track_limit
+    return traj.state(s.angle), s.angle_limit
+
+
+def viol_count(traj: Trajectory, s: MetricSettings, c: str) -> float:
+    """Number of samples where |signal| exceeds its limit (force: the *commanded* force
+    against F_max; track: |x| against the track limit; angle: |θ| against the angle limit).
+    NaN when the limit is not configured."""
+    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[0]
+
+
+def viol_time(traj: Trajectory, s: MetricSettings, c: str) -> float:
+    """Time spent beyond the limit, Σ Δt over intervals whose left sample exceeds it."""
+    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[1]
+
+
+def viol_max(traj: Trajectory, s: MetricSettings, c: str) -> float:
+    """Largest excess max_k (|signal_k| − limit), 0 if never exceeded."""
+    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[2]
+
+
+def viol_integral(traj: Trajectory, s: MetricSettings, c: str) -> float:
+    """∫ max(0, |signal| − limit) dt (rectangle rule)."""
+    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[3]
+
+
+def _solve_ms(traj: Trajectory) -> np.ndarray:
+    st = np.asarray(traj.solve_time, dtype=float)
+    return st[np.isfinite(st)] * 1e3
+
+
+def solve_ms_median(traj: Trajectory, s: MetricSettings) -> float:
+    """Median wall time of the controller's ``step`` calls [ms]."""
+    ms = _solve_ms(traj)
+    return float(np.median(ms)) if ms.size else math.nan
+
+
+def solve_ms_p95(traj: Trajectory, s: MetricSettings) -> float:
+    """95th percentile (linear interpolation) of the ``step`` wall times [ms]."""
+    ms = _solve_ms(traj)
+    return float(np.percentile(ms, 95)) if ms.size else math.nan
+
+
+def solve_ms_max(traj: Trajectory, s: MetricSettings) -> float:
+    """Largest ``step`` wall time [ms]."""
+    ms = _solve_ms(traj)
+    return float(np.max(ms)) if ms.size else math.nan
+
+
+def deadline_misses(traj: Trajectory, s: MetricSettings) -> float:
+    """Number of controller samples whose ``step`` took longer than the control period
+    (a real-time controller would have missed its deadline; in simulation nothing waits)."""
+    return float(np.count_nonzero(np.asarray(traj.solve_time, dtype=float) > s.control_period))
+
+
+def solver_failures(traj: Trajectory, s: MetricSettings) -> float:
+    """Number of controller samples whose status reports a failure handled by a policy
+    (``solver_failed``, ``hold_last``, ``fallback_lqr``, ``error``)."""
+    return float(sum(1 for st in np.asarray(traj.status, dtype=str) if st in FAILURE_STATUSES))
+
+
+def cost_J(traj: Trajectory, s: MetricSettings) -> float:
+    """Common quadratic cost J = ∫ eᵀ Q e + R F² dt with e = (x − r, v, θ, ω) and the
+    applied force F, with the experiment's [cost] Q and R for every controller (rectangle
+    rule). NaN if the run failed."""
+    if not traj.success:
+        return math.nan
+    e = np.column_stack([traj.state(n) for n in s.states])
+    e[:, 0] -= cart_reference(traj, s)
+    Q = np.asarray(s.Q, dtype=float)
+    stage = np.einsum("ki,ij,kj->k", e, Q, e) + s.R * force_applied(traj, s) ** 2
+    return rect_integral(traj.t, stage)
+
+
+# --------------------------------------------------------------------------- the table
+
+ID_COLUMNS = ("experiment", "controller", "scenario", "seed", "success", "failure_reason")
+
+_SIMPLE: tuple[tuple[str, str, Callable[[Trajectory, MetricSettings], float]], ...] = (
+    ("effort_u2", "N²·s", effort_u2),
+    ("effort_abs", "N·s", effort_abs),
+    ("u_peak", "N", u_peak),
+    ("saturation_frac", "1", saturation_frac),
+    ("u_variation", "N", u_variation),
+    ("settling_time_x", "s", settling_time_x),
+    ("settling_time_theta", "s", settling_time_theta),
+    ("overshoot_x", "m", overshoot_x),
+    ("ss_error_x", "m", ss_error_x),
+)
+_VIOL = (("count", "1", viol_count), ("time", "s", viol_time), ("max", None, viol_max),
+         ("integral", None, viol_integral))
+_TIMING = (
+    ("solve_ms_median", "ms", solve_ms_median),
+    ("solve_ms_p95", "ms", solve_ms_p95),
+    ("solve_ms_max", "ms", solve_ms_max),
+    ("deadline_misses", "1", deadline_misses),
+    ("solver_failures", "1", solver_failures),
+    ("cost_J", "1", cost_J),
+)
+
+
+def _bind(fn: Callable[[Trajectory, MetricSettings, str], float], c: str):
+    def metric(traj: Trajectory, s: MetricSettings) -> float:
+        return fn(traj, s, c)
+    return metric
+
+
+def _metric_table() -> list[tuple[str, str, Callable[[Trajectory, MetricSettings], float]]]:
+    table = list(_SIMPLE)
+    for c, unit in CONSTRAINTS.items():
+        for stat, u, fn in _VIOL:
+            unit_c = u if u is not None else (unit if stat == "max" else f"{unit}·s")
+            table.append((f"viol_{c}_{stat}", unit_c, _bind(fn, c)))
+    table.extend(_TIMING)
+    return table
+
+
+_TABLE = _metric_table()
+_DOC_FN = {name: fn for name, _, fn in _SIMPLE + _TIMING}
+for _c in CONSTRAINTS:
+    for _stat, _, _fn in _VIOL:
+        _DOC_FN[f"viol_{_c}_{_stat}"] = _fn
+
+#: The metric columns of metrics.csv, in order (after :data:`ID_COLUMNS`).
+METRIC_COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in _TABLE)
+
+
+def metric_definitions() -> dict[str, dict[str, str]]:
+    """{column: {"unit": str, "doc": str}} for every metric column, docs from the docstrings."""
+    out = {}
+    for name, unit, _ in _TABLE:
+        doc = " ".join(inspect.getdoc(_DOC_FN[name]).split())
+        if name.startswith("viol_"):
+            c = name.split("_")[1]
+            doc = f"[{c}] {doc}"
+        out[name] = {"unit": unit, "doc": doc}
+    return out
+
+
+def compute_metrics(traj: Trajectory, s: MetricSettings) -> dict[str, float]:
+    """All metric columns of one run, {column: value} in :data:`METRIC_COLUMNS` order."""
+    return {name: float(fn(traj, s)) for name, _, fn in _TABLE}
+
+
+def failed_metrics() -> dict[str, float]:
+    """Metric columns of a run that produced no trajectory at all (all NaN)."""
+    return {name: math.nan for name in METRIC_COLUMNS}

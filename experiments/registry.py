@@ -1,0 +1,342 @@
+"""Controller kinds: the parameters each accepts in an experiment file, and its factory.
+
+A factory turns a :class:`DesignContext` (the design model, discretized at the control period,
+the common weights and the constraints) plus the kind's parameters into a :class:`Built`: the
+cosim ``Controller``, the design-order states it measures, and a JSON summary of the design
+(gains, poles, margins) for the manifest. ``designs`` is imported inside the factories only,
+so reading and validating experiment files stays light.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+#: Canonical design-order names; every design model is expressed in them, whatever the FMU calls
+#: its variables (the runner maps them to ``plant.states`` at the FMU boundary).
+DESIGN_STATES = ("x", "v", "theta", "omega")
+DESIGN_INPUT = "F"
+FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter of a controller kind.
+
+    type : "Q" (4×4 weight, PSD), "R" (1×1 weight, PD), "number", "positive", "int",
+        "choice", "states" (list of design-order state names), "stds" (table state -> std >= 0),
+        "poles" (list of numbers or [re, im] pairs, s-plane [1/s]), "string"
+    default : value when the key is absent (None: the experiment's default, e.g. [cost] Q)
+    doc : one line for the README
+    """
+
+    type: str
+    default: Any = None
+    doc: str = ""
+    choices: tuple[str, ...] = ()
+    required: bool = False
+
+    def check(self, t, key: str, plant=None) -> Any:
+        """Validate ``t.data[key]`` (t is an ``experiments.config._Table``); return the value."""
+        from experiments.config import check_matrix, check_number
+
+        path = t.key(key)
+        if key not in t.data:
+            if self.required:
+                t.require(key)
+            return self.default
+        v = t.data[key]
+        if self.type == "Q":
+            return [list(r) for r in check_matrix(t, path, v, 4, definite=False)]
+        if self.type == "R":
+            return [list(r) for r in check_matrix(t, path, v, 1, definite=True)]
+        if self.type in ("number", "positive"):
+            return check_number(t, path, v, positive=self.type == "positive")
+        if self.type == "int":
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                t.fail(path, f"must be an integer >= 1, got {v!r}", "an integer >= 1")
+            return v
+        if self.type in ("choice", "string"):
+            if not isinstance(v, str):
+                t.fail(path, f"must be a string, got {v!r}", ", ".join(self.choices) or "a string")
+            if self.choices and v not in self.choices:
+                t.fail(path, f"unknown value {v!r}", ", ".join(self.choices))
+            return v
+        if self.type == "states":
+            allowed = _state_names(plant)
+            if not isinstance(v, list) or not v or not all(isinstance(s, str) for s in v):
+                t.fail(path, f"must be a non-empty list of state names, got {v!r}", ", ".join(allowed))
+            for i, s in enumerate(v):
+                if s not in allowed:
+                    t.fail(f"{path}[{i}]", f"{s!r} is not one of plant.states", ", ".join(allowed))
+            if len(set(v)) != len(v):
+                t.fail(path, f"has duplicates {v!r}", "distinct state names")
+            return list(v)
+        if self.type == "stds":
+            allowed = _state_names(plant)
+            if not isinstance(v, dict):
+                t.fail(path, f"must be a table state = std, got {v!r}", ", ".join(allowed))
+            out = {}
+            for s, std in v.items():
+                if s not in allowed:
+                    t.fail(f"{path}.{s}", f"{s!r} is not one of plant.states", ", ".join(allowed))
+                out[s] = check_number(t, f"{path}.{s}", std, positive=True)
+            return out
+        if self.type == "poles":
+            what = "4 s-plane poles [1/s]: numbers or [re, im] pairs (conjugates listed both), Re < 0"
+            if not isinstance(v, list) or len(v) != 4:
+                t.fail(path, f"must list 4 poles, got {v!r}", what)
+            poles = []
+            for i, p in enumerate(v):
+                if isinstance(p, list) and len(p) == 2:
+                    re, im = (check_number(t, f"{path}[{i}]", c) for c in p)
+                else:
+                    re, im = check_number(t, f"{path}[{i}]", p), 0.0
+                if re >= 0:
+                    t.fail(f"{path}[{i}]", f"pole {complex(re, im)} is not stable", what)
+                poles.append([re, im])
+            zs = np.array([complex(*p) for p in poles])
+            if not np.allclose(np.sort_complex(zs), np.sort_complex(zs.conj())):
+                t.fail(path, "complex poles are not in conjugate pairs", what)
+            return poles
+        raise AssertionError(self.type)
+
+
+def _state_names(plant) -> tuple[str, ...]:
+    return tuple(plant.states) if plant is not None else DESIGN_STATES
+
+
+@dataclass(frozen=True)
+class DesignContext:
+    """Everything a factory needs (all built by the runner from the run's description).
+
+    linear : continuous LinearModel of the design model at upright, states ``DESIGN_STATES``,
+        input ``F``, outputs all states
+    linear_d : its exact ZOH discretization at ``control_period``
+    nonlinear : the CasADi twin with the design parameters (None for design.model = "fmu")
+    control_period : [s]
+    Q, R : the experiment's [cost] weights, defaults of every kind's Q and R
+    force, track, angle, rate : constraints [N], [m], [rad], [N/s] (None = none)
+    reference : cart-position setpoint [m] as a function of time [s] (None = regulation)
+    plant_states : FMU names of the design-order states (to name measured outputs)
+    """
+
+    linear: Any
+    linear_d: Any
+    nonlinear: Any
+    control_period: float
+    Q: np.ndarray
+    R: np.ndarray
+    force: float | None
+    track: float | None
+    angle: float | None
+    rate: float | None
+    reference: Callable[[float], float] | None
+    plant_states: tuple[str, ...] = DESIGN_STATES
+
+
+@dataclass(frozen=True)
+class Built:
+    """A controller ready to run: measured = design-order state names it reads, in order."""
+
+    controller: Any
+    measured: tuple[str, ...]
+    design: dict
+
+
+@dataclass(frozen=True)
+class Kind:
+    """A controller kind: its parameters, an extra cross-check, and its factory."""
+
+    params: Mapping[str, ParamSpec]
+    factory: Callable[[DesignContext, Mapping[str, Any]], Built]
+    doc: str
+    needs: tuple[str, ...] = ()      # constraints this kind requires (e.g. "force" for MPC)
+    casadi_only: bool = False
+
+    def check(self, params, *, plant, design, constraints):
+        """None if consistent with the rest of the file, else (key, problem, allowed)."""
+        for c in self.needs:
+            if getattr(constraints, c) is None:
+                return ("kind", f"needs a [constraints] {c} limit",
+                        f"set constraints.{c}, or another kind")
+        if self.casadi_only and design.model != "casadi":
+            return ("kind", "needs the CasADi twin of the plant (design.model = 'casadi')",
+                    "design.model = 'casadi', or a linear kind")
+        return None
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _weights(ctx: DesignContext, params) -> tuple[np.ndarray, np.ndarray]:
+    Q = ctx.Q if params.get("Q") is None else np.asarray(params["Q"], dtype=float)
+    R = ctx.R if params.get("R") is None else np.asarray(params["R"], dtype=float)
+    return Q, R
+
+
+def _poles(p) -> list[list[float]]:
+    return [[float(z.real), float(z.imag)] for z in np.atleast_1d(np.asarray(p, dtype=complex))]
+
+
+def _margins(ctx: DesignContext, K) -> dict:
+    """Margins of u = −K x (state part) broken at the plant input: sampled and continuous."""
+    from designs.analysis import margins
+
+    out = {}
+    for label, dt in (("sampled", ctx.control_period), ("continuous", None)):
+        try:
+            out[label] = margins(ctx.linear, np.asarray(K, dtype=float), dt=dt).as_dict()
+        except Exception as exc:  # margins of an unstable loop etc.: recorded, not fatal
+            out[label] = {"error": str(exc)}
+    return out
+
+
+def _gain_dict(**gains) -> dict:
+    return {k: np.asarray(v, dtype=float).tolist() for k, v in gains.items()}
+
+
+def _mpc_limits(ctx: DesignContext) -> dict:
+    dF = None if ctx.rate is None else ctx.rate * ctx.control_period
+    return {"F_max": ctx.force, "x_max": ctx.track, "theta_max": ctx.angle, "dF_max": dF}
+
+
+# --------------------------------------------------------------------------- factories
+
+def build_lqr(ctx: DesignContext, params) -> Built:
+    """Discrete LQR on the ZOH model: u = −K (x − x_ref), K from the DARE with Q, R."""
+    from designs import StateFeedbackController, dlqr
+
+    Q, R = _weights(ctx, params)
+    d = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
+    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference)
+    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles),
+                                       "margins": _margins(ctx, d.K)})
+
+
+def build_pole_placement(ctx: DesignContext, params) -> Built:
+    """State feedback placing the sampled closed loop at z = exp(s · period) for the s-plane poles."""
+    from designs import StateFeedbackController, place
+
+    s = np.array([complex(*p) for p in params["poles"]])
+    d = place(ctx.linear_d.A, ctx.linear_d.B, np.exp(s * ctx.control_period), dt=ctx.control_period)
+    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference)
+    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles),
+                                       "margins": _margins(ctx, d.K)})
+
+
+def build_lqi(ctx: DesignContext, params) -> Built:
+    """Discrete integral LQR on the cart position with anti-windup."""
+    from designs import LQIController, lqi
+
+    Q, R = _weights(ctx, params)
+    d = lqi(ctx.linear, Q, R, params["q_int"], dt=ctx.control_period, tracked=("x",))
+    ctrl = LQIController(d, u_max=ctx.force, reference=ctx.reference, anti_windup=params["anti_windup"])
+    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K=d.K, Kx=d.Kx, Ki=d.Ki),
+                                       "poles": _poles(d.poles), "margins": _margins(ctx, d.Kx)})
+
+
+def build_lqg(ctx: DesignContext, params) -> Built:
+    """Discrete LQR on a steady-state Kalman estimate from the measured states."""
+    from designs import LQGController, dlqr, kalman
+
+    Q, R = _weights(ctx, params)
+    measured_fmu = params["measured"] or (ctx.plant_states[0], ctx.plant_states[2])
+    measured = tuple(DESIGN_STATES[ctx.plant_states.index(s)] for s in measured_fmu)
+    stds = params["measurement_std"] or {}
+    V = [stds.get(ctx.plant_states[DESIGN_STATES.index(m)], 1e-3) ** 2 for m in measured]
+    reg = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
+    kf = kalman(ctx.linear_d, V, force_noise_var=params["force_noise_std"] ** 2, measured=measured)
+    ctrl = LQGController(reg, kf, u_max=ctx.force, reference=ctx.reference, form=params["form"])
+    return Built(ctrl, measured, {"gains": _gain_dict(K=reg.K, M=kf.M), "poles": _poles(reg.poles),
+                                  "estimator_poles": _poles(kf.poles), "margins": _margins(ctx, reg.K)})
+
+
+def build_mpc_osqp(ctx: DesignContext, params) -> Built:
+    """Constrained linear MPC solved by OSQP (soft track and angle bounds, hard force bound)."""
+    from designs import OsqpMPC, mpc_design
+
+    Q, R = _weights(ctx, params)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
+    ctrl = OsqpMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
+    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K_unconstrained=d.lqr.K),
+                                       "poles": _poles(d.lqr.poles), "horizon": d.horizon,
+                                       "margins": _margins(ctx, d.lqr.K)})
+
+
+def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
+    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4)."""
+    from designs import NonlinearMPC
+
+    Q, R = _weights(ctx, params)
+    lim = _mpc_limits(ctx)
+    kwargs = {} if params["solver"] is None else {"solver": params["solver"]}
+    ctrl = NonlinearMPC(ctx.nonlinear, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
+                        lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
+                        reference=ctx.reference, **kwargs)
+    return Built(ctrl, DESIGN_STATES, {"gains": {}, "poles": [], "horizon": params["horizon"],
+                                       "solver": params["solver"] or "default", "margins": {}})
+
+
+def build_pid(ctx: DesignContext, params) -> Built:
+    """Cascade PID on x and θ only: angle loop inside a cart-position loop (derivative filter,
+    clamping anti-windup). Default gains: the pole-placement baseline mapped to the cascade."""
+    from designs import PIDController, place
+    from designs.pid import CascadePIDTuning, PIDGains, cascade_from_state_feedback
+    from designs.pole_placement import DEFAULT_POLES
+
+    base = cascade_from_state_feedback(place(ctx.linear.A, ctx.linear.B, DEFAULT_POLES).K)
+
+    def loop(g: PIDGains, suffix: str) -> PIDGains:
+        pick = lambda name, default: default if params.get(f"{name}_{suffix}") is None else params[f"{name}_{suffix}"]
+        return PIDGains(kp=pick("kp", g.kp), ki=pick("ki", g.ki), kd=pick("kd", g.kd),
+                        tf=g.tf if params.get("tf") is None else params["tf"])
+
+    tuning = CascadePIDTuning(angle=loop(base.angle, "theta"), position=loop(base.position, "x"),
+                              theta_ref_max=base.theta_ref_max if params.get("theta_ref_max") is None
+                              else params["theta_ref_max"])
+    measured = ("x", "theta")
+    ctrl = PIDController(tuning, ctx.control_period, u_max=ctx.force, reference=ctx.reference,
+                         y_names=measured)
+    gains = {f"{k}_{loop_}": getattr(getattr(tuning, g), k) for g, loop_ in (("angle", "theta"), ("position", "x"))
+             for k in ("kp", "ki", "kd", "tf")}
+    return Built(ctrl, measured, {"gains": gains, "poles": [], "theta_ref_max": tuning.theta_ref_max,
+                                  "margins": {}})
+
+
+_QR = {"Q": ParamSpec("Q", None, "state weight (default [cost] Q)"),
+       "R": ParamSpec("R", None, "force weight (default [cost] R)")}
+_ON_FAILURE = ParamSpec("choice", "fallback_lqr", "policy on solver failure", FAILURE_POLICIES)
+
+KINDS: dict[str, Kind] = {
+    "lqr": Kind(dict(_QR), build_lqr, build_lqr.__doc__),
+    "pole-placement": Kind(
+        {"poles": ParamSpec("poles", None, "continuous-time closed-loop poles [1/s]", required=True)},
+        build_pole_placement, build_pole_placement.__doc__),
+    "lqi": Kind({**_QR,
+                 "q_int": ParamSpec("positive", 10.0, "weight on the integral of the cart error [1/(m² s²)]"),
+                 "anti_windup": ParamSpec("choice", "clamping", "anti-windup scheme",
+                                          ("clamping", "back-calculation"))},
+                build_lqi, build_lqi.__doc__),
+    "lqg": Kind({**_QR,
+                 "measured": ParamSpec("states", None, "measured states (default position and angle)"),
+                 "measurement_std": ParamSpec("stds", None, "design std per measured state (default 1e-3)"),
+                 "force_noise_std": ParamSpec("positive", 1.0, "design process noise: random force std [N]"),
+                 "form": ParamSpec("choice", "current", "estimator form", ("current", "predictor"))},
+                build_lqg, build_lqg.__doc__),
+    "mpc-osqp": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
+                      "on_failure": _ON_FAILURE},
+                     build_mpc_osqp, build_mpc_osqp.__doc__, needs=("force",)),
+    "nmpc-casadi": Kind({**_QR, "horizon": ParamSpec("int", 15, "prediction horizon N [samples]"),
+                         "solver": ParamSpec("string", None, "CasADi solver (default: the MPC module's)"),
+                         "on_failure": _ON_FAILURE},
+                        build_nmpc_casadi, build_nmpc_casadi.__doc__, needs=("force",), casadi_only=True),
+    "pid": Kind({**{k: ParamSpec("number", None, f"cascade PID gain {k} (default: the baseline tuning)")
+                    for k in ("kp_theta", "ki_theta", "kd_theta", "kp_x", "ki_x", "kd_x")},
+                 "tf": ParamSpec("positive", None, "derivative filter time constant [s] (default 0.01)"),
+                 "theta_ref_max": ParamSpec("positive", None, "limit of the angle setpoint [rad] (default 0.3)")},
+                build_pid, build_pid.__doc__),
+}
+

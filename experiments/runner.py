@@ -1,0 +1,457 @@
+"""The batch runner: expand experiments into runs, run what is not cached, write the results.
+
+Results of an experiment ``E`` under ``OUT`` (the layout the reports read)::
+
+    OUT/E/experiment.json       resolved configuration + "question" + "source"
+    OUT/E/metrics.csv           one row per run (sorted; floats written with repr)
+    OUT/E/manifest.json         runs, designs (gains, poles, margins), provenance
+    OUT/E/runs/<key>/trajectory.npz + trajectory.json
+    OUT/E/runs/<key>/result.json   metrics and design of the run; written last (the commit mark)
+
+Cache. A run's key is the sha256 of its resolved description, the FMU's sha256 and the code
+version (sha256 of the sources of plants/, designs/, cosim/, experiments/). A run whose
+``result.json`` exists is not run again. Every file is written to a temporary file in the same
+folder and moved into place with ``os.replace``, and ``result.json`` only after the
+trajectory, so a batch killed at any moment leaves complete runs or nothing; the next batch
+reruns exactly the missing ones, and ``metrics.csv`` is rebuilt from the result files of the
+expanded runs, so no run is lost or counted twice.
+
+Parallelism. Local runs go to a ``ProcessPoolExecutor`` (``forkserver`` start method; each
+worker extracts an FMU once and resets it per run); ``scheduler="tcp://host:port"`` sends them
+to a Dask distributed cluster instead. Only the parent process writes files.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import datetime as _dt
+import hashlib
+import io
+import json
+import math
+import multiprocessing
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from experiments.config import ExperimentConfig, expand_runs, load_experiment
+from experiments.execute import execute_run
+from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+#: Packages whose sources define the code version of a result.
+CODE_PACKAGES = ("plants", "designs", "cosim", "experiments")
+#: Extra columns after the metrics.
+EXTRA_COLUMNS = ("kind", "sweep_index", "key")
+PACKAGES = ("numpy", "scipy", "casadi", "osqp", "cvxpy", "clarabel", "control", "fmpy", "dask",
+            "distributed", "tqdm")
+#: Relative cost of one simulated second per kind (to start the slow runs first).
+_KIND_COST = {"nmpc-casadi": 20.0, "mpc-osqp": 3.0}
+
+
+# --------------------------------------------------------------------------- hashing
+
+def file_sha256(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def code_version(root: Path = REPO_ROOT) -> str:
+    """sha256 over the relative paths and contents of the result-defining sources."""
+    h = hashlib.sha256()
+    for pkg in CODE_PACKAGES:
+        base = root / pkg
+        files = sorted(p for p in base.rglob("*") if p.is_file() and p.suffix in (".py", ".c", ".h", ".toml")
+                       and "__pycache__" not in p.parts)
+        for p in files:
+            h.update(str(p.relative_to(root)).encode())
+            h.update(b"\0")
+            h.update(p.read_bytes())
+            h.update(b"\0")
+    return h.hexdigest()
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def run_key(run: dict, fmu_sha256: str, code: str) -> str:
+    """The cache key of one run: 24 hex digits of sha256(run, FMU sha256, code version)."""
+    blob = canonical_json({"run": run, "fmu_sha256": fmu_sha256, "code_version": code})
+    return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+
+# --------------------------------------------------------------------------- atomic files
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder + os.replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, (tuple, set)):
+        return list(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, default=_json_default) + "\n").encode())
+
+
+# --------------------------------------------------------------------------- planning
+
+@dataclass
+class Planned:
+    """One expanded run of one experiment."""
+
+    experiment: str
+    key: str
+    run: dict
+    run_dir: Path
+
+    @property
+    def result_path(self) -> Path:
+        return self.run_dir / "result.json"
+
+    def cost(self) -> float:
+        return self.run["duration"] * _KIND_COST.get(self.run["controller"]["kind"], 1.0)
+
+
+@dataclass
+class Plan:
+    config: ExperimentConfig
+    out_dir: Path
+    fmu_sha256: str
+    runs: list[Planned] = field(default_factory=list)
+
+
+def plan_experiment(config: ExperimentConfig, out: Path, code: str, fmu_shas: dict[Path, str]) -> Plan:
+    """Expand ``config`` into keyed runs under ``out/<name>/runs/<key>``."""
+    if config.plant.fmu not in fmu_shas:
+        fmu_shas[config.plant.fmu] = file_sha256(config.plant.fmu)
+    sha = fmu_shas[config.plant.fmu]
+    out_dir = out / config.name
+    plan = Plan(config=config, out_dir=out_dir, fmu_sha256=sha)
+    seen = set()
+    for run in expand_runs(config):
+        key = run_key(run, sha, code)
+        if key in seen:  # identical runs (e.g. a sweep listing a value twice) run once
+            continue
+        seen.add(key)
+        plan.runs.append(Planned(config.name, key, run, out_dir / "runs" / key))
+    return plan
+
+
+# --------------------------------------------------------------------------- storing results
+
+def _row(p: Planned, result: dict) -> dict:
+    run = p.run
+    row = {
+        "experiment": run["experiment"], "controller": run["controller"]["name"],
+        "scenario": run["scenario"]["name"], "seed": run["seed"],
+        "success": bool(result["success"]), "failure_reason": result["failure_reason"],
+    }
+    row.update({k: result["metrics"][k] for k in METRIC_COLUMNS})
+    row.update({"kind": run["controller"]["kind"], "sweep_index": run["sweep"]["index"], "key": p.key})
+    for path, value in run["sweep"]["values"].items():
+        row[f"sweep.{path}"] = value
+    return row
+
+
+def store_result(p: Planned, result: dict) -> dict:
+    """Write a finished run: trajectory first, then result.json (atomic). Returns the record."""
+    traj = result.get("trajectory")
+    if traj is not None:
+        traj.save(p.run_dir / "trajectory")
+    record = {
+        "key": p.key, "run": p.run, "row": _row(p, result), "design": result["design"],
+        "wall_time_s": result["wall_time_s"], "has_trajectory": traj is not None,
+    }
+    atomic_write_json(p.result_path, _nan_to_none(record))
+    return record
+
+
+def _nan_to_none(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return {"float": repr(obj)}
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
+def _none_to_nan(obj):
+    if isinstance(obj, dict):
+        if set(obj) == {"float"} and isinstance(obj["float"], str):
+            return float(obj["float"])
+        return {k: _none_to_nan(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_none_to_nan(v) for v in obj]
+    return obj
+
+
+def load_result(p: Planned) -> dict | None:
+    """The stored record of a run, or None if it has not completed."""
+    try:
+        return _none_to_nan(json.loads(p.result_path.read_text()))
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def format_value(v: Any) -> str:
+    """Deterministic CSV text: repr for floats (round-trips exactly), str otherwise."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def metrics_csv(rows: Sequence[dict]) -> str:
+    """The metrics table: rows sorted by (controller, scenario, sweep_index, seed)."""
+    sweep_cols = sorted({k for r in rows for k in r if k.startswith("sweep.")})
+    columns = list(ID_COLUMNS) + list(METRIC_COLUMNS) + list(EXTRA_COLUMNS) + sweep_cols
+    rows = sorted(rows, key=lambda r: (r["controller"], r["scenario"], r["sweep_index"], r["seed"], r["key"]))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([format_value(r.get(c, "")) for c in columns])
+    return buf.getvalue()
+
+
+# --------------------------------------------------------------------------- provenance
+
+def _git(*args: str) -> str | None:
+    try:
+        return subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def provenance(fmu: Path, fmu_sha: str, command: str, wall_time_s: float) -> dict:
+    packages = {}
+    for name in PACKAGES:
+        try:
+            packages[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            packages[name] = None
+    status = _git("status", "--porcelain")
+    return {
+        "git_commit": _git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": {"node": platform.node(), "platform": platform.platform(),
+                    "processor": platform.machine(), "cpu_count": os.cpu_count()},
+        "python": sys.version.split()[0],
+        "packages": packages,
+        "fmu": {"path": str(fmu), "sha256": fmu_sha},
+        "code_version": code_version(),
+        "command": command,
+        "wall_time_s": wall_time_s,
+    }
+
+
+def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_time_s: float) -> None:
+    """experiment.json, metrics.csv and manifest.json of one experiment from its run records."""
+    cfg = plan.config
+    atomic_write_json(plan.out_dir / "experiment.json", cfg.to_dict())
+    rows, runs, designs = [], [], {}
+    for p in plan.runs:
+        rec = records[p.key]
+        row = rec["row"]
+        rows.append(row)
+        runs.append({"key": p.key, "controller": row["controller"], "kind": row["kind"],
+                     "scenario": row["scenario"], "seed": row["seed"],
+                     "sweep_index": row["sweep_index"], "sweep": p.run["sweep"]["values"],
+                     "success": row["success"], "failure_reason": row["failure_reason"],
+                     "trajectory": f"runs/{p.key}/trajectory" if rec.get("has_trajectory") else None})
+        name = row["controller"]
+        if name not in designs or (not designs[name].get("gains") and rec["design"].get("gains")):
+            designs[name] = {"kind": row["kind"], "gains": {}, "poles": [], "margins": {},
+                             **rec["design"]}
+    atomic_write_bytes(plan.out_dir / "metrics.csv", metrics_csv(rows).encode())
+    manifest = {
+        "experiment": cfg.name, "question": cfg.question, "runs": runs, "designs": designs,
+        "provenance": provenance(cfg.plant.fmu, plan.fmu_sha256, command, wall_time_s),
+    }
+    atomic_write_json(plan.out_dir / "manifest.json", _nan_to_none(manifest))
+
+
+# --------------------------------------------------------------------------- execution
+
+@dataclass
+class BatchReport:
+    """What a batch did: totals and per-experiment output folders."""
+
+    total: int
+    cached: int
+    executed: int
+    failed: int
+    lost: int
+    wall_time_s: float
+    out_dirs: list[Path]
+
+    def summary(self) -> str:
+        return (f"{self.total} runs: {self.cached} cached, {self.executed} run, {self.failed} failed"
+                + (f", {self.lost} lost (worker crashed; rerun to retry)" if self.lost else "")
+                + f" in {self.wall_time_s:.1f} s")
+
+
+def _lost(p: Planned, reason: str) -> dict:
+    from experiments.metrics import failed_metrics
+
+    return {"key": p.key, "run": p.run, "row": _row(p, {"success": False, "failure_reason": reason,
+                                                        "metrics": failed_metrics()}),
+            "design": {}, "wall_time_s": 0.0, "has_trajectory": False}
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="run", desc="runs", disable=not enabled or total == 0,
+                dynamic_ncols=True, smoothing=0.1)
+
+
+def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jobs: int | None = None,
+              scheduler: str | None = None, progress: bool = True, command: str | None = None,
+              log: Callable[[str], None] | None = None) -> BatchReport:
+    """Run every run of ``configs`` that is not cached under ``out`` and write the results.
+
+    Parameters
+    ----------
+    configs : validated experiments (all were checked before anything runs)
+    out : results folder (``build/results``)
+    jobs : local worker processes (default: all cores; 1 = in this process, serially)
+    scheduler : address of a Dask distributed scheduler; when given, runs go there
+    progress : show a tqdm progress bar with ETA on stderr
+    command : the command line recorded in the provenance
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    names = [c.name for c in configs]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise ValueError(f"experiment names must be unique in a batch; repeated: {sorted(dup)}")
+    code = code_version()
+    shas: dict[Path, str] = {}
+    plans = [plan_experiment(c, out, code, shas) for c in configs]
+    records: dict[str, dict] = {}
+    pending: list[tuple[Planned, str, str]] = []
+    total = 0
+    for plan in plans:
+        for p in plan.runs:
+            total += 1
+            rec = load_result(p)
+            if rec is not None:
+                records[p.key] = rec
+            else:
+                pending.append((p, str(plan.config.plant.fmu), plan.fmu_sha256))
+    cached = total - len(pending)
+    pending.sort(key=lambda item: -item[0].cost())
+    failed = lost = 0
+    bar = _progress(len(pending), progress)
+    try:
+        for p, result in _execute(pending, jobs, scheduler):
+            if result.get("lost"):
+                records[p.key] = _lost(p, result["failure_reason"])
+                lost += 1
+            else:
+                records[p.key] = store_result(p, result)
+                failed += not result["success"]
+            bar.update(1)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    command = command or " ".join([Path(sys.executable).name, "-m", "experiments", *sys.argv[1:]])
+    for plan in plans:
+        write_experiment(plan, records, command, wall)
+    report = BatchReport(total=total, cached=cached, executed=len(pending) - lost, failed=failed,
+                         lost=lost, wall_time_s=wall, out_dirs=[p.out_dir for p in plans])
+    if log is not None:
+        log(report.summary())
+    return report
+
+
+def _task_for(p: Planned, fmu: str, sha: str) -> dict:
+    return {"key": p.key, "run": p.run, "fmu_path": fmu, "fmu_sha256": sha}
+
+
+def _execute(pending, jobs: int | None, scheduler: str | None):
+    """Yield (Planned, result) as runs finish, locally or on a Dask cluster."""
+    if not pending:
+        return
+    tasks = [(p, _task_for(p, fmu, sha)) for p, fmu, sha in pending]
+    if scheduler is not None:
+        yield from _execute_dask(tasks, scheduler)
+        return
+    if jobs is None:
+        jobs = os.cpu_count() or 1
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    if jobs == 1:
+        for p, task in tasks:
+            yield p, execute_run(task)
+        return
+    ctx = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
+    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool:
+        futures = {pool.submit(execute_run, task): p for p, task in tasks}
+        for fut in cf.as_completed(futures):
+            p = futures[fut]
+            try:
+                yield p, fut.result()
+            except Exception as exc:  # the worker died (BrokenProcessPool) or could not pickle
+                yield p, {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+
+
+def _execute_dask(tasks, scheduler: str):
+    from distributed import Client, as_completed
+
+    with Client(scheduler, timeout="20s") as client:
+        futures = {}
+        for p, task in tasks:
+            fut = client.submit(execute_run, task, key=f"run-{p.key}", pure=False)
+            futures[fut] = p
+        for fut in as_completed(list(futures)):
+            p = futures[fut]
+            try:
+                yield p, fut.result()
+            except Exception as exc:
+                yield p, {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+
+
+def load_all(files: Iterable[str | os.PathLike], root: str | os.PathLike | None = None) -> list[ExperimentConfig]:
+    """Validate every file first (so nothing runs when one is bad)."""
+    return [load_experiment(f, root=root) for f in files]
