@@ -1,0 +1,470 @@
+"""Plotly figures as plain JSON-able dicts, functions of trajectories and metrics only.
+
+Nothing is computed here beyond display: downsampling long traces (min/max per bucket, so peaks
+survive; metrics always use the full data), marking samples outside a bound, binning solver
+times, and the aggregation over seeds of :mod:`reports.aggregate`.
+
+Arrays are written as plotly.js typed arrays (``{"dtype": "f4", "bdata": <base64>}``): compact,
+and NaN stays a gap in the line. Every function returns ``{"data": [...], "layout": {...}}``.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from cosim.trajectory import Trajectory
+from reports.aggregate import CellSummary
+
+#: Display budget per trace (points); metrics never see downsampled data.
+MAX_POINTS = 2000
+
+PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
+           "#17becf", "#7f7f7f", "#bcbd22")
+VIOLATION_COLOR = "#c00000"
+BOUND_COLOR = "#555555"
+FONT = {"family": "system-ui, -apple-system, Segoe UI, Helvetica, Arial, sans-serif", "size": 12}
+
+
+def colors_for(names: Sequence[str]) -> dict[str, str]:
+    """A fixed color per controller, the same in every figure of a report."""
+    return {n: PALETTE[i % len(PALETTE)] for i, n in enumerate(names)}
+
+
+def typed(values) -> dict[str, str]:
+    """A float32 plotly.js typed array of ``values`` (1-D)."""
+    arr = np.ascontiguousarray(np.asarray(values, dtype="<f4").reshape(-1))
+    return {"dtype": "f4", "bdata": base64.b64encode(arr.tobytes()).decode("ascii")}
+
+
+def display_indices(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
+    """Sample indices to draw a series of length ``n`` with at most ~``max_points`` points.
+
+    Index-uniform buckets; the caller takes min and max of each bucket (see :func:`decimate`).
+    Returns all indices when ``n <= max_points``.
+    """
+    if n <= max_points:
+        return np.arange(n)
+    n_buckets = max(1, max_points // 2)
+    return np.linspace(0, n, n_buckets + 1).astype(int)
+
+
+def decimate(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Min/max decimation of the series (t, y), both shape (K,), for display.
+
+    Each of ~``max_points``/2 buckets contributes its minimum and its maximum sample in time
+    order, so spikes and saturation plateaus stay visible; a bucket holding a NaN also keeps
+    its first NaN, so gaps stay gaps.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    edges = display_indices(n, max_points)
+    keep: list[int] = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b <= a:
+            continue
+        seg = y[a:b]
+        nan = np.isnan(seg)
+        if np.all(nan):
+            keep.append(a)
+            continue
+        picks = {a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))}
+        if np.any(nan):  # keep a gap inside the bucket a gap
+            picks.add(a + int(np.argmax(nan)))
+        keep.extend(sorted(picks))
+    idx = np.asarray(keep, dtype=int)
+    return t[idx], y[idx]
+
+
+def _line(t, y, name, color, *, dash="solid", width=1.6, group=None, showlegend=True,
+          xaxis="x", yaxis="y", opacity=1.0, hover_unit="") -> dict[str, Any]:
+    td, yd = decimate(t, y)
+    return {
+        "type": "scatter", "mode": "lines", "name": name, "x": typed(td), "y": typed(yd),
+        "line": {"color": color, "dash": dash, "width": width}, "legendgroup": group or name,
+        "showlegend": showlegend, "xaxis": xaxis, "yaxis": yaxis, "opacity": opacity,
+        "hovertemplate": f"{name}<br>t=%{{x:.3f}} s<br>%{{y:.4g}} {hover_unit}<extra></extra>",
+    }
+
+
+def _markers(t, y, name, *, group, xaxis, yaxis, symbol="x", color=VIOLATION_COLOR, size=6,
+             hover="") -> dict[str, Any]:
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if len(t) > MAX_POINTS // 4:
+        idx = np.linspace(0, len(t) - 1, MAX_POINTS // 4).astype(int)
+        t, y = t[idx], y[idx]
+    return {
+        "type": "scatter", "mode": "markers", "name": name, "x": typed(t), "y": typed(y),
+        "marker": {"symbol": symbol, "color": color, "size": size, "line": {"width": 1.5, "color": color}},
+        "legendgroup": group, "showlegend": False, "xaxis": xaxis, "yaxis": yaxis,
+        "hovertemplate": f"{hover}<br>t=%{{x:.3f}} s<br>%{{y:.4g}}<extra></extra>",
+    }
+
+
+def _violations(t, y, outside, name, *, group, xaxis, yaxis, hover) -> dict[str, Any]:
+    """The stretches of (t, y) where ``outside`` holds, as a wide translucent red line over
+    the trace (NaN elsewhere, so each stretch is its own segment)."""
+    y_out = np.where(outside, y, np.nan)
+    # Keep one sample either side of each stretch so that single-sample violations show.
+    edge = np.zeros_like(outside)
+    edge[:-1] |= outside[1:] & ~outside[:-1]
+    edge[1:] |= outside[:-1] & ~outside[1:]
+    y_out = np.where(edge, y, y_out)
+    td, yd = decimate(t, y_out)
+    return {
+        "type": "scatter", "mode": "lines", "name": f"{name} outside bound", "x": typed(td), "y": typed(yd),
+        "line": {"color": VIOLATION_COLOR, "width": 6}, "opacity": 0.35, "legendgroup": group,
+        "showlegend": False, "xaxis": xaxis, "yaxis": yaxis, "connectgaps": False,
+        "hovertemplate": f"{hover}<br>t=%{{x:.3f}} s<br>%{{y:.4g}}<extra></extra>",
+    }
+
+
+def _stacked_axes(titles: Sequence[str], *, gap: float = 0.045, x_title: str = "time [s]") -> dict[str, Any]:
+    """Layout axes for len(titles) rows sharing one x axis, top to bottom."""
+    n = len(titles)
+    h = (1.0 - gap * (n - 1)) / n
+    layout: dict[str, Any] = {}
+    for i, title in enumerate(titles):
+        top = 1.0 - i * (h + gap)
+        suffix = "" if i == 0 else str(i + 1)
+        layout[f"yaxis{suffix}"] = {"domain": [max(0.0, top - h), top], "title": {"text": title},
+                                    "zeroline": True, "zerolinecolor": "#ddd", "gridcolor": "#eee",
+                                    "anchor": f"x{suffix}"}
+        xa: dict[str, Any] = {"anchor": f"y{suffix}", "gridcolor": "#eee", "showticklabels": i == n - 1}
+        if i > 0:
+            xa["matches"] = "x"
+        if i == n - 1:
+            xa["title"] = {"text": x_title}
+        layout[f"xaxis{suffix}"] = xa
+    return layout
+
+
+def _base_layout(title: str, height: int) -> dict[str, Any]:
+    return {
+        "title": {"text": title, "x": 0.0, "xanchor": "left", "font": {"size": 14}},
+        "height": height, "autosize": True, "font": FONT,
+        "margin": {"l": 70, "r": 20, "t": 60, "b": 50},
+        "legend": {"orientation": "h", "y": 1.0, "yanchor": "bottom", "x": 0.0, "xanchor": "left",
+                   "font": {"size": 11}},
+        "hovermode": "closest", "plot_bgcolor": "white", "paper_bgcolor": "white",
+    }
+
+
+def _hline(y: float, axis_suffix: str, color=BOUND_COLOR) -> dict[str, Any]:
+    return {"type": "line", "xref": f"x{axis_suffix} domain", "yref": f"y{axis_suffix}",
+            "x0": 0, "x1": 1, "y0": y, "y1": y,
+            "line": {"color": color, "dash": "dash", "width": 1.2}}
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Constraint bounds drawn on the trajectory plots (None = unconstrained).
+
+    force : |F| ≤ force [N]; track : |x| ≤ track [m]; angle : |θ| ≤ angle [rad]
+    """
+
+    force: float | None = None
+    track: float | None = None
+    angle: float | None = None
+
+
+@dataclass(frozen=True)
+class ShownRun:
+    """A run drawn in a figure: its controller label, seed and trajectory (None = not saved)."""
+
+    controller: str
+    seed: str
+    trajectory: Trajectory | None
+    success: bool = True
+    failure_reason: str = ""
+
+
+def _column(traj: Trajectory, group: str, name: str, fallback_index: int | None, array: str) -> np.ndarray | None:
+    data = np.asarray(getattr(traj, array), dtype=float)
+    if data.ndim != 2 or data.shape[0] != len(traj.t) or data.shape[1] == 0:
+        return None
+    names = tuple(traj.names.get(group, ()))
+    if name in names:
+        return data[:, names.index(name)]
+    if fallback_index is not None and data.shape[1] > fallback_index and not names:
+        return data[:, fallback_index]
+    return None
+
+
+#: Design-order state names of the CartPole FMU used when a trajectory has no names.
+STATE_ROLES = {"position": ("x", 0), "angle": ("theta", 2)}
+
+
+def _state(traj: Trajectory, role: str, state_names: Sequence[str] | None = None) -> np.ndarray | None:
+    name, index = STATE_ROLES[role]
+    names = tuple(traj.names.get("state_names", ()))
+    if name not in names and names:
+        # A foreign FMU: the design order is (position, velocity, angle, rate).
+        if len(names) == 4:
+            name = names[index]
+    return _column(traj, "state_names", name, index, "x")
+
+
+def _force(traj: Trajectory, array: str) -> np.ndarray | None:
+    data = np.asarray(getattr(traj, array), dtype=float)
+    if data.ndim != 2 or data.shape[0] != len(traj.t) or data.shape[1] == 0:
+        return None
+    return data[:, 0]
+
+
+def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, str],
+                      bounds: Bounds, predictions: bool = True) -> dict[str, Any]:
+    """Cart position, pole angle and force (applied solid, commanded dotted) of ``runs`` overlaid.
+
+    Bounds are dashed grey lines; stretches outside them are overdrawn in translucent red; a
+    failed run ends with a black cross. A run's recorded MPC predictions (``meta["predictions"]``: list of
+    ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thin dotted
+    lines on the position and angle rows.
+    """
+    layout = _base_layout(f"Trajectories — {scenario}", 720)
+    layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]", "force F [N]"]))
+    shapes: list[dict] = []
+    data: list[dict] = []
+    ref_drawn = False
+    for run in runs:
+        traj = run.trajectory
+        if traj is None or len(traj.t) == 0:
+            continue
+        label = run.controller + ("" if run.success else " (failed)")
+        color = colors.get(run.controller, PALETTE[0])
+        group = run.controller
+        t = np.asarray(traj.t, dtype=float)
+        first = True
+        for row, role, bound, unit in (("", "position", bounds.track, "m"), ("2", "angle", bounds.angle, "rad")):
+            y = _state(traj, role)
+            if y is None:
+                continue
+            data.append(_line(t, y, label, color, group=group, showlegend=first,
+                              xaxis=f"x{row}", yaxis=f"y{row}", hover_unit=unit))
+            first = False
+            if bound is not None:
+                out = np.abs(y) > bound
+                if np.any(out):
+                    data.append(_violations(t, y, out, label, group=group, xaxis=f"x{row}", yaxis=f"y{row}",
+                                            hover=f"{label}: outside ±{bound:g} {unit}"))
+        u = _force(traj, "u")
+        u_cmd = _force(traj, "u_cmd")
+        if u_cmd is not None:
+            data.append(_line(t, u_cmd, f"{label} commanded", color, dash="dot", width=1.2, group=group,
+                              showlegend=False, xaxis="x3", yaxis="y3", opacity=0.8, hover_unit="N (commanded)"))
+        if u is not None:
+            data.append(_line(t, u, label, color, group=group, showlegend=first, xaxis="x3", yaxis="y3",
+                              hover_unit="N (applied)"))
+            if bounds.force is not None:
+                out = np.abs(u) > bounds.force * (1 + 1e-9)
+                if np.any(out):
+                    data.append(_violations(t, u, out, label, group=group, xaxis="x3", yaxis="y3",
+                                            hover=f"{label}: applied force outside ±{bounds.force:g} N"))
+        if not run.success:
+            end = {"position": "", "angle": "2"}
+            for role, row in end.items():
+                y = _state(traj, role)
+                if y is not None and len(y):
+                    data.append(_markers([t[-1]], [y[-1]], label, group=group, xaxis=f"x{row}", yaxis=f"y{row}",
+                                         symbol="x-thin", color="#000000", size=12,
+                                         hover=f"{label} stopped: {run.failure_reason or 'failed'}"))
+        if not ref_drawn and traj.reference is not None:
+            ref = _column(traj, "reference_names", "x", 0, "reference")
+            if ref is not None and np.any(np.isfinite(ref)) and np.nanmax(np.abs(ref)) > 0:
+                data.append(_line(t, ref, "reference x", "#000000", dash="dash", width=1.2, group="reference",
+                                  hover_unit="m (reference)"))
+                ref_drawn = True
+        if predictions:
+            data.extend(_prediction_traces(traj, color, group))
+    for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.force, "3")):
+        if bound is not None and math.isfinite(bound):
+            shapes += [_hline(bound, row), _hline(-bound, row)]
+    layout["shapes"] = shapes
+    return {"data": data, "layout": layout}
+
+
+def _prediction_traces(traj: Trajectory, color: str, group: str) -> list[dict]:
+    preds = traj.meta.get("predictions") if isinstance(traj.meta, dict) else None
+    if not isinstance(preds, list):
+        return []
+    out = []
+    names = tuple(traj.names.get("state_names", ("x", "v", "theta", "omega")))
+    for k, pred in enumerate(preds[:8]):
+        try:
+            t0 = float(pred["t"])
+            dt = float(pred["dt"])
+            xp = np.asarray(pred["x"], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            continue
+        if xp.ndim != 2 or xp.shape[1] != len(names):
+            continue
+        tp = t0 + dt * np.arange(xp.shape[0])
+        for row, idx in (("", 0), ("2", 2)):
+            out.append({
+                "type": "scatter", "mode": "lines", "name": f"{group} predicted at t={t0:.2f} s",
+                "x": typed(tp), "y": typed(xp[:, idx]), "legendgroup": group, "showlegend": False,
+                "line": {"color": color, "dash": "dot", "width": 2.2}, "opacity": 0.65,
+                "xaxis": f"x{row}", "yaxis": f"y{row}",
+                "hovertemplate": f"{group}: horizon predicted at t={t0:.2f} s<br>t=%{{x:.3f}} s<br>%{{y:.4g}}<extra></extra>",
+            })
+    return out
+
+
+def has_estimates(traj: Trajectory | None) -> bool:
+    if traj is None:
+        return False
+    xh = np.asarray(traj.x_hat, dtype=float)
+    return xh.ndim == 2 and xh.shape[0] == len(traj.t) and xh.size > 0 and bool(np.any(np.isfinite(xh)))
+
+
+def estimate_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, str]) -> dict[str, Any] | None:
+    """Each state's truth (solid) and the controller's estimate x̂ (dashed), per estimating run.
+
+    Returns None when no run in ``runs`` recorded an estimate.
+    """
+    shown = [r for r in runs if has_estimates(r.trajectory)]
+    if not shown:
+        return None
+    names = tuple(shown[0].trajectory.names.get("state_names", ())) or tuple(
+        f"x{i}" for i in range(shown[0].trajectory.x.shape[1]))
+    units = {"x": "m", "v": "m/s", "theta": "rad", "omega": "rad/s"}
+    titles = [f"{n} [{units[n]}]" if n in units else n for n in names]
+    layout = _base_layout(f"Estimates against truth — {scenario}", 150 * len(names) + 120)
+    layout.update(_stacked_axes(titles, gap=0.04))
+    data = []
+    for run in shown:
+        traj = run.trajectory
+        color = colors.get(run.controller, PALETTE[0])
+        t = np.asarray(traj.t, dtype=float)
+        for i in range(min(len(names), traj.x.shape[1], traj.x_hat.shape[1])):
+            row = "" if i == 0 else str(i + 1)
+            data.append(_line(t, traj.x[:, i], f"{run.controller} true", color, group=f"{run.controller} true",
+                              showlegend=i == 0, xaxis=f"x{row}", yaxis=f"y{row}"))
+            data.append(_line(t, traj.x_hat[:, i], f"{run.controller} estimate", color, dash="dash", width=1.4,
+                              group=f"{run.controller} estimate", showlegend=i == 0, xaxis=f"x{row}",
+                              yaxis=f"y{row}", opacity=0.85))
+    return {"data": data, "layout": layout}
+
+
+def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: Sequence[str],
+                 cells: dict[tuple[str, str], CellSummary], colors: dict[str, str],
+                 box: bool) -> dict[str, Any]:
+    """Bars of the mean ± spread (few seeds) or boxes of every seed (``box``) per controller,
+    grouped by scenario. ``cells[(controller, scenario)]`` holds the seeds' values."""
+    data = []
+    for c in controllers:
+        xs, ys, errs, texts = [], [], [], []
+        bx, by = [], []
+        for s in scenarios:
+            cell = cells.get((c, s))
+            if cell is None:
+                continue
+            if box:
+                bx += [s] * len(cell.values)
+                by += list(cell.values)
+            else:
+                xs.append(s)
+                ys.append(cell.mean if math.isfinite(cell.mean) else None)
+                errs.append(cell.spread if math.isfinite(cell.spread) else 0.0)
+                texts.append("failed" if cell.all_failed else ("n/a" if not math.isfinite(cell.mean) else ""))
+        if box:
+            data.append({"type": "box", "name": c, "x": bx, "y": by, "marker": {"color": colors.get(c)},
+                         "boxpoints": "all", "jitter": 0.4, "pointpos": 0, "line": {"width": 1.2},
+                         "legendgroup": c, "hovertemplate": f"{c}<br>%{{x}}<br>%{{y:.4g}} {unit}<extra></extra>"})
+        else:
+            data.append({"type": "bar", "name": c, "x": xs, "y": ys, "marker": {"color": colors.get(c)},
+                         "error_y": {"type": "data", "array": errs, "visible": True, "thickness": 1.2},
+                         "text": texts, "textposition": "outside", "legendgroup": c,
+                         "hovertemplate": f"{c}<br>%{{x}}<br>%{{y:.4g}} {unit}<extra></extra>"})
+    layout = _base_layout(f"{metric}" + (f" [{unit}]" if unit else ""), 340)
+    layout.update({"xaxis": {"type": "category", "automargin": True},
+                   "yaxis": {"title": {"text": unit}, "gridcolor": "#eee", "rangemode": "tozero"},
+                   "margin": {"l": 60, "r": 10, "t": 70, "b": 40}})
+    if box:
+        layout["boxmode"] = "group"
+    else:
+        layout["barmode"] = "group"
+    return {"data": data, "layout": layout}
+
+
+def ecdf_figure(metric: str, unit: str, scenario: str, controllers: Sequence[str],
+                cells: dict[tuple[str, str], CellSummary], colors: dict[str, str]) -> dict[str, Any]:
+    """Monte Carlo distribution: empirical CDF of ``metric`` over the seeds, per controller."""
+    data = []
+    for c in controllers:
+        cell = cells.get((c, scenario))
+        if cell is None or not cell.values:
+            continue
+        v = np.sort(np.asarray(cell.values, dtype=float))
+        p = np.arange(1, len(v) + 1) / len(v)
+        data.append({"type": "scatter", "mode": "lines+markers", "name": c, "x": typed(v), "y": typed(p),
+                     "line": {"shape": "hv", "color": colors.get(c), "width": 1.6}, "marker": {"size": 4},
+                     "hovertemplate": f"{c}<br>%{{x:.4g}} {unit}<br>F=%{{y:.2f}}<extra></extra>"})
+    layout = _base_layout(f"Distribution over seeds — {metric}, {scenario}", 340)
+    layout.update({"xaxis": {"title": {"text": f"{metric} [{unit}]" if unit else metric}, "gridcolor": "#eee"},
+                   "yaxis": {"title": {"text": "fraction of runs ≤"}, "range": [0, 1.05], "gridcolor": "#eee"}})
+    return {"data": data, "layout": layout}
+
+
+def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
+                      period_ms: float | None) -> dict[str, Any]:
+    """Histogram of per-step controller solve times [ms], log-spaced bins shared by all
+    controllers, with the controller period drawn as the deadline."""
+    finite = {c: v[np.isfinite(v) & (v > 0)] for c, v in samples_ms.items()}
+    allv = np.concatenate([v for v in finite.values() if v.size] or [np.array([1e-3])])
+    lo = min(float(allv.min()), period_ms or np.inf)
+    hi = max(float(allv.max()), period_ms or 0.0)
+    edges = np.logspace(math.log10(lo * 0.8), math.log10(hi * 1.25), 61)
+    data = []
+    for c, v in finite.items():
+        if not v.size:
+            continue
+        counts, _ = np.histogram(v, bins=edges)
+        frac = counts / v.size
+        x = np.repeat(edges, 2)[1:-1]
+        y = np.repeat(frac, 2)
+        data.append({"type": "scatter", "mode": "lines", "name": c, "x": typed(x), "y": typed(y),
+                     "line": {"color": colors.get(c), "width": 1.5}, "fill": "tozeroy", "opacity": 0.5,
+                     "hovertemplate": f"{c}<br>%{{x:.3g}} ms<br>%{{y:.3f}} of steps<extra></extra>"})
+    layout = _base_layout("Controller solve time per step (all runs)", 380)
+    layout.update({"xaxis": {"type": "log", "title": {"text": "solve time [ms] (log scale)"}, "gridcolor": "#eee"},
+                   "yaxis": {"title": {"text": "fraction of steps"}, "gridcolor": "#eee", "rangemode": "tozero"}})
+    if period_ms:
+        layout["shapes"] = [{"type": "line", "xref": "x", "yref": "paper", "x0": period_ms, "x1": period_ms,
+                             "y0": 0, "y1": 1, "line": {"color": VIOLATION_COLOR, "width": 2, "dash": "dash"}}]
+        layout["annotations"] = [{"x": math.log10(period_ms), "xref": "x", "y": 1, "yref": "paper",
+                                  "text": f"deadline = period {period_ms:g} ms", "showarrow": False,
+                                  "xanchor": "right", "yanchor": "top", "font": {"color": VIOLATION_COLOR}}]
+    return {"data": data, "layout": layout}
+
+
+def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete: bool) -> dict[str, Any]:
+    """Closed-loop poles per design in the s-plane (or z-plane with the unit circle)."""
+    data = []
+    for name, p in poles.items():
+        p = np.asarray(p, dtype=complex)
+        data.append({"type": "scatter", "mode": "markers", "name": name, "x": list(map(float, p.real)),
+                     "y": list(map(float, p.imag)), "marker": {"symbol": "x", "size": 10, "color": colors.get(name),
+                                                             "line": {"width": 2, "color": colors.get(name)}},
+                     "hovertemplate": f"{name}<br>%{{x:.4g}} %{{y:+.4g}}j<extra></extra>"})
+    plane = "z" if discrete else "s"
+    layout = _base_layout(f"Closed-loop poles ({plane}-plane{', sampled' if discrete else ', continuous'})", 380)
+    layout.update({"xaxis": {"title": {"text": "Re"}, "zerolinecolor": "#999", "gridcolor": "#eee"},
+                   "yaxis": {"title": {"text": "Im"}, "zerolinecolor": "#999", "gridcolor": "#eee",
+                             "scaleanchor": "x" if discrete else None}})
+    if discrete:
+        layout["shapes"] = [{"type": "circle", "xref": "x", "yref": "y", "x0": -1, "x1": 1, "y0": -1, "y1": 1,
+                             "line": {"color": BOUND_COLOR, "dash": "dash", "width": 1}}]
+    else:
+        layout["shapes"] = [{"type": "line", "xref": "x", "yref": "paper", "x0": 0, "x1": 0, "y0": 0, "y1": 1,
+                             "line": {"color": BOUND_COLOR, "dash": "dash", "width": 1}}]
+    layout["yaxis"] = {k: v for k, v in layout["yaxis"].items() if v is not None}
+    return {"data": data, "layout": layout}

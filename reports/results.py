@@ -1,0 +1,246 @@
+"""Reading one experiment's results folder as the experiments runner wrote it.
+
+Layout (see the experiments README)::
+
+    <experiment>/
+      experiment.json   resolved config + "question" + "source"
+      metrics.csv       one row per run
+      manifest.json     runs, designs, provenance
+      runs/<key>/trajectory.npz + trajectory.json
+
+Everything optional is read leniently: a missing manifest, design or trajectory leaves an
+empty value that the report shows as "n/a"; only a folder with neither ``metrics.csv`` nor
+``manifest.json`` is rejected.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cosim.trajectory import Trajectory
+
+#: metrics.csv columns that identify a run rather than measure it.
+ID_COLUMNS: tuple[str, ...] = (
+    "experiment", "controller", "kind", "scenario", "seed", "key", "success", "failure_reason",
+)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of the matrix: who, where, whether it succeeded, its metrics and trajectory path.
+
+    ``metrics`` maps metric name -> float (NaN where missing or not a number);
+    ``trajectory_path`` is the base path given to :meth:`Trajectory.load` (None if absent).
+    """
+
+    key: str
+    controller: str
+    kind: str
+    scenario: str
+    seed: str
+    success: bool
+    failure_reason: str
+    metrics: dict[str, float]
+    trajectory_path: Path | None
+
+    def load_trajectory(self) -> Trajectory | None:
+        """The run's :class:`Trajectory`, or None when it was not saved or cannot be read."""
+        if self.trajectory_path is None:
+            return None
+        try:
+            return Trajectory.load(self.trajectory_path)
+        except (OSError, KeyError, ValueError, json.JSONDecodeError):
+            return None
+
+
+@dataclass(frozen=True)
+class ExperimentResults:
+    """Everything the report of one experiment shows, as read from its folder."""
+
+    name: str
+    path: Path
+    question: str
+    config: dict[str, Any]
+    runs: tuple[Run, ...]
+    metric_columns: tuple[str, ...]
+    designs: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        """Controller names in the order of the config (else of first appearance)."""
+        declared = [c.get("name") for c in self.config.get("controllers", []) if isinstance(c, dict)]
+        seen = [r.controller for r in self.runs]
+        return _ordered(declared, seen)
+
+    @property
+    def scenarios(self) -> tuple[str, ...]:
+        """Scenario names in the order of the config (else of first appearance)."""
+        declared = [s.get("name") for s in self.config.get("scenarios", []) if isinstance(s, dict)]
+        seen = [r.scenario for r in self.runs]
+        return _ordered(declared, seen)
+
+    def kind_of(self, controller: str) -> str:
+        for run in self.runs:
+            if run.controller == controller and run.kind:
+                return run.kind
+        for c in self.config.get("controllers", []):
+            if isinstance(c, dict) and c.get("name") == controller:
+                return str(c.get("kind", ""))
+        return ""
+
+    def runs_of(self, controller: str | None = None, scenario: str | None = None) -> list[Run]:
+        return [r for r in self.runs
+                if (controller is None or r.controller == controller)
+                and (scenario is None or r.scenario == scenario)]
+
+
+def _ordered(declared, seen) -> tuple[str, ...]:
+    present = set(seen)
+    out = [d for d in declared if d in present]
+    for s in seen:
+        if s not in out:
+            out.append(s)
+    return tuple(out)
+
+
+def is_experiment_dir(path: Path) -> bool:
+    return (path / "metrics.csv").is_file() or (path / "manifest.json").is_file()
+
+
+def find_experiment_dirs(paths) -> list[Path]:
+    """Experiment folders named by ``paths``: each is one, or a folder holding several.
+
+    Raises ``ValueError`` naming the path when it does not exist or holds no experiment.
+    """
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if not p.is_dir():
+            raise ValueError(f"RESULTS_DIR {str(p)!r} is not a directory")
+        if is_experiment_dir(p):
+            found.append(p)
+            continue
+        children = sorted(c for c in p.iterdir() if c.is_dir() and is_experiment_dir(c))
+        if not children:
+            raise ValueError(
+                f"RESULTS_DIR {str(p)!r} holds no experiment: expected metrics.csv or manifest.json "
+                "in it or in its subfolders")
+        found.extend(children)
+    return found
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object at the top level")
+    return data
+
+
+def _to_float(text: Any) -> float:
+    if text is None:
+        return math.nan
+    if isinstance(text, (int, float)) and not isinstance(text, bool):
+        return float(text)
+    s = str(text).strip()
+    if s == "":
+        return math.nan
+    try:
+        return float(s)
+    except ValueError:
+        return math.nan
+
+
+def _to_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return value
+    return str(value).strip().lower() in ("true", "1", "yes")
+
+
+def read_metrics_csv(path: Path) -> tuple[list[dict[str, str]], tuple[str, ...]]:
+    """Rows of ``metrics.csv`` as dicts of strings, and its metric columns (non-id, in order)."""
+    if not path.is_file():
+        return [], ()
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        columns = tuple(reader.fieldnames or ())
+    return rows, tuple(c for c in columns if c not in ID_COLUMNS)
+
+
+def load_experiment(path) -> ExperimentResults:
+    """Read one experiment folder into :class:`ExperimentResults`.
+
+    Runs come from ``manifest.json`` joined with ``metrics.csv`` on (controller, scenario, seed);
+    a run present in only one of them is kept with what is known.
+    """
+    path = Path(path)
+    if not is_experiment_dir(path):
+        raise ValueError(f"{path}: not an experiment folder (no metrics.csv or manifest.json)")
+    config = _read_json(path / "experiment.json")
+    manifest = _read_json(path / "manifest.json")
+    rows, metric_columns = read_metrics_csv(path / "metrics.csv")
+    by_id = {(r.get("controller", ""), r.get("scenario", ""), str(r.get("seed", ""))): r for r in rows}
+
+    runs: list[Run] = []
+    used: set[tuple[str, str, str]] = set()
+    for entry in manifest.get("runs", []) or []:
+        ident = (str(entry.get("controller", "")), str(entry.get("scenario", "")), str(entry.get("seed", "")))
+        row = by_id.get(ident, {})
+        used.add(ident)
+        runs.append(_make_run(path, entry, row, metric_columns))
+    for ident, row in by_id.items():
+        if ident not in used:
+            runs.append(_make_run(path, {}, row, metric_columns))
+
+    name = str(manifest.get("experiment") or config.get("name") or path.name)
+    question = str(manifest.get("question") or config.get("question") or "")
+    return ExperimentResults(
+        name=name,
+        path=path,
+        question=question,
+        config=config,
+        runs=tuple(runs),
+        metric_columns=metric_columns,
+        designs=manifest.get("designs") or {},
+        provenance=manifest.get("provenance") or {},
+        manifest=manifest,
+    )
+
+
+def _make_run(root: Path, entry: dict, row: dict, metric_columns) -> Run:
+    def pick(name, default=""):
+        value = entry.get(name, row.get(name, default))
+        return default if value is None else value
+
+    traj = entry.get("trajectory")
+    traj_path = None
+    if traj:
+        candidate = root / str(traj)
+        if candidate.with_suffix(".npz").is_file() or Path(str(candidate) + ".npz").is_file():
+            traj_path = candidate
+    if "success" in entry:
+        success = _to_bool(entry["success"])
+    else:
+        success = _to_bool(row.get("success", False))
+    return Run(
+        key=str(pick("key")),
+        controller=str(pick("controller")),
+        kind=str(pick("kind")),
+        scenario=str(pick("scenario")),
+        seed=str(pick("seed")),
+        success=success,
+        failure_reason=str(pick("failure_reason")),
+        metrics={c: _to_float(row.get(c)) for c in metric_columns},
+        trajectory_path=traj_path,
+    )

@@ -1,0 +1,65 @@
+/* Inline behaviour of a report: draw the figures, sort tables by clicking their headers. */
+(function () {
+  "use strict";
+  function recordError(message) {
+    var box = document.getElementById("script-errors");
+    if (box) { box.textContent += message + "\n"; }
+  }
+
+  function drawFigures() {
+    var config = { responsive: true, displaylogo: false, scrollZoom: false,
+                   modeBarButtonsToRemove: ["lasso2d", "select2d"] };
+    var specs = document.querySelectorAll("script[data-figure]");
+    for (var i = 0; i < specs.length; i++) {
+      var spec = specs[i];
+      var target = document.getElementById(spec.getAttribute("data-figure"));
+      if (!target) { recordError("no element for figure " + spec.getAttribute("data-figure")); continue; }
+      try {
+        var figure = JSON.parse(spec.textContent);
+        Plotly.newPlot(target, figure.data, figure.layout, config);
+        target.setAttribute("data-rendered", "true");
+      } catch (err) {
+        recordError("figure " + target.id + ": " + (err && err.stack ? err.stack : err));
+      }
+    }
+  }
+
+  function sortKey(cell) {
+    var v = cell.getAttribute("data-value");
+    if (v === null) { return { num: false, text: cell.textContent.trim().toLowerCase() }; }
+    var x = parseFloat(v);
+    return { num: true, value: isFinite(x) ? x : null };
+  }
+
+  function compare(a, b, dir) {
+    if (a.num && b.num) {
+      if (a.value === null && b.value === null) { return 0; }
+      if (a.value === null) { return 1; }   /* n/a and failures always last */
+      if (b.value === null) { return -1; }
+      return dir * (a.value - b.value);
+    }
+    var ta = a.num ? String(a.value) : a.text, tb = b.num ? String(b.value) : b.text;
+    return dir * ta.localeCompare(tb, undefined, { numeric: true });
+  }
+
+  function makeSortable(table) {
+    var heads = table.tHead ? table.tHead.rows[table.tHead.rows.length - 1].cells : [];
+    Array.prototype.forEach.call(heads, function (th, col) {
+      th.addEventListener("click", function () {
+        var dir = th.getAttribute("aria-sort") === "ascending" ? -1 : 1;
+        Array.prototype.forEach.call(heads, function (h) { h.removeAttribute("aria-sort"); });
+        th.setAttribute("aria-sort", dir === 1 ? "ascending" : "descending");
+        var body = table.tBodies[0];
+        var rows = Array.prototype.slice.call(body.rows);
+        rows.sort(function (r1, r2) { return compare(sortKey(r1.cells[col]), sortKey(r2.cells[col]), dir); });
+        rows.forEach(function (r) { body.appendChild(r); });
+      });
+    });
+  }
+
+  try {
+    Array.prototype.forEach.call(document.querySelectorAll("table.sortable"), makeSortable);
+  } catch (err) { recordError("sortable tables: " + err); }
+  if (typeof Plotly === "undefined") { recordError("plotly.js did not load"); } else { drawFigures(); }
+  document.body.setAttribute("data-ready", "true");
+})();
