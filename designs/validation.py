@@ -69,9 +69,14 @@ def check_weights(A, B, Q, R, N, discrete: bool):
         raise ValueError(f"R has shape {R.shape}, expected ({m}, {m}) for {m} inputs")
     check_symmetric_psd("R", R, strict=True)
     N = np.zeros((n, m)) if N is None else as_matrix("N", N, (n, m))
+    if np.any(N != 0):
+        joint = np.block([[Q, N], [N.T, R]])
+        tol = 1e-10 * max(1.0, np.abs(joint).max())
+        if np.linalg.eigvalsh(0.5 * (joint + joint.T)).min() < -tol:
+            raise ValueError("N: the joint weight [[Q, N], [Nᵀ, R]] must be positive semidefinite")
     bad = unstabilizable_modes(A, B, discrete)
     if bad:
-        modes = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in bad)
+        modes = _format_modes(bad)
         raise ValueError(f"(A, B) is not stabilizable: uncontrollable unstable mode(s) {modes}")
     return A, B, Q, R, N
 
@@ -81,7 +86,11 @@ def check_weights(A, B, Q, R, N, discrete: bool):
 # ---------------------------------------------------------------------------------------------
 
 def _format_modes(modes: list[complex]) -> str:
-    return ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in modes)
+    unique: list[complex] = []
+    for z in modes:
+        if all(abs(z - u) > 1e-6 * max(1.0, abs(z)) for u in unique):
+            unique.append(z)
+    return ", ".join(f"{z.real + 0.0:.4g}{z.imag + 0.0:+.4g}j" for z in unique)
 
 
 def uncontrollable_modes(A, B) -> list[complex]:

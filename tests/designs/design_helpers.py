@@ -1,0 +1,50 @@
+"""Small helpers shared by the design tests: random systems and a nonlinear simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def random_system(rng: np.random.Generator, n: int, m: int):
+    """A random (almost surely controllable) pair with weights Q ≥ 0, R > 0 and a feasible cross term N."""
+    A = rng.normal(size=(n, n))
+    B = rng.normal(size=(n, m))
+    F = rng.normal(size=(n + m, n + m))
+    H = F @ F.T + 0.1 * np.eye(n + m)
+    return A, B, H[:n, :n], H[n:, n:], H[:n, n:]
+
+
+def simulate_nonlinear(model, controller, x0, duration, dt, f_dist=0.0, substeps=10, u_max_plant=None):
+    """RK4 simulation of the CasADi twin under a sampled controller (ZOH), returns (t, X, U, steps)."""
+    x = np.asarray(x0, dtype=float).copy()
+    n_steps = int(round(duration / dt))
+    X, U, steps = [x.copy()], [], []
+    controller.reset()
+    h = dt / substeps
+    for k in range(n_steps):
+        t = k * dt
+        step = controller.step(t, x)
+        u = step.u if u_max_plant is None else np.clip(step.u, -u_max_plant, u_max_plant)
+        controller.observe_applied(t, u)
+        uu = [float(u[0]), f_dist, 0.0]
+        for _ in range(substeps):
+            k1 = model.rhs(x, uu)
+            k2 = model.rhs(x + h / 2 * k1, uu)
+            k3 = model.rhs(x + h / 2 * k2, uu)
+            k4 = model.rhs(x + h * k3, uu)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X.append(x.copy())
+        U.append(u.copy())
+        steps.append(step)
+    return np.arange(n_steps + 1) * dt, np.array(X), np.array(U), steps
+
+
+def assert_same_poles(actual, desired, tol: float = 1e-8) -> None:
+    """Each desired eigenvalue matched to a distinct actual one within tol·max(1, |λ|)."""
+    actual = list(np.asarray(actual, dtype=complex))
+    desired = np.asarray(desired, dtype=complex)
+    assert len(actual) == len(desired)
+    for lam in desired:
+        j = int(np.argmin([abs(a - lam) for a in actual]))
+        assert abs(actual[j] - lam) <= tol * max(1.0, abs(lam)), (actual, desired)
+        actual.pop(j)
