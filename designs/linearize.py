@@ -115,15 +115,20 @@ class _MeSession:
             guid=self.md.guid, unzipDirectory=unzip,
             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName="linearize",
         )
+        param_vrs = [self.vr(n, "parameters") for n in parameters]
         self.fmu.instantiate()
-        self.fmu.setupExperiment(startTime=0.0)
-        if parameters:
-            self.fmu.setReal([self.vr(n, "parameters") for n in parameters], [float(v) for v in parameters.values()])
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-        while self.fmu.newDiscreteStates()[0]:
-            pass
-        self.fmu.enterContinuousTimeMode()
+        try:
+            self.fmu.setupExperiment(startTime=0.0)
+            if parameters:
+                self.fmu.setReal(param_vrs, [float(v) for v in parameters.values()])
+            self.fmu.enterInitializationMode()
+            self.fmu.exitInitializationMode()
+            while self.fmu.newDiscreteStates()[0]:
+                pass
+            self.fmu.enterContinuousTimeMode()
+        except Exception:
+            self.fmu.freeInstance()
+            raise
         self._x = (ctypes.c_double * self.nx)()
         self._dx = (ctypes.c_double * self.nx)()
 
