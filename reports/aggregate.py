@@ -21,6 +21,9 @@ KEY_METRICS: tuple[str, ...] = (
     "viol_track_time", "viol_angle_time", "solve_ms_p95",
 )
 
+#: Relative difference below which two means are a tie (float noise of identical runs).
+TIE_RTOL = 1e-9
+
 #: Metrics compared by magnitude (signed errors): smaller |value| is better.
 ABS_METRICS: frozenset[str] = frozenset({"ss_error_x", "overshoot_x"})
 
@@ -51,7 +54,7 @@ class CellSummary:
 
 def summarize(results: ExperimentResults, metric: str, controller: str, scenario: str) -> CellSummary:
     """Aggregate ``metric`` over the seeds of (``controller``, ``scenario``)."""
-    runs = sorted(results.runs_of(controller, scenario), key=lambda r: _seed_key(r.seed))
+    runs = sorted(results.runs_of(controller, scenario), key=lambda r: r.order)
     ok = [r for r in runs if r.success]
     raw = [r.metrics.get(metric, math.nan) for r in ok]
     finite = tuple(float(v) for v in raw if math.isfinite(v))
@@ -63,13 +66,6 @@ def summarize(results: ExperimentResults, metric: str, controller: str, scenario
         mean = spread = math.nan
     return CellSummary(mean=mean, spread=spread, n_runs=len(runs), n_failed=len(runs) - len(ok),
                        n_nan=len(raw) - len(finite), values=finite, reasons=reasons)
-
-
-def _seed_key(seed: str):
-    try:
-        return (0, float(seed), seed)
-    except ValueError:
-        return (1, 0.0, seed)
 
 
 def lower_is_better(metric: str, definition: dict | None = None) -> bool:
@@ -103,7 +99,8 @@ class Verdict:
     """Best controller on one metric in one scenario, and its margin over the runner-up.
 
     ``relative`` = (runner-up − best) / |runner-up| in score terms (NaN when undefined, e.g.
-    a single controller or a runner-up of 0); ``tie`` when the two scores are equal.
+    a single controller or a runner-up of 0); ``tie`` when the two scores agree to
+    :data:`TIE_RTOL` relative.
     """
 
     metric: str
@@ -126,7 +123,7 @@ def verdict(results: ExperimentResults, metric: str, scenario: str,
         return Verdict(metric, best, bv, None, math.nan, math.nan, False)
     second, sv = ranked[1]
     b, s = score(metric, bv), score(metric, sv)
-    tie = b == s
+    tie = abs(s - b) <= TIE_RTOL * max(abs(b), abs(s))
     rel = (s - b) / abs(s) if s != 0 and math.isfinite(s) else math.nan
     if not lower_is_better(metric, definition) and b != 0:
         rel = (b - s) / abs(b)

@@ -163,11 +163,11 @@ def _shown_runs(results: ExperimentResults, scenario: str) -> tuple[list[fig.Sho
     """First seed (in seed order) of each controller in ``scenario``, with its trajectory."""
     shown, seeds = [], {}
     for c in results.controllers:
-        runs = sorted(results.runs_of(c, scenario), key=lambda r: _seed_order(r.seed))
+        runs = sorted(results.runs_of(c, scenario), key=lambda r: r.order)
         if not runs:
             continue
         run = runs[0]
-        seeds[c] = run.seed
+        seeds[c] = run.seed if not run.sweep else f"{run.seed}, sweep draw {run.sweep_index}"
         shown.append(fig.ShownRun(c, run.seed, run.load_trajectory(), run.success, run.failure_reason))
     return shown, seeds
 
@@ -226,21 +226,47 @@ def _design_view(name: str, entry: dict) -> dict[str, Any]:
     gains = entry.get("gains") if isinstance(entry.get("gains"), dict) else {}
     margins = entry.get("margins") if isinstance(entry.get("margins"), dict) else {}
     poles = _poles(entry, "poles")
-    extra = {k: v for k, v in entry.items() if k not in ("kind", "gains", "margins", "poles")}
+    estimator = _poles(entry, "estimator_poles")
+    extra = {k: v for k, v in entry.items() if k not in ("kind", "gains", "margins", "poles", "estimator_poles")}
     return {
         "name": name,
         "kind": str(entry.get("kind", "")),
         "gains": [(k, _matrix_text(v)) for k, v in gains.items()],
         "poles": [] if poles is None else [_complex_text(p) for p in poles],  # one per line
-        "margins": _flatten(margins),
+        "estimator_poles": [] if estimator is None else [_complex_text(p) for p in estimator],
+        "margins": _margin_table(margins),
         "extra": _flatten(extra),
     }
+
+
+def _margin_table(margins: dict) -> dict[str, Any]:
+    """Margins as a table: one column per variant (e.g. continuous, sampled), one row per
+    quantity, when ``margins`` is {variant: {quantity: value}}; else one "value" column."""
+    variants = [k for k, v in margins.items() if isinstance(v, dict) and _special_float(v) is None]
+    if variants and len(variants) == len(margins):
+        quantities: list[str] = []
+        for v in variants:
+            quantities += [q for q in margins[v] if q not in quantities]
+        cells = {v: dict(_flatten({q: margins[v][q] for q in margins[v]})) for v in variants}
+        rows = [(q, [cells[v].get(q, "n/a") for v in variants]) for q in quantities]
+        return {"columns": variants, "rows": rows}
+    return {"columns": ["value"], "rows": [(k, [v]) for k, v in _flatten(margins)]}
 
 
 def _complex_text(p: complex) -> str:
     if abs(p.imag) < 1e-12 * max(1.0, abs(p.real)):
         return fmt(p.real)
     return f"{fmt(p.real)} {'+' if p.imag >= 0 else '−'} {fmt(abs(p.imag))}j"
+
+
+def _special_float(v: Any) -> float | None:
+    """The runner's JSON spelling of a non-finite number, ``{"float": "inf"}``, as a float."""
+    if isinstance(v, dict) and set(v) == {"float"}:
+        try:
+            return float(v["float"])
+        except (TypeError, ValueError):
+            return None
+    return None
 
 
 def _flatten(d: Any, prefix: str = "") -> list[tuple[str, str]]:
@@ -250,7 +276,10 @@ def _flatten(d: Any, prefix: str = "") -> list[tuple[str, str]]:
         return rows
     for k, v in d.items():
         key = f"{prefix}{k}"
-        if isinstance(v, dict):
+        special = _special_float(v)
+        if special is not None:
+            rows.append((key, "∞" if special == math.inf else "−∞" if special == -math.inf else "n/a"))
+        elif isinstance(v, dict):
             rows += _flatten(v, key + ".")
         elif isinstance(v, bool) or v is None or isinstance(v, str):
             rows.append((key, "n/a" if v is None else str(v)))
@@ -268,7 +297,8 @@ def _percent(fraction: float) -> str:
 
 
 def _headline(results: ExperimentResults, defs: dict) -> dict[str, Any]:
-    metrics = [m for m in KEY_METRICS if m in results.metric_columns]
+    metrics = [m for m in KEY_METRICS if m in results.metric_columns
+                and any(math.isfinite(r.metrics.get(m, math.nan)) for r in results.runs)]
     rows = []
     for s in results.scenarios:
         cells = []
@@ -326,7 +356,7 @@ def render_experiment(results: ExperimentResults, out_dir: Path, env: jinja2.Env
                 "cells": [_cell(cells[m][(c, s)], best.get((m, s)) == c) for m in metrics],
             })
     failures = sorted((r for r in results.runs if not r.success),
-                      key=lambda r: (r.scenario, r.controller, _seed_order(r.seed)))
+                      key=lambda r: (r.scenario, r.controller, r.order))
     metric_heads = [{"name": m, "unit": defs.get(m, {}).get("unit", ""),
                      "doc": defs.get(m, {}).get("doc", "")} for m in metrics]
 
@@ -389,17 +419,17 @@ def render_experiment(results: ExperimentResults, out_dir: Path, env: jinja2.Env
         })
 
     # 6. designs.
-    designs = [_design_view(n, e) for n, e in results.designs.items() if isinstance(e, dict)]
-    cont = {d: p for d, e in results.designs.items() if isinstance(e, dict)
-            and (p := _poles(e, "poles")) is not None and not _is_discrete(e)}
-    disc = {d: p for d, e in results.designs.items() if isinstance(e, dict)
-            and (p := _poles(e, "poles")) is not None and _is_discrete(e)}
-    for d, e in results.designs.items():
-        if isinstance(e, dict):
-            for key in ("poles_sampled", "poles_discrete", "poles_z"):
-                p = _poles(e, key)
-                if p is not None:
-                    disc[f"{d} (sampled)"] = p
+    order = {c: i for i, c in enumerate(controllers)}
+    design_items = sorted(((n, e) for n, e in results.designs.items() if isinstance(e, dict)),
+                          key=lambda ne: (order.get(ne[0], len(order)), ne[0]))
+    designs = [_design_view(n, e) for n, e in design_items]
+    cont: dict[str, np.ndarray] = {}
+    disc: dict[str, np.ndarray] = {}
+    for d, e in design_items:
+        for key, label in (("poles", d), ("estimator_poles", f"{d} estimator")):
+            p = _poles(e, key)
+            if p is not None:
+                (disc if _is_discrete(e, p) else cont)[label] = p
     design_colors = fig.colors_for(list(cont) + [d for d in disc if d not in cont])
     design_colors.update({d: colors[d] for d in colors})
     pole_figs = []
@@ -420,7 +450,7 @@ def render_experiment(results: ExperimentResults, out_dir: Path, env: jinja2.Env
         "git_commit": prov.get("git_commit") or "n/a",
         "git_dirty": _yes_no(prov.get("git_dirty")),
         "date": prov.get("date") or "n/a",
-        "machine": prov.get("machine") or "n/a",
+        "machine": _machine_text(prov.get("machine")),
         "python": prov.get("python") or "n/a",
         "wall_time": (fmt(prov["wall_time_s"]) + " s") if isinstance(prov.get("wall_time_s"), (int, float)) else "n/a",
         "command": reproduce,
@@ -452,9 +482,19 @@ def render_experiment(results: ExperimentResults, out_dir: Path, env: jinja2.Env
     return out
 
 
-def _is_discrete(entry: dict) -> bool:
+def _is_discrete(entry: dict, poles: np.ndarray) -> bool:
+    """Whether a design's poles are z-plane poles: an explicit ``dt`` > 0, else all poles in
+    the closed unit disc with one of them in the right half plane (no stable s-plane design)."""
     dt = entry.get("dt")
-    return isinstance(dt, (int, float)) and dt > 0
+    if isinstance(dt, (int, float)) and not isinstance(dt, bool):
+        return dt > 0
+    return bool(np.all(np.abs(poles) <= 1 + 1e-9) and np.any(poles.real > 0))
+
+
+def _machine_text(machine: Any) -> str:
+    if isinstance(machine, dict):
+        return ", ".join(f"{k}: {v}" for k, v in machine.items()) or "n/a"
+    return str(machine) if machine else "n/a"
 
 
 def _yes_no(v) -> str:
@@ -465,8 +505,10 @@ def _yes_no(v) -> str:
 
 def _run_rows(results: ExperimentResults, metrics: Sequence[str]) -> list[dict]:
     rows = []
-    for r in sorted(results.runs, key=lambda r: (r.scenario, r.controller, _seed_order(r.seed))):
+    for r in sorted(results.runs, key=lambda r: (r.scenario, r.controller, r.order)):
+        sweep = ", ".join(f"{k} = {fmt(v) if isinstance(v, (int, float)) else v}" for k, v in r.sweep.items())
         rows.append({"scenario": r.scenario, "controller": r.controller, "seed": r.seed, "success": r.success,
+                     "sweep": sweep,
                      "reason": r.failure_reason,
                      "metric_cells": [(fmt(r.metrics.get(m, math.nan), 6), r.metrics.get(m, math.nan)) for m in metrics]})
     return rows

@@ -447,19 +447,25 @@ def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
 
 
 def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete: bool) -> dict[str, Any]:
-    """Closed-loop poles per design in the s-plane (or z-plane with the unit circle)."""
+    """Closed-loop poles per design in the s-plane (or z-plane with the unit circle); names
+    ending in " estimator" are estimator poles, drawn as open circles in the design's color."""
     data = []
     for name, p in poles.items():
         p = np.asarray(p, dtype=complex)
+        base = name[: -len(" estimator")] if name.endswith(" estimator") else name
+        symbol = "circle-open" if base != name else "x"
         data.append({"type": "scatter", "mode": "markers", "name": name, "x": list(map(float, p.real)),
-                     "y": list(map(float, p.imag)), "marker": {"symbol": "x", "size": 10, "color": colors.get(name),
-                                                             "line": {"width": 2, "color": colors.get(name)}},
+                     "y": list(map(float, p.imag)), "marker": {"symbol": symbol, "size": 10,
+                                                             "color": colors.get(base),
+                                                             "line": {"width": 2, "color": colors.get(base)}},
                      "hovertemplate": f"{name}<br>%{{x:.4g}} %{{y:+.4g}}j<extra></extra>"})
     plane = "z" if discrete else "s"
     layout = _base_layout(f"Closed-loop poles ({plane}-plane{', sampled' if discrete else ', continuous'})", 380)
-    layout.update({"xaxis": {"title": {"text": "Re"}, "zerolinecolor": "#999", "gridcolor": "#eee"},
+    layout.update({"xaxis": {"title": {"text": "Re"}, "zerolinecolor": "#999", "gridcolor": "#eee",
+                             "constrain": "domain" if discrete else None},
                    "yaxis": {"title": {"text": "Im"}, "zerolinecolor": "#999", "gridcolor": "#eee",
                              "scaleanchor": "x" if discrete else None}})
+    layout["xaxis"] = {k: v for k, v in layout["xaxis"].items() if v is not None}
     if discrete:
         layout["shapes"] = [{"type": "circle", "xref": "x", "yref": "y", "x0": -1, "x1": 1, "y0": -1, "y1": 1,
                              "line": {"color": BOUND_COLOR, "dash": "dash", "width": 1}}]

@@ -27,7 +27,10 @@ from cosim.trajectory import Trajectory
 #: metrics.csv columns that identify a run rather than measure it.
 ID_COLUMNS: tuple[str, ...] = (
     "experiment", "controller", "kind", "scenario", "seed", "key", "success", "failure_reason",
+    "sweep_index",
 )
+#: Prefix of metrics.csv columns that hold a run's swept parameter values (not metrics).
+SWEEP_PREFIX = "sweep."
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,8 @@ class Run:
     """One run of the matrix: who, where, whether it succeeded, its metrics and trajectory path.
 
     ``metrics`` maps metric name -> float (NaN where missing or not a number);
-    ``trajectory_path`` is the base path given to :meth:`Trajectory.load` (None if absent).
+    ``trajectory_path`` is the base path given to :meth:`Trajectory.load` (None if absent);
+    ``sweep_index`` / ``sweep`` identify the draw of a sweep (0 / {} without a sweep).
     """
 
     key: str
@@ -47,6 +51,17 @@ class Run:
     failure_reason: str
     metrics: dict[str, float]
     trajectory_path: Path | None
+    sweep_index: int = 0
+    sweep: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def order(self) -> tuple:
+        """Sort key: sweep draw, then seed (numeric seeds numerically)."""
+        try:
+            seed = (0, float(self.seed), self.seed)
+        except ValueError:
+            seed = (1, 0.0, self.seed)
+        return (self.sweep_index, seed)
 
     def load_trajectory(self) -> Trajectory | None:
         """The run's :class:`Trajectory`, or None when it was not saved or cannot be read."""
@@ -175,14 +190,15 @@ def read_metrics_csv(path: Path) -> tuple[list[dict[str, str]], tuple[str, ...]]
         reader = csv.DictReader(f)
         rows = list(reader)
         columns = tuple(reader.fieldnames or ())
-    return rows, tuple(c for c in columns if c not in ID_COLUMNS)
+    return rows, tuple(c for c in columns if c not in ID_COLUMNS and not c.startswith(SWEEP_PREFIX))
 
 
 def load_experiment(path) -> ExperimentResults:
     """Read one experiment folder into :class:`ExperimentResults`.
 
-    Runs come from ``manifest.json`` joined with ``metrics.csv`` on (controller, scenario, seed);
-    a run present in only one of them is kept with what is known.
+    Runs come from ``manifest.json`` joined with ``metrics.csv`` on the run ``key`` (or, for
+    files without keys, on controller, scenario, seed and sweep index); a run present in only
+    one of them is kept with what is known.
     """
     path = Path(path)
     if not is_experiment_dir(path):
@@ -190,12 +206,12 @@ def load_experiment(path) -> ExperimentResults:
     config = _read_json(path / "experiment.json")
     manifest = _read_json(path / "manifest.json")
     rows, metric_columns = read_metrics_csv(path / "metrics.csv")
-    by_id = {(r.get("controller", ""), r.get("scenario", ""), str(r.get("seed", ""))): r for r in rows}
+    by_id = {_identity(r): r for r in rows}
 
     runs: list[Run] = []
-    used: set[tuple[str, str, str]] = set()
+    used: set[tuple[str, ...]] = set()
     for entry in manifest.get("runs", []) or []:
-        ident = (str(entry.get("controller", "")), str(entry.get("scenario", "")), str(entry.get("seed", "")))
+        ident = _identity(entry)
         row = by_id.get(ident, {})
         used.add(ident)
         runs.append(_make_run(path, entry, row, metric_columns))
@@ -218,6 +234,14 @@ def load_experiment(path) -> ExperimentResults:
     )
 
 
+def _identity(record: dict) -> tuple[str, ...]:
+    key = record.get("key")
+    if key:
+        return ("key", str(key))
+    return ("id", str(record.get("controller", "")), str(record.get("scenario", "")),
+            str(record.get("seed", "")), str(record.get("sweep_index") or 0))
+
+
 def _make_run(root: Path, entry: dict, row: dict, metric_columns) -> Run:
     def pick(name, default=""):
         value = entry.get(name, row.get(name, default))
@@ -233,6 +257,12 @@ def _make_run(root: Path, entry: dict, row: dict, metric_columns) -> Run:
         success = _to_bool(entry["success"])
     else:
         success = _to_bool(row.get("success", False))
+    sweep = entry.get("sweep") if isinstance(entry.get("sweep"), dict) else {
+        k[len(SWEEP_PREFIX):]: v for k, v in row.items() if k.startswith(SWEEP_PREFIX)}
+    try:
+        sweep_index = int(float(pick("sweep_index", 0) or 0))
+    except ValueError:
+        sweep_index = 0
     return Run(
         key=str(pick("key")),
         controller=str(pick("controller")),
@@ -243,4 +273,6 @@ def _make_run(root: Path, entry: dict, row: dict, metric_columns) -> Run:
         failure_reason=str(pick("failure_reason")),
         metrics={c: _to_float(row.get(c)) for c in metric_columns},
         trajectory_path=traj_path,
+        sweep_index=sweep_index,
+        sweep=dict(sweep),
     )
