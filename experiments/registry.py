@@ -256,7 +256,8 @@ def build_lqg(ctx: DesignContext, params) -> Built:
 
 def build_mpc_osqp(ctx: DesignContext, params) -> Built:
     """Constrained linear MPC solved by OSQP (soft track and angle bounds, hard force bound)."""
-    from designs import OsqpMPC, mpc_design
+    from designs.mpc import mpc_design
+    from designs.mpc_osqp import OsqpMPC
 
     Q, R = _weights(ctx, params)
     d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
