@@ -256,6 +256,13 @@ CoreStatus core_set_float64(Instance *inst, const unsigned int vr[], size_t n, c
         case VAR_DERIVATIVE:
             return core_fail(inst, "SetFloat64", "%s cannot be set", var->name);
         case VAR_STATE:
+            /* Model Exchange importers may also set states by value reference
+             * (like SetContinuousStates); Co-Simulation states evolve only by DoStep. */
+            if (inst->kind == KIND_MODEL_EXCHANGE &&
+                (MODES(inst->s.mode) & (MODES(MODE_EVENT) | MODES(MODE_CONTINUOUS_TIME)))) {
+                break;
+            }
+            /* fall through */
         case VAR_PARAMETER:
             if (!(MODES(inst->s.mode) & before_init)) {
                 return core_fail(inst, "SetFloat64", "%s can only be set before ExitInitializationMode",
