@@ -17,7 +17,9 @@ Gain margin of an open-loop-unstable plant
     python-control's ``stability_margins`` returns the same lower end for the cart-pole but, for the
     sampled loop, misses the Nyquist-frequency crossover that sets gm_high (control 0.10.2).
 
-Phase margin: 180° + ∠L(jω) at the gain crossover(s) |L| = 1 (the smallest is reported).
+Phase margin: |180° + ∠L(jω)| (angle wrapped to (−180°, 180°]) at the gain crossover(s) |L| = 1,
+the smallest phase change of either sign that makes L pass through −1; the smallest over the
+crossovers is reported (python-control reports the signed value; they agree when it is positive).
 Stability (disk) margin: min_ω |1 + L(jω)|; an LQR loop has ≥ 1, hence GM ⊇ [0.5, ∞), PM ≥ 60°.
 """
 
@@ -40,7 +42,7 @@ class Margins:
     Attributes
     ----------
     gm_low, gm_high : the loop stays stable for input gains k in (gm_low, gm_high); gm_high may be inf
-    pm_deg : smallest phase margin [deg] over the gain crossovers (nan if |L| never crosses 1)
+    pm_deg : smallest phase margin [deg] (unsigned, see module doc) over the gain crossovers (nan if |L| never crosses 1)
     wgc : gain crossover frequency of ``pm_deg`` [rad/s]
     wpc_low, wpc_high : phase crossover frequencies setting gm_low / gm_high [rad/s] (nan if none)
     sm : stability margin min_ω |1 + L(jω)| (dimensionless)
@@ -156,7 +158,9 @@ def loop_margins(A, B, K, dt: float = 0.0, n_grid: int = 20000) -> Margins:
 
     # Gain crossovers: |L| = 1.
     w_gc = _roots_on_grid(lambda x: abs(L_at(x)) - 1.0, w, np.abs(Lw) - 1.0)
-    pms = [(math.degrees(np.angle(-L_at(x))), x) for x in w_gc]  # 180° + ∠L wrapped to (−180, 180]
+    # 180° + ∠L wrapped to (−180, 180]; its size is the phase change (lag if > 0, lead if < 0)
+    # that makes L pass through −1 at this crossover.
+    pms = [(abs(math.degrees(np.angle(-L_at(x)))), x) for x in w_gc]
     pm_deg, wgc = min(pms) if pms else (math.nan, math.nan)
 
     dist = np.abs(1.0 + Lw)

@@ -48,3 +48,22 @@ def assert_same_poles(actual, desired, tol: float = 1e-8) -> None:
         j = int(np.argmin([abs(a - lam) for a in actual]))
         assert abs(actual[j] - lam) <= tol * max(1.0, abs(lam)), (actual, desired)
         actual.pop(j)
+
+
+def simulate_linear(model_d, controller, duration, x0=None, f_dist=0.0, u_max_plant=None):
+    """x[k+1] = Ad x + Bd (u + f_dist) (the disturbance force enters like F) under a controller
+    reading all states; the plant's own clipping ``u_max_plant`` is reported through
+    ``observe_applied``. Returns (X (n+1, n_x), U (n, n_u), steps)."""
+    x = np.zeros(model_d.n_x) if x0 is None else np.asarray(x0, dtype=float).copy()
+    controller.reset()
+    X, U, steps = [x.copy()], [], []
+    for k in range(int(round(duration / model_d.dt))):
+        t = k * model_d.dt
+        step = controller.step(t, model_d.x_op + x)
+        u = step.u if u_max_plant is None else np.clip(step.u, -u_max_plant, u_max_plant)
+        controller.observe_applied(t, u)
+        x = model_d.A @ x + model_d.B @ (u - model_d.u_op + f_dist)
+        X.append(x.copy())
+        U.append(np.array(u, dtype=float))
+        steps.append(step)
+    return np.array(X), np.array(U), steps

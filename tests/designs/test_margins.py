@@ -1,0 +1,95 @@
+"""Margins of the loop broken at the plant input: the seed's claims and the 50 Hz sampled loop."""
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from designs import bryson, closed_loop_poles, dlqr, discretize, lqr, margins
+from designs.analysis import is_stable, loop_margins
+
+DT = 0.02
+
+
+@pytest.fixture(scope="module")
+def seed_design(lin):
+    Q, R = bryson([0.5, 2.0, 0.1, 1.0], [20.0])
+    return lqr(lin.A, lin.B, Q, R)
+
+
+def _check_interval_by_eigenvalues(A, B, K, m, dt):
+    eps = 1e-3
+    assert is_stable(A, B, K, m.gm_low * (1 + eps), dt)
+    assert not is_stable(A, B, K, m.gm_low * (1 - eps), dt)
+    if math.isfinite(m.gm_high):
+        assert is_stable(A, B, K, m.gm_high * (1 - eps), dt)
+        assert not is_stable(A, B, K, m.gm_high * (1 + eps), dt)
+    else:
+        for k in (2.0, 10.0, 1e3, 1e6):
+            assert is_stable(A, B, K, k, dt)
+
+
+def test_continuous_lqr_keeps_the_seed_guarantees(lin, seed_design):
+    """|1 + L(jω)| ≥ 1 for a SISO LQR loop: GM ⊇ [0.5, ∞), PM ≥ 60°."""
+    m = margins(lin, seed_design.K)
+    assert m.gm_low <= 0.5 and m.gm_high == math.inf
+    assert m.pm_deg >= 60.0
+    assert m.sm >= 1.0 - 1e-6
+    # Computed values (the open-loop-unstable plant needs a gain of at least ~0.08).
+    assert m.gm_low == pytest.approx(0.08053, abs=1e-4)
+    assert m.pm_deg == pytest.approx(79.04, abs=0.02)
+    assert m.wgc == pytest.approx(52.88, abs=0.02)
+    _check_interval_by_eigenvalues(lin.A, lin.B, seed_design.K, m, 0.0)
+    # python-control agrees on the lower gain margin and the phase margin.
+    gm, pm, _, _, _, _ = control.stability_margins(control.ss(lin.A, lin.B, seed_design.K, 0))
+    assert gm == pytest.approx(m.gm_low, rel=1e-6)
+    assert pm == pytest.approx(m.pm_deg, rel=1e-6)
+
+
+def test_sampled_loop_at_50_hz_loses_margin(lin, seed_design):
+    """The continuous gain applied by a 50 Hz ZOH controller: the guarantees no longer hold."""
+    m = margins(lin, seed_design.K, dt=DT)
+    assert m.dt == DT
+    assert m.gm_low == pytest.approx(0.08356, abs=1e-4)
+    assert m.gm_high == pytest.approx(1.9017, abs=1e-3)
+    assert m.wpc_high == pytest.approx(math.pi / DT)
+    assert m.pm_deg == pytest.approx(48.81, abs=0.02)
+    assert m.sm == pytest.approx(0.4742, abs=1e-3)
+    ld = discretize(lin, DT)
+    _check_interval_by_eigenvalues(ld.A, ld.B, seed_design.K, m, DT)
+
+
+def test_dlqr_at_50_hz(lin):
+    ld = discretize(lin, DT)
+    Q, R = bryson([0.5, 2.0, 0.1, 1.0], [20.0])
+    d = dlqr(ld.A, ld.B, Q, R, dt=DT)
+    m = margins(ld, d.K)
+    assert m.gm_low == pytest.approx(0.1270, abs=1e-3)
+    assert m.gm_high == pytest.approx(2.826, abs=1e-2)
+    assert m.pm_deg == pytest.approx(55.04, abs=0.05)
+    _check_interval_by_eigenvalues(ld.A, ld.B, d.K, m, DT)
+    # The phase margin agrees with python-control on the discrete loop too.
+    _, pm, _, _, _, _ = control.stability_margins(control.ss(ld.A, ld.B, d.K, 0, DT))
+    assert pm == pytest.approx(m.pm_deg, rel=1e-5)
+
+
+def test_random_lqr_loops_have_unit_disk_margin():
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        n = int(rng.integers(2, 6))
+        A, B = rng.normal(size=(n, n)), rng.normal(size=(n, 1))
+        d = lqr(A, B, np.eye(n), [[rng.uniform(0.1, 10)]])
+        m = loop_margins(A, B, d.K)
+        assert m.sm >= 1 - 1e-6 and m.gm_low <= 0.5 + 1e-9 and m.gm_high == math.inf
+        assert math.isnan(m.pm_deg) or m.pm_deg >= 60 - 1e-6
+
+
+def test_closed_loop_poles_and_errors(lin, seed_design):
+    np.testing.assert_allclose(closed_loop_poles(lin.A, lin.B, seed_design.K), seed_design.poles)
+    with pytest.raises(ValueError, match="K has shape"):
+        closed_loop_poles(lin.A, lin.B, np.ones((1, 3)))
+    with pytest.raises(ValueError, match="unstable"):
+        loop_margins(lin.A, lin.B, np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="single input"):
+        loop_margins(lin.A, np.ones((4, 2)), np.ones((2, 4)))
