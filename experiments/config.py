@@ -371,8 +371,9 @@ def check_number(t: _Table, path: str, v: Any, *, positive: bool = False, nonneg
 def check_matrix(t: _Table, path: str, v: Any, n: int, *, definite: bool) -> tuple[tuple[float, ...], ...]:
     """A weight: a number (times identity), a diagonal list of n numbers, or an n×n matrix;
     symmetric and positive semidefinite (``definite=False``) or positive definite."""
-    what = (f"a number, a list of {n} diagonal entries or a {n}x{n} matrix, symmetric positive "
-            f"{'definite' if definite else 'semidefinite'}")
+    kind = "definite" if definite else "semidefinite"
+    what = (f"a positive number (or [[r]])" if n == 1 and definite else
+            f"a number, a list of {n} diagonal entries or a {n}x{n} matrix, symmetric positive {kind}")
     try:
         if isinstance(v, bool):
             raise TypeError
@@ -607,7 +608,9 @@ def _parse_settling(top: _Table) -> SettlingConfig:
 
 
 def _array_of_tables(top: _Table, name: str) -> list[_Table]:
-    items = top.require(name)
+    if name not in top.data:
+        top.fail(name, "missing", f"one or more [[{name}]] tables")
+    items = top.data[name]
     if not isinstance(items, list) or not items:
         top.fail(name, f"must be a non-empty array of tables ([[{name}]]), got {_type_name(items)}",
                  f"one or more [[{name}]] tables")
