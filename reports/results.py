@@ -206,17 +206,19 @@ def load_experiment(path) -> ExperimentResults:
     config = _read_json(path / "experiment.json")
     manifest = _read_json(path / "manifest.json")
     rows, metric_columns = read_metrics_csv(path / "metrics.csv")
-    by_id = {_identity(r): r for r in rows}
+    by_key = {str(r["key"]): i for i, r in enumerate(rows) if r.get("key")}
+    by_id = {_identity(r): i for i, r in enumerate(rows)}
 
     runs: list[Run] = []
-    used: set[tuple[str, ...]] = set()
+    used: set[int] = set()
     for entry in manifest.get("runs", []) or []:
-        ident = _identity(entry)
-        row = by_id.get(ident, {})
-        used.add(ident)
+        i = by_key.get(str(entry.get("key") or ""), by_id.get(_identity(entry)))
+        row = rows[i] if i is not None and i not in used else {}
+        if row:
+            used.add(i)
         runs.append(_make_run(path, entry, row, metric_columns))
-    for ident, row in by_id.items():
-        if ident not in used:
+    for i, row in enumerate(rows):
+        if i not in used:
             runs.append(_make_run(path, {}, row, metric_columns))
 
     name = str(manifest.get("experiment") or config.get("name") or path.name)
@@ -235,10 +237,8 @@ def load_experiment(path) -> ExperimentResults:
 
 
 def _identity(record: dict) -> tuple[str, ...]:
-    key = record.get("key")
-    if key:
-        return ("key", str(key))
-    return ("id", str(record.get("controller", "")), str(record.get("scenario", "")),
+    """(controller, scenario, seed, sweep index) as strings, the join key without run keys."""
+    return (str(record.get("controller", "")), str(record.get("scenario", "")),
             str(record.get("seed", "")), str(record.get("sweep_index") or 0))
 
 

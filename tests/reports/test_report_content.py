@@ -1,0 +1,223 @@
+"""The rendered reports hold what the results hold: every controller and scenario, the numbers of
+metrics.csv, the failures with their reasons, the provenance; and nothing points off the file."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import lxml.html
+import numpy as np
+import pytest
+
+from reports import build_reports
+from reports.__main__ import main as cli_main
+from reports.results import load_experiment
+
+
+def _page(built, name: str):
+    path = next(p for p in built.reports if p.name == f"{name}.html")
+    return path, lxml.html.fromstring(path.read_text(encoding="utf-8"))
+
+
+def _csv_rows(exp: Path) -> list[dict]:
+    with (exp / "metrics.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("which", ["real", "synthetic"])
+def test_every_controller_and_scenario_present(built_reports, real_results, synthetic_results, which):
+    exp = real_results if which == "real" else synthetic_results
+    rows = _csv_rows(exp)
+    _, doc = _page(built_reports, rows[0]["experiment"])
+    table_pairs = {(tr.get("data-scenario"), tr.get("data-controller"))
+                   for tr in doc.xpath('//table[@id="metrics-table"]/tbody/tr')}
+    csv_pairs = {(r["scenario"], r["controller"]) for r in rows}
+    assert table_pairs == csv_pairs
+    for scenario in {r["scenario"] for r in rows}:
+        assert doc.xpath(f'//section[@id="trajectories"]//h3[starts-with(normalize-space(.), "{scenario}")]')
+    json_blobs = " ".join(s.text for s in doc.xpath("//script[@data-figure]"))
+    for controller in {r["controller"] for r in rows}:
+        assert f'"name":"{controller}"' in json_blobs, f"{controller} missing from the figures"
+
+
+@pytest.mark.parametrize("which", ["real", "synthetic"])
+def test_table_numbers_equal_metrics_csv(built_reports, real_results, synthetic_results, which):
+    exp = real_results if which == "real" else synthetic_results
+    rows = _csv_rows(exp)
+    _, doc = _page(built_reports, rows[0]["experiment"])
+    metrics = [th.get("data-metric") for th in doc.xpath('//table[@id="metrics-table"]/thead//th[@data-metric]')]
+    assert "effort_u2" in metrics and "cost_J" in metrics
+    first_metric_col = 3
+    checked = 0
+    for tr in doc.xpath('//table[@id="metrics-table"]/tbody/tr'):
+        s, c = tr.get("data-scenario"), tr.get("data-controller")
+        cell_rows = [r for r in rows if r["scenario"] == s and r["controller"] == c]
+        ok = [r for r in cell_rows if r["success"].lower() == "true"]
+        tds = tr.xpath("./td")
+        for j, m in enumerate(metrics):
+            td = tds[first_metric_col + j]
+            vals = [float(r[m]) for r in ok if r[m] not in ("", "nan", "NaN") and math.isfinite(float(r[m]))]
+            if not ok:
+                assert td.text_content().strip() == "failed"
+                continue
+            if not vals:
+                assert td.text_content().strip().startswith("n/a")
+                continue
+            expected = sum(vals) / len(vals)  # independent of numpy's mean
+            shown = float(td.get("data-value"))
+            assert shown == pytest.approx(expected, rel=1e-12, abs=1e-300)
+            assert td.text_content().strip().startswith(f"{expected:.4g}")
+            checked += 1
+    assert checked > 10
+    # The unaggregated table carries every run's value exactly as in metrics.csv.
+    runs = doc.xpath('//table[@id="runs-table"]/tbody/tr')
+    assert len(runs) == len(rows)
+    by_id = {(r["scenario"], r["controller"], r["seed"]): r for r in rows}
+    for tr in runs:
+        r = by_id[(tr.get("data-scenario"), tr.get("data-controller"), tr.get("data-seed"))]
+        cells = [td for td in tr.xpath("./td[@data-value]")]
+        for m, td in zip(metrics, cells):
+            want = float(r[m]) if r[m] not in ("",) else math.nan
+            got = float(td.get("data-value"))
+            assert (math.isnan(want) and math.isnan(got)) or got == want
+
+
+def test_best_highlight_is_the_minimum(built_reports, synthetic_results):
+    _, doc = _page(built_reports, "synthetic")
+    rows = doc.xpath('//table[@id="metrics-table"]/tbody/tr')
+    col = 3 + [th.get("data-metric") for th in doc.xpath('//table[@id="metrics-table"]//th[@data-metric]')].index("effort_u2")
+    for scenario in {tr.get("data-scenario") for tr in rows}:
+        cells = [(tr.get("data-controller"), tr.xpath("./td")[col]) for tr in rows if tr.get("data-scenario") == scenario]
+        finite = [(c, float(td.get("data-value"))) for c, td in cells
+                  if "failed" not in td.get("class", "") and math.isfinite(float(td.get("data-value")))]
+        best = [c for c, td in cells if "best" in td.get("class", "").split()]
+        if len(finite) >= 2:
+            assert best == [min(finite, key=lambda cv: cv[1])[0]]
+
+
+def test_failures_shown_with_reasons(built_reports, real_results):
+    rows = _csv_rows(real_results)
+    failed = [r for r in rows if r["success"].lower() != "true"]
+    assert failed, "the tiny experiment's hopeless tilt must fail"
+    _, doc = _page(built_reports, "tiny_report")
+    listed = doc.xpath('//table[@id="failures-table"]/tbody/tr')
+    assert len(listed) == len(failed)
+    reasons = {tr.xpath("string(./td[4])") for tr in listed}
+    assert reasons == {r["failure_reason"] for r in failed}
+    failed_cells = doc.xpath('//table[@id="metrics-table"]//tr[@data-scenario="hopeless tilt"]/td[contains(@class, "failed")]')
+    assert failed_cells and all(td.text_content().strip() == "failed" for td in failed_cells)
+
+
+def test_no_external_urls_and_plotly_embedded_once(built_reports):
+    for path in (*built_reports.reports, built_reports.index):
+        text = path.read_text(encoding="utf-8")
+        doc = lxml.html.fromstring(text)
+        for el in doc.iter():
+            if not isinstance(el.tag, str):
+                continue
+            for attr in ("src", "href", "action", "data", "poster"):
+                value = (el.get(attr) or "").strip()
+                if not value:
+                    continue
+                assert "://" not in value and not value.startswith("//"), f"{path.name}: {el.tag} {attr}={value}"
+        assert not doc.xpath("//script[@src] | //link[@href] | //img[@src] | //iframe")
+        if path != built_reports.index:
+            assert text.count("* plotly.js v") == 1
+            assert len(text) > 1_000_000  # the library is inside the file
+    index = lxml.html.fromstring(built_reports.index.read_text(encoding="utf-8"))
+    hrefs = sorted(a.get("href") for a in index.xpath('//table[@id="index-table"]//a'))
+    assert hrefs == sorted(p.name for p in built_reports.reports)
+
+
+def test_provenance_present(built_reports, real_results):
+    manifest = json.loads((real_results / "manifest.json").read_text())
+    prov = manifest["provenance"]
+    _, doc = _page(built_reports, "tiny_report")
+    table = doc.xpath('//table[@id="provenance-table"]')[0].text_content()
+    assert prov["fmu"]["sha256"] in table and "CartPole.fmu" in table
+    assert prov["git_commit"] in table
+    assert prov["command"] in table and "python -m experiments run" in table
+    assert prov["date"] in table
+    assert ("yes" if prov["git_dirty"] else "no") in table
+    packages = doc.xpath('//div[@id="packages-table"]')[0].text_content()
+    for name, version in prov["packages"].items():
+        assert f"{name} {version}" in " ".join(packages.split())
+    config = json.loads(doc.xpath('string(//pre[@id="resolved-config"])'))
+    assert config == json.loads((real_results / "experiment.json").read_text())
+
+
+def test_designs_and_definitions_shown(built_reports, real_results):
+    from experiments.metrics import metric_definitions
+
+    manifest = json.loads((real_results / "manifest.json").read_text())
+    _, doc = _page(built_reports, "tiny_report")
+    cards = {d.get("data-design"): d for d in doc.xpath('//div[@data-design]')}
+    assert set(cards) == set(manifest["designs"])
+    k = np.asarray(manifest["designs"]["LQR"]["gains"]["K"], dtype=float).ravel()
+    assert f"{k[2]:.4g}" in cards["LQR"].text_content()
+    assert "sampled" in cards["LQR"].text_content() and "pm_deg" in cards["LQR"].text_content()
+    defs = doc.xpath('//dl[@id="metric-definitions"]')[0].text_content()
+    for name, d in metric_definitions().items():
+        assert name in defs and " ".join(d["doc"].split())[:40] in " ".join(defs.split())
+
+
+def test_headline_names_question_and_a_winner(built_reports, real_results):
+    question = json.loads((real_results / "experiment.json").read_text())["question"]
+    _, doc = _page(built_reports, "tiny_report")
+    assert question in doc.xpath("string(//header)")
+    rows = doc.xpath('//section[@id="headline"]//table[contains(@class, "headline")]/tbody/tr')
+    assert len(rows) == 2
+    small = next(r for r in rows if "small tilt" in r.text_content())
+    assert small.xpath('.//span[@class="winner"]')
+
+
+def test_missing_optional_pieces_render_as_na(tmp_path, synthetic_results):
+    exp = tmp_path / "broken"
+    shutil.copytree(synthetic_results, exp)
+    manifest = json.loads((exp / "manifest.json").read_text())
+    manifest["designs"] = {}
+    manifest["provenance"] = {}
+    manifest["experiment"] = "broken"
+    (exp / "manifest.json").write_text(json.dumps(manifest))
+    for npz in sorted(exp.glob("runs/lqr-*/trajectory.npz")):
+        npz.unlink()  # trajectories of one controller lost
+    rows = _csv_rows(exp)
+    for r in rows:
+        if r["controller"] == "lqg":
+            r["cost_J"] = "nan"
+    with (exp / "metrics.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (exp / "experiment.json").unlink()
+    built = build_reports([exp], tmp_path / "out")
+    doc = lxml.html.fromstring(built.reports[0].read_text(encoding="utf-8"))
+    assert "n/a: the manifest records no designs." in doc.text_content()
+    assert "No trajectory saved for: lqr" in doc.text_content()
+    assert doc.xpath('string(//table[@id="provenance-table"])').count("n/a") >= 5
+    lqg_cost = doc.xpath('//table[@id="metrics-table"]/tbody/tr[@data-controller="lqg"]/td')
+    assert any(td.text_content().strip() == "n/a" for td in lqg_cost)
+
+
+def test_loader_counts_runs(real_results):
+    results = load_experiment(real_results)
+    assert len(results.runs) == len(_csv_rows(real_results)) == 12
+    assert results.controllers == ("LQR", "LQG", "MPC")
+    assert results.scenarios == ("small tilt", "hopeless tilt")
+    assert all(r.trajectory_path is not None for r in results.runs)
+    failed = [r for r in results.runs if not r.success]
+    assert len(failed) == 6 and all(r.scenario == "hopeless tilt" and r.failure_reason for r in failed)
+
+
+def test_cli_builds_from_results_root_and_rejects_bad_dir(tmp_path, synthetic_results, capsys):
+    out = tmp_path / "out"
+    assert cli_main(["build", str(synthetic_results.parent), "--out", str(out)]) == 0
+    assert (out / "synthetic.html").is_file() and (out / "index.html").is_file()
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["build", str(tmp_path / "nowhere"), "--out", str(out)])
+    assert exc.value.code == 2
+    assert "nowhere" in capsys.readouterr().err

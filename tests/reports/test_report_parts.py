@@ -1,0 +1,77 @@
+"""Display helpers and aggregation, checked against direct computations."""
+
+from __future__ import annotations
+
+import base64
+import math
+
+import numpy as np
+import pytest
+
+from reports import figures as fig
+from reports.aggregate import summarize, verdict
+from reports.build import _json_script, fmt
+from reports.results import load_experiment
+
+
+def _decode(typed):
+    assert typed["dtype"] == "f4"
+    return np.frombuffer(base64.b64decode(typed["bdata"]), dtype="<f4")
+
+
+def test_typed_array_round_trip_keeps_nan():
+    x = np.array([0.0, 1.5, np.nan, -2.25])
+    np.testing.assert_array_equal(_decode(fig.typed(x)), x.astype(np.float32))
+
+
+def test_decimate_bounds_points_and_keeps_extremes_and_gaps():
+    t = np.linspace(0.0, 10.0, 100_001)
+    y = np.sin(t)
+    y[54_321] = 7.0          # a one-sample spike
+    y[70_000:70_010] = np.nan
+    td, yd = fig.decimate(t, y)
+    assert len(td) <= fig.MAX_POINTS + fig.MAX_POINTS // 2
+    assert np.nanmax(yd) == 7.0 and np.nanmin(yd) == pytest.approx(np.nanmin(y))
+    assert np.any(np.isnan(yd))
+    assert np.all(np.diff(td) > 0)
+    short_t, short_y = fig.decimate(t[:50], y[:50])
+    np.testing.assert_array_equal(short_y, y[:50])
+
+
+def test_summaries_equal_numpy_over_seeds(synthetic_results):
+    res = load_experiment(synthetic_results)
+    for c in res.controllers:
+        for s in res.scenarios:
+            runs = [r for r in res.runs if r.controller == c and r.scenario == s]
+            cell = summarize(res, "effort_u2", c, s)
+            ok = [r.metrics["effort_u2"] for r in runs if r.success]
+            assert cell.n_runs == len(runs) and cell.n_failed == len(runs) - len(ok)
+            if ok:
+                assert cell.mean == pytest.approx(np.mean(ok), rel=1e-14)
+                assert cell.spread == pytest.approx(np.std(ok, ddof=1), rel=1e-12, abs=1e-15)
+            else:
+                assert math.isnan(cell.mean) and cell.reasons
+
+
+def test_verdict_is_best_and_margin_is_relative(synthetic_results):
+    res = load_experiment(synthetic_results)
+    v = verdict(res, "effort_u2", "large-tilt")
+    means = {c: summarize(res, "effort_u2", c, "large-tilt").mean for c in res.controllers}
+    ranked = sorted(means, key=means.get)
+    assert v.best == ranked[0] and v.runner_up == ranked[1]
+    assert v.relative == pytest.approx((means[ranked[1]] - means[ranked[0]]) / means[ranked[1]])
+    # Where some controllers failed, only those without a failure are ranked.
+    w = verdict(res, "effort_u2", "extreme-tilt")
+    clean = [c for c in res.controllers
+             if all(r.success for r in res.runs if r.controller == c and r.scenario == "extreme-tilt")]
+    assert w.best in clean
+
+
+def test_json_script_cannot_close_its_script_element():
+    text = _json_script({"name": "</script><script>alert(1)</script>", "v": [1.0]})
+    assert "</" not in text
+
+
+def test_fmt_handles_non_numbers():
+    assert fmt(float("nan")) == "n/a" and fmt(None) == "n/a" and fmt(math.inf) == "n/a"
+    assert fmt(0.000123456) == "0.0001235"
