@@ -150,8 +150,8 @@ def run_closed_loop(
         "safe_set": {n: list(b) for n, b in safe.items()},
         "x0": None if x0 is None else x0.tolist(),
         "design_parameters": _as_params(design_parameters),
-        "controller": {"class": type(controller).__module__ + "." + type(controller).__qualname__,
-                       "on_error": on_controller_error},
+        "controller_class": type(controller).__module__ + "." + type(controller).__qualname__,
+        "on_controller_error": on_controller_error,
         "seeds": {"signals": signals.seed},
         "versions": _versions(),
     }
@@ -359,7 +359,7 @@ def run_closed_loop(
             f"reference_names {list(reference_names)} do not match {n_r} reference component(s)")
         reference_names = tuple(f"r{i}" for i in range(n_r))
 
-    meta_out["controller"]["errors"] = ctrl_errors
+    meta_out["controller_errors"] = ctrl_errors
     meta_out["steps_completed"] = max(K - 1, 0)
     meta_out["steps_planned"] = n_steps
     meta_out["wall_time_s"] = _time.perf_counter() - wall_start

@@ -78,7 +78,7 @@ def test_controller_raising_fails_the_run_without_exception(plant):
     assert "controller_error at t=1 s" in traj.failure_reason and "RuntimeError: solver exploded" in traj.failure_reason
     assert traj.t[-1] == pytest.approx(1.0)
     assert traj.status[-1] == STATUS_ERROR and np.all(traj.status[:-1] == "ok")
-    assert traj.meta["controller"]["errors"]
+    assert traj.meta["controller_errors"]
 
 
 def test_hold_last_policy_keeps_running(plant):
@@ -89,7 +89,7 @@ def test_hold_last_policy_keeps_running(plant):
     m = SCHEDULE.steps_per_control
     held = traj.u_cmd[99 * m, 0]
     assert np.all(traj.u_cmd[100 * m: 103 * m, 0] == held)
-    assert len(traj.meta["controller"]["errors"]) == 3
+    assert len(traj.meta["controller_errors"]) == 3
     with pytest.raises(ValueError, match="on_controller_error"):
         run_closed_loop(plant, Zero(), SCHEDULE, x0=X0, on_controller_error="ignore")
 
