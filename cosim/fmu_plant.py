@@ -369,6 +369,9 @@ class FmuPlant:
         if len(in_values) != n_in:
             raise ValueError(f"{self._label}: inputs has {len(in_values)} values, expected {n_in}")
 
+        full = self.default_parameters()
+        full.update(params)
+        self.parameters = full  # what this run asks for (kept for the record even if refused)
         try:
             if self._fmu is None:
                 self._instantiate()
@@ -401,10 +404,6 @@ class FmuPlant:
             raise FmuError(f"{self._label}: initialization failed: {exc}{self._last_message()}") from exc
         except OSError as exc:
             raise FmuError(f"{self._label}: initialization failed: {exc}{self._last_message()}") from exc
-        full = self.default_parameters()
-        full.update(params)
-        self.parameters = full
-        self._time = float(start_time)
 
     def _last_message(self) -> str:
         return f" (FMU log: {self.messages[-1]})" if self.messages else ""

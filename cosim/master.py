@@ -68,6 +68,7 @@ def run_closed_loop(
     design_parameters: Any = None,
     on_controller_error: str = "fail",
     reference_names: Sequence[str] | None = None,
+    record_predictions: int = 8,
     meta: Mapping[str, Any] | None = None,
 ) -> Trajectory:
     """Simulate ``controller`` in closed loop with ``plant`` and record everything.
@@ -89,6 +90,10 @@ def run_closed_loop(
     on_controller_error : one of :data:`CONTROLLER_ERROR_POLICIES`
     reference_names : names of the components of ``ControlStep.extras["reference"]``
         (default ``("x",)`` for one component, else ``r0, r1, ...``)
+    record_predictions : at this many evenly spaced controller samples, a predicted horizon
+        ``ControlStep.extras["x_pred"]`` (shape (N+1, n_x), one row per controller period) is
+        stored in ``meta["predictions"]`` as ``{"t": t [s], "dt": control_period [s], "x": rows}``;
+        0 stores none
     meta : extra JSON-serializable provenance merged into ``Trajectory.meta``
 
     Returns
@@ -109,6 +114,8 @@ def run_closed_loop(
         raise ValueError(f"schedule must be a cosim.Schedule, got {type(schedule).__name__}")
     if not isinstance(signals, Signals):
         raise ValueError(f"signals must be a cosim.Signals, got {type(signals).__name__}")
+    if isinstance(record_predictions, bool) or not isinstance(record_predictions, int) or record_predictions < 0:
+        raise ValueError(f"record_predictions must be an integer >= 0, got {record_predictions!r}")
     if on_controller_error not in CONTROLLER_ERROR_POLICIES:
         raise ValueError(f"on_controller_error must be one of {CONTROLLER_ERROR_POLICIES}, got {on_controller_error!r}")
     if x0 is not None:
@@ -142,6 +149,9 @@ def run_closed_loop(
     delay = signals.delay_periods
     out_idx = plant.output_index
     hold_last = on_controller_error == "hold_last"
+    predict_at = set(np.linspace(0, n_ctrl - 1, record_predictions).round().astype(int).tolist()) \
+        if record_predictions else set()
+    predictions: list = []
 
     meta_out: dict[str, Any] = {
         "fmu": plant.describe(),
@@ -230,6 +240,8 @@ def run_closed_loop(
                 if extras:
                     x_hat = extras.get("x_hat")
                     ref = extras.get("reference")
+                    if j in predict_at and extras.get("x_pred") is not None:
+                        _keep_prediction(predictions, t, schedule.control_period, extras["x_pred"], n_x)
             except Exception as exc:  # noqa: BLE001
                 elapsed = perf() - t0
                 what = str(exc) if isinstance(exc, _ControllerFault) else f"step() raised {type(exc).__name__}: {exc}"
@@ -360,6 +372,8 @@ def run_closed_loop(
         reference_names = tuple(f"r{i}" for i in range(n_r))
 
     meta_out["controller_errors"] = ctrl_errors
+    if predictions:
+        meta_out["predictions"] = predictions
     meta_out["steps_completed"] = max(K - 1, 0)
     meta_out["steps_planned"] = n_steps
     meta_out["wall_time_s"] = _time.perf_counter() - wall_start
@@ -389,6 +403,13 @@ def run_closed_loop(
         failure_reason=failure,
         meta=meta_out,
     )
+
+
+def _keep_prediction(predictions: list, t: float, dt: float, x_pred, n_x: int) -> None:
+    """Store a predicted horizon (N+1, n_x) if it has the plant's state width and is finite."""
+    xp = np.asarray(x_pred, dtype=float)
+    if xp.ndim == 2 and xp.shape[1] == n_x and np.all(np.isfinite(xp)):
+        predictions.append({"t": t, "dt": dt, "x": xp.tolist()})
 
 
 def _check_sample(vals: list, safe_checks, t: float, plant: FmuPlant) -> str:

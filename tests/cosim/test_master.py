@@ -166,6 +166,45 @@ def test_estimate_from_extras_is_recorded(plant, seed_lqr):
     assert np.abs(traj.x_hat[late] - traj.x[late]).max() < 0.05
 
 
+class PredictingLQR(StatelessObserveMixin):
+    """Sampled LQR that also reports its linear prediction of the next N periods."""
+
+    def __init__(self, design, model, dt, horizon=20):
+        self.inner = StateFeedbackController(design, model)
+        md = discretize(model, dt)
+        self.Acl = md.A - md.B @ design.K
+        self.horizon = horizon
+
+    def reset(self):
+        pass
+
+    def step(self, t, y):
+        cs = self.inner.step(t, y)
+        rows = [np.asarray(y, dtype=float)]
+        for _ in range(self.horizon):
+            rows.append(self.Acl @ rows[-1])
+        return ControlStep(u=cs.u, extras={"x_pred": np.array(rows)})
+
+
+def test_predicted_horizons_are_recorded(plant, seed_lqr):
+    model, design = seed_lqr
+    schedule = Schedule(duration=2.0, control_period=0.01, comm_step=0.005)
+    traj = run_closed_loop(plant, PredictingLQR(design, model, 0.01), schedule, x0=[0.0, 0.0, 1e-3, 0.0])
+    preds = traj.meta["predictions"]
+    assert len(preds) == 8 and preds[0]["t"] == 0.0 and preds[-1]["t"] == pytest.approx(1.99)
+    m = schedule.steps_per_control
+    for p in preds[:-1]:
+        xp = np.array(p["x"])
+        assert xp.shape == (21, 4) and p["dt"] == 0.01
+        k0 = int(round(p["t"] / schedule.comm_step))
+        actual = traj.x[k0: k0 + 21 * m: m]
+        n = min(len(actual), 21)
+        np.testing.assert_allclose(xp[:n], actual[:n], atol=1e-6)  # small signal: linear prediction holds
+    none = run_closed_loop(plant, PredictingLQR(design, model, 0.01), schedule, x0=[0.0, 0.0, 1e-3, 0.0],
+                           record_predictions=0)
+    assert "predictions" not in none.meta
+
+
 # ------------------------------------------------------------------ the record
 def test_trajectory_meta_and_save_load_roundtrip(plant, seed_lqr, tmp_path):
     model, design = seed_lqr
