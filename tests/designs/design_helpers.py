@@ -14,25 +14,43 @@ def random_system(rng: np.random.Generator, n: int, m: int):
     return A, B, H[:n, :n], H[n:, n:], H[:n, n:]
 
 
+_STEP_CACHE: dict = {}
+
+
+def _rk4_step(model, dt: float, substeps: int):
+    """CasADi function (x, u) -> x after dt [s] by ``substeps`` RK4 steps with u held (ZOH)."""
+    import casadi as ca
+
+    key = (id(model.f), dt, substeps)
+    if key not in _STEP_CACHE:
+        x = ca.SX.sym("x", model.n_x)
+        u = ca.SX.sym("u", model.n_u)
+        p = model.params.as_vector()
+        h = dt / substeps
+        xk = x
+        for _ in range(substeps):
+            k1 = model.f(xk, u, p)
+            k2 = model.f(xk + h / 2 * k1, u, p)
+            k3 = model.f(xk + h / 2 * k2, u, p)
+            k4 = model.f(xk + h * k3, u, p)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        _STEP_CACHE[key] = ca.Function("rk4_step", [x, u], [xk])
+    return _STEP_CACHE[key]
+
+
 def simulate_nonlinear(model, controller, x0, duration, dt, f_dist=0.0, substeps=10, u_max_plant=None):
     """RK4 simulation of the CasADi twin under a sampled controller (ZOH), returns (t, X, U, steps)."""
+    step_fn = _rk4_step(model, dt, substeps)
     x = np.asarray(x0, dtype=float).copy()
     n_steps = int(round(duration / dt))
     X, U, steps = [x.copy()], [], []
     controller.reset()
-    h = dt / substeps
     for k in range(n_steps):
         t = k * dt
         step = controller.step(t, x)
         u = step.u if u_max_plant is None else np.clip(step.u, -u_max_plant, u_max_plant)
         controller.observe_applied(t, u)
-        uu = [float(u[0]), f_dist, 0.0]
-        for _ in range(substeps):
-            k1 = model.rhs(x, uu)
-            k2 = model.rhs(x + h / 2 * k1, uu)
-            k3 = model.rhs(x + h / 2 * k2, uu)
-            k4 = model.rhs(x + h * k3, uu)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = np.asarray(step_fn(x, [float(u[0]), f_dist, 0.0]), dtype=float).reshape(-1)
         X.append(x.copy())
         U.append(u.copy())
         steps.append(step)
