@@ -21,7 +21,7 @@ import jinja2
 import numpy as np
 
 from reports import figures as fig
-from reports.aggregate import KEY_METRICS, CellSummary, summarize, verdict
+from reports.aggregate import KEY_METRICS, CellSummary, ranking, score, summarize, verdict
 from reports.results import ExperimentResults, Run, find_experiment_dirs, load_experiment
 
 TEMPLATES = Path(__file__).parent / "templates"
@@ -293,23 +293,40 @@ def _flatten(d: Any, prefix: str = "") -> list[tuple[str, str]]:
 def _percent(fraction: float) -> str:
     """|fraction| as a percentage: whole percent from 10 %, two significant digits below."""
     p = abs(fraction) * 100
+    if p < 0.01:
+        return "< 0.01 %"
     return f"{p:.0f} %" if p >= 10 else f"{p:.2g} %"
 
 
 def _headline(results: ExperimentResults, defs: dict) -> dict[str, Any]:
+    """Per scenario and key metric: the best controller, its value and its margin."""
     metrics = [m for m in KEY_METRICS if m in results.metric_columns
-                and any(math.isfinite(r.metrics.get(m, math.nan)) for r in results.runs)]
+               and any(math.isfinite(r.metrics.get(m, math.nan)) for r in results.runs)]
     rows = []
     for s in results.scenarios:
+        runs = results.runs_of(scenario=s)
+        failures = [r for r in runs if not r.success]
+        if runs and len(failures) == len(runs):
+            reasons = list(dict.fromkeys(r.failure_reason or "no reason recorded" for r in failures))
+            rows.append({"scenario": s, "cells": [], "n_failed": len(failures),
+                         "all_failed": "every run failed: " + "; ".join(reasons[:3])
+                         + (f" (+{len(reasons) - 3} more)" if len(reasons) > 3 else "")})
+            continue
         cells = []
         for m in metrics:
+            unit = defs.get(m, {}).get("unit", "")
+            ranked = ranking(results, m, s, defs.get(m))
             v = verdict(results, m, s, defs.get(m))
             if v is None:
                 cells.append({"best": None, "detail": "no successful run with a value"})
                 continue
-            unit = defs.get(m, {}).get("unit", "")
+            present = {r.controller for r in runs}
+            if len(ranked) > 1 and len(ranked) == len(present) and all(
+                    score(m, x) == score(m, ranked[0][1]) for _, x in ranked):
+                cells.append({"best": None, "text": "all equal", "detail": f"{fmt(v.best_value)} {unit}".strip()})
+                continue
             if v.runner_up is None:
-                others_failed = any(r.controller != v.best and not r.success for r in results.runs_of(scenario=s))
+                others_failed = any(r.controller != v.best and not r.success for r in runs)
                 detail = "the only controller without a failed run" if others_failed else "only controller with a value"
             elif v.tie:
                 detail = f"tied with {v.runner_up} ({fmt(v.runner_up_value)})"
@@ -319,8 +336,7 @@ def _headline(results: ExperimentResults, defs: dict) -> dict[str, Any]:
                 detail = f"next: {v.runner_up} ({fmt(v.runner_up_value)})"
             cells.append({"best": v.best, "value": fmt(v.best_value), "unit": unit, "detail": detail,
                           "tie": v.tie})
-        failures = [r for r in results.runs_of(scenario=s) if not r.success]
-        rows.append({"scenario": s, "cells": cells, "n_failed": len(failures)})
+        rows.append({"scenario": s, "cells": cells, "n_failed": len(failures), "all_failed": ""})
     return {"metrics": metrics, "rows": rows}
 
 
