@@ -185,3 +185,17 @@ def margins(model: LinearModel, K, dt: float | None = None) -> Margins:
     elif dt is not None and not np.isclose(dt, model.dt):
         raise ValueError(f"dt={dt} differs from the discrete model's dt={model.dt}")
     return loop_margins(model.A, model.B, K, model.dt)
+
+
+def integral_margins(design) -> Margins:
+    """Margins of an integral LQR loop broken at the plant input, integrators included.
+
+    ``design`` is an :class:`~designs.lqi.IntegralLQRDesign`; the loop is
+    L(z) = [Kx Ki] (zI − A_aug)⁻¹ B_aug on the augmented discrete model (plant + error
+    integrators), i.e. the loop the :class:`~designs.controllers.LQIController` really closes.
+    Using Kx alone would describe a different loop (integrators removed).
+    """
+    from designs.lqi import augmented_system
+
+    A_aug, B_aug = augmented_system(design.model_d, design.C_track)
+    return loop_margins(A_aug, B_aug, design.K, design.dt)

@@ -93,3 +93,17 @@ def test_closed_loop_poles_and_errors(lin, seed_design):
         loop_margins(lin.A, lin.B, np.zeros((1, 4)))
     with pytest.raises(ValueError, match="single input"):
         loop_margins(lin.A, np.ones((4, 2)), np.ones((2, 4)))
+
+
+def test_lqi_loop_margins_include_the_integrator(lin):
+    from designs import lqi
+    from designs.analysis import integral_margins
+    from designs.lqi import augmented_system
+
+    d = lqi(lin, *bryson([0.5, 2.0, 0.1, 1.0], [20.0]), Q_int=[4.0], dt=DT)
+    m = integral_margins(d)
+    A_aug, B_aug = augmented_system(d.model_d, d.C_track)
+    _check_interval_by_eigenvalues(A_aug, B_aug, d.K, m, DT)
+    assert m.gm_low == pytest.approx(0.1441, abs=1e-3)
+    assert m.gm_high == pytest.approx(2.786, abs=1e-2)
+    assert m.pm_deg == pytest.approx(54.10, abs=0.05)
