@@ -11,7 +11,8 @@ the same initial state and a zero input, for the same number of steps:
   noise and no disturbances; timed around the whole call (reset, loop, building the
   Trajectory).
 
-Each timing is the best of ``repeats`` runs, reported per communication step [µs].
+Each timing is the best of ``REPEATS`` runs, the loops interleaved so that a change of machine
+load hits all of them alike; reported per communication step [µs].
 ``ratio = master_us / bare_us`` (target <= 1.3). Extra keys give the same with a controller
 sample at every step, a run with measurement noise and a (zero-amplitude) disturbance profile
 set on every step, and a floor: the FMU's raw ctypes entry points with preallocated buffers
@@ -23,7 +24,6 @@ Usage: ``python -m benchmarks.cosim [--fmu PATH] [--out DIR]`` (writes ``DIR/cos
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import os
 import platform
@@ -39,11 +39,12 @@ from fmpy.fmi2 import FMU2Slave
 from cosim import ControlStep, FmuPlant, Pulse, Schedule, Signals, run_closed_loop
 from cosim.protocol import StatelessObserveMixin
 
-DEFAULT_FMU = Path("build/fmus/CartPole.fmu")
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_FMU = REPO / "build" / "fmus" / "CartPole.fmu"
 COMM_STEP = 1e-3        # [s]
 CONTROL_PERIOD = 1e-2   # [s], 10 communication steps per controller sample
 N_STEPS = 20000
-REPEATS = 5
+REPEATS = 7
 
 
 class _ConstantController(StatelessObserveMixin):
@@ -59,62 +60,60 @@ class _ConstantController(StatelessObserveMixin):
         return self._out
 
 
-def _bare_fmpy(unzipdir: str, md, states, control, n_steps: int, h: float) -> float:
-    """Seconds for reset + init + n_steps of setReal/doStep/getReal with fmpy's public API."""
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier)
-    fmu.instantiate()
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    vr_u = [vr[control]]
-    vr_x = [vr[n] for n in states]
-    best = float("inf")
-    try:
-        for _ in range(REPEATS):
-            t0 = time.perf_counter()
-            fmu.reset()
-            fmu.setupExperiment(startTime=0.0)
-            fmu.setReal(vr_x, [0.0] * len(vr_x))
-            fmu.enterInitializationMode()
-            fmu.exitInitializationMode()
-            rows = [fmu.getReal(vr_x)]
-            u = [0.0]
-            for k in range(n_steps):
-                fmu.setReal(vr_u, u)
-                fmu.doStep(k * h, h)
-                rows.append(fmu.getReal(vr_x))
-            best = min(best, time.perf_counter() - t0)
-    finally:
-        fmu.terminate()
-        fmu.freeInstance()
-    return best
+class _BareLoop:
+    """The loop a user writes with fmpy's public API, on its own FMU2Slave instance."""
+
+    def __init__(self, unzipdir: str, md, states, control) -> None:
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier)
+        self.fmu.instantiate()
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.vr_u = [vr[control]]
+        self.vr_x = [vr[n] for n in states]
+
+    def run(self, n_steps: int, h: float) -> float:
+        """Seconds for reset + init + n_steps of setReal/doStep/getReal."""
+        fmu, vr_u, vr_x = self.fmu, self.vr_u, self.vr_x
+        t0 = time.perf_counter()
+        fmu.reset()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.setReal(vr_x, [0.0] * len(vr_x))
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        rows = [fmu.getReal(vr_x)]
+        u = [0.0]
+        for k in range(n_steps):
+            fmu.setReal(vr_u, u)
+            fmu.doStep(k * h, h)
+            rows.append(fmu.getReal(vr_x))
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
 
 
 def _raw_floor(plant: FmuPlant, n_steps: int, h: float) -> float:
     """Seconds for n_steps of the raw ctypes setReal/doStep/getReal with preallocated buffers."""
-    best = float("inf")
-    for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        plant.reset(x0=[0.0] * plant.n_x)
-        hot = plant.hot_path()
-        rows = [hot.read()]
-        for k in range(n_steps):
-            hot.set_inputs()
-            hot.do_step(k * h, h)
-            rows.append(hot.read())
-        best = min(best, time.perf_counter() - t0)
-    return best
+    t0 = time.perf_counter()
+    plant.reset(x0=[0.0] * plant.n_x)
+    hot = plant.hot_path()
+    rows = [hot.read()]
+    for k in range(n_steps):
+        hot.set_inputs()
+        hot.do_step(k * h, h)
+        rows.append(hot.read())
+    return time.perf_counter() - t0
 
 
 def _master(plant: FmuPlant, n_steps: int, h: float, period: float, signals: Signals) -> float:
-    best = float("inf")
+    """Seconds for one run_closed_loop call of n_steps."""
     schedule = Schedule(duration=n_steps * h, control_period=period, comm_step=h)
-    controller = _ConstantController(plant.n_u)
-    for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        traj = run_closed_loop(plant, controller, schedule, signals, x0=[0.0] * plant.n_x)
-        best = min(best, time.perf_counter() - t0)
-        if not traj.success or traj.t.size != n_steps + 1:
-            raise RuntimeError(f"benchmark run failed: {traj.failure_reason}")
-    return best
+    t0 = time.perf_counter()
+    traj = run_closed_loop(plant, _ConstantController(plant.n_u), schedule, signals, x0=[0.0] * plant.n_x)
+    elapsed = time.perf_counter() - t0
+    if not traj.success or traj.t.size != n_steps + 1:
+        raise RuntimeError(f"benchmark run failed: {traj.failure_reason}")
+    return elapsed
 
 
 def measure(fmu_path: str | os.PathLike = DEFAULT_FMU, n_steps: int = N_STEPS) -> dict:
@@ -126,19 +125,27 @@ def measure(fmu_path: str | os.PathLike = DEFAULT_FMU, n_steps: int = N_STEPS) -
     h = COMM_STEP
     per_step = 1e6 / n_steps
     with FmuPlant(fmu_path) as plant:
-        states, control = plant.state_names, plant.input_names[0]
         unzipdir = extract(str(fmu_path))
-        try:
-            bare = _bare_fmpy(unzipdir, md, states, control, n_steps, h) * per_step
-        finally:
-            shutil.rmtree(unzipdir, ignore_errors=True)
-        raw = _raw_floor(plant, n_steps, h) * per_step
-        master = _master(plant, n_steps, h, CONTROL_PERIOD, Signals()) * per_step
-        master_every = _master(plant, n_steps, h, h, Signals()) * per_step
+        bare_loop = _BareLoop(unzipdir, md, plant.state_names, plant.input_names[0])
         noisy = Signals(noise_std={n: 1e-3 for n in plant.output_names}, seed=1,
                         disturbances={plant.disturbance_names[0]: Pulse(1.0, 0.1, 0.0)} if plant.n_d else {})
-        master_noisy = _master(plant, n_steps, h, CONTROL_PERIOD, noisy) * per_step
+        loops = {
+            "bare": lambda: bare_loop.run(n_steps, h),
+            "raw": lambda: _raw_floor(plant, n_steps, h),
+            "master": lambda: _master(plant, n_steps, h, CONTROL_PERIOD, Signals()),
+            "master_every": lambda: _master(plant, n_steps, h, h, Signals()),
+            "master_noisy": lambda: _master(plant, n_steps, h, CONTROL_PERIOD, noisy),
+        }
+        best = {name: float("inf") for name in loops}
+        try:
+            for _ in range(REPEATS):  # interleaved, so that load changes hit every loop alike
+                for name, loop in loops.items():
+                    best[name] = min(best[name], loop())
+        finally:
+            bare_loop.close()
+            shutil.rmtree(unzipdir, ignore_errors=True)
         sha = plant.sha256
+    bare, raw, master, master_every, master_noisy = (best[n] * per_step for n in loops)
     return {
         "bare_us": bare,
         "master_us": master,
@@ -152,7 +159,7 @@ def measure(fmu_path: str | os.PathLike = DEFAULT_FMU, n_steps: int = N_STEPS) -
         "ratio_noise_disturbance": master_noisy / bare,
         "setup": {
             "fmu": str(fmu_path), "sha256": sha, "comm_step_s": h, "control_period_s": CONTROL_PERIOD,
-            "n_steps": n_steps, "repeats": REPEATS, "statistic": "best of repeats",
+            "n_steps": n_steps, "repeats": REPEATS, "statistic": "best of interleaved repeats",
             "bare_loop": "fmpy FMU2Slave.setReal([F]) / doStep / getReal(states), results in a list",
             "master_loop": "cosim.run_closed_loop, constant controller, default safe set",
         },
@@ -161,7 +168,7 @@ def measure(fmu_path: str | os.PathLike = DEFAULT_FMU, n_steps: int = N_STEPS) -
     }
 
 
-def main(out_dir: str | os.PathLike = "build/bench", fmu_path: str | os.PathLike = DEFAULT_FMU) -> dict:
+def main(out_dir: str | os.PathLike = REPO / "build" / "bench", fmu_path: str | os.PathLike = DEFAULT_FMU) -> dict:
     """Measure, write ``<out_dir>/cosim.json`` and return its content."""
     result = measure(fmu_path)
     out = Path(out_dir)
@@ -173,7 +180,7 @@ def main(out_dir: str | os.PathLike = "build/bench", fmu_path: str | os.PathLike
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fmu", default=str(DEFAULT_FMU))
-    parser.add_argument("--out", default="build/bench")
+    parser.add_argument("--out", default=str(REPO / "build" / "bench"))
     args = parser.parse_args()
     res = main(args.out, args.fmu)
     print(f"bare {res['bare_us']:.2f} us/step, master {res['master_us']:.2f} us/step, "

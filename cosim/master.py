@@ -27,7 +27,7 @@ import fmpy
 import numpy as np
 
 from cosim.fmu_plant import FmuError, FmuPlant
-from cosim.protocol import STATUS_ERROR, Controller
+from cosim.protocol import STATUS_ERROR, Controller, StatelessObserveMixin
 from cosim.signals import Schedule, Signals
 from cosim.trajectory import Trajectory
 
@@ -148,6 +148,7 @@ def run_closed_loop(
     u_init = signals.per_input("u_initial", n_u).tolist()
     delay = signals.delay_periods
     out_idx = plant.output_index
+    u_shape = (n_u,)
     hold_last = on_controller_error == "hold_last"
     predict_at = set(np.linspace(0, n_ctrl - 1, record_predictions).round().astype(int).tolist()) \
         if record_predictions else set()
@@ -199,9 +200,14 @@ def run_closed_loop(
         do_step = hot.do_step
         read = hot.read
         step = controller.step
-        observe = controller.observe_applied
+        # a controller that inherits the no-op observe_applied does not need to be told
+        observe = None if getattr(type(controller), "observe_applied", None) is StatelessObserveMixin.observe_applied \
+            else controller.observe_applied
         isfinite = math.isfinite
+        ndarray = np.ndarray
         perf = _time.perf_counter
+        y_is_all = tuple(out_idx) == tuple(range(len(plant.read_names)))
+        limits = u_hi is not None or du_max is not None
 
         vals = read()
         rows[0] = vals
@@ -220,29 +226,32 @@ def run_closed_loop(
             vals = rows[k0]
 
             # ---------------- controller sample: y -> step -> delay -> limits -> hold
-            y = np.array([vals[i] for i in out_idx])
+            y = np.array(vals) if y_is_all else np.array([vals[i] for i in out_idx])
             if has_noise:
-                y = y + noise[k0]
-            status = None
+                y += noise[k0]
             x_hat = None
             ref = None
             t0 = perf()
             try:
                 cs = step(t, y)
-                u_arr = np.asarray(cs.u, dtype=float).reshape(-1)
-                if u_arr.size != n_u:
-                    raise _ControllerFault(f"returned u of shape {np.shape(cs.u)}, expected ({n_u},)")
-                cmd = u_arr.tolist()
-                if not all(isfinite(c) for c in cmd):
+                u = cs.u
+                if type(u) is ndarray and u.shape == u_shape:
+                    cmd = u.tolist()
+                else:
+                    u = np.asarray(u, dtype=float)
+                    if u.size != n_u:
+                        raise _ControllerFault(f"returned u of shape {np.shape(cs.u)}, expected ({n_u},)")
+                    cmd = u.reshape(-1).tolist()
+                if not all(map(isfinite, cmd)):
                     raise _ControllerFault(f"returned a non-finite command {cmd}")
-                status = str(cs.status)
+                status = cs.status
                 extras = cs.extras
                 if extras:
                     x_hat = extras.get("x_hat")
                     ref = extras.get("reference")
                     if j in predict_at and extras.get("x_pred") is not None:
                         _keep_prediction(predictions, t, schedule.control_period, extras["x_pred"], n_x)
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001 - any controller fault is recorded, never raised
                 elapsed = perf() - t0
                 what = str(exc) if isinstance(exc, _ControllerFault) else f"step() raised {type(exc).__name__}: {exc}"
                 if len(ctrl_errors) < _MAX_RECORDED_ERRORS:
@@ -252,15 +261,14 @@ def run_closed_loop(
                 xhat_rec.append(None)
                 ref_rec.append(None)
                 if not hold_last:
-                    cmd_rec.append(list(prev_cmd))
-                    app_rec.append(list(applied))
+                    cmd_rec.append(prev_cmd)
+                    app_rec.append(applied)
                     failure = f"controller_error at t={t:.9g} s: {what}"
                     break
-                cmd = list(prev_cmd)
+                cmd = prev_cmd
             else:
-                elapsed = perf() - t0
+                solve_rec.append(perf() - t0)
                 status_rec.append(status)
-                solve_rec.append(elapsed)
                 xhat_rec.append(x_hat)
                 ref_rec.append(ref)
             prev_cmd = cmd
@@ -271,28 +279,32 @@ def run_closed_loop(
                 target = pending.pop(0)
             else:
                 target = cmd
-            new = []
-            for i in range(n_u):
-                v = target[i]
-                if u_hi is not None:
-                    v = u_lo[i] if v < u_lo[i] else u_hi[i] if v > u_hi[i] else v
-                if du_max is not None:
-                    dv = v - applied[i]
-                    lim = du_max[i]
-                    v = applied[i] + (-lim if dv < -lim else lim if dv > lim else dv)
-                new.append(v)
-            applied = new
+            if limits:
+                new = []
+                for i in range(n_u):
+                    v = target[i]
+                    if u_hi is not None:
+                        v = u_lo[i] if v < u_lo[i] else u_hi[i] if v > u_hi[i] else v
+                    if du_max is not None:
+                        dv = v - applied[i]
+                        lim = du_max[i]
+                        v = applied[i] + (-lim if dv < -lim else lim if dv > lim else dv)
+                    new.append(v)
+                applied = new
+            else:
+                applied = target
             app_rec.append(applied)
-            try:
-                observe(t, np.array(applied))
-            except Exception as exc:  # noqa: BLE001
-                what = f"observe_applied() raised {type(exc).__name__}: {exc}"
-                if len(ctrl_errors) < _MAX_RECORDED_ERRORS:
-                    ctrl_errors.append(f"t={t:.9g}: {what}")
-                if not hold_last:
-                    status_rec[-1] = STATUS_ERROR
-                    failure = f"controller_error at t={t:.9g} s: {what}"
-                    break
+            if observe is not None:
+                try:
+                    observe(t, np.array(applied))
+                except Exception as exc:  # noqa: BLE001
+                    what = f"observe_applied() raised {type(exc).__name__}: {exc}"
+                    if len(ctrl_errors) < _MAX_RECORDED_ERRORS:
+                        ctrl_errors.append(f"t={t:.9g}: {what}")
+                    if not hold_last:
+                        status_rec[-1] = STATUS_ERROR
+                        failure = f"controller_error at t={t:.9g} s: {what}"
+                        break
 
             buf[:n_u] = applied
             if not has_dist:
