@@ -88,6 +88,12 @@ def _log_categories() -> str:
             "  </LogCategories>")
 
 
+def _initial_dependencies(table: ModelTable, state: Variable) -> list[str]:
+    """Knowns of der(state) in Initialization Mode: its run-time dependencies plus every
+    parameter of the equations (all but the integration step; a safe over-approximation)."""
+    return list(state.depends) + [p.name for p in table.parameters if p.name != table.integration_step]
+
+
 def _fmi2_description(table: ModelTable) -> str:
     vr = table.value_references()
     index = {name: i + 1 for i, name in enumerate(vr)}  # FMI 2 refers to variables by 1-based index
@@ -139,7 +145,9 @@ def _fmi2_description(table: ModelTable) -> str:
         out.append(f'      <Unknown index="{index[f"der({s.name})"]}" dependencies="{deps}" dependenciesKind="{kinds}"/>')
     out += ["    </Derivatives>", "    <InitialUnknowns>"]
     for s in table.states:
-        out.append(f'      <Unknown index="{index[f"der({s.name})"]}"/>')
+        deps = [index[d] for d in _initial_dependencies(table, s)]
+        out.append(f'      <Unknown index="{index[f"der({s.name})"]}" dependencies="{" ".join(map(str, deps))}" '
+                   f'dependenciesKind="{" ".join("dependent" for _ in deps)}"/>')
     out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 
@@ -186,7 +194,9 @@ def _fmi3_description(table: ModelTable) -> str:
         out.append(f'    <ContinuousStateDerivative valueReference="{vr[f"der({s.name})"]}" dependencies="{deps}" '
                    f'dependenciesKind="{kinds}"/>')
     for s in table.states:
-        out.append(f'    <InitialUnknown valueReference="{vr[f"der({s.name})"]}"/>')
+        deps = [vr[d] for d in _initial_dependencies(table, s)]
+        out.append(f'    <InitialUnknown valueReference="{vr[f"der({s.name})"]}" dependencies="{" ".join(map(str, deps))}" '
+                   f'dependenciesKind="{" ".join("dependent" for _ in deps)}"/>')
     out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 
