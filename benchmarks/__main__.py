@@ -1,0 +1,24 @@
+"""``python -m benchmarks [OUT_DIR]``: the MPC benchmark, then the co-simulation one if present."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    out_dir = args[0] if args else "build/bench"
+    from benchmarks import mpc
+
+    mpc.main(out_dir)
+    if importlib.util.find_spec("benchmarks.cosim") is not None:
+        from benchmarks import cosim
+
+        print()
+        cosim.main(out_dir)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,478 @@
+"""Linear MPC design: the constrained finite-horizon problem, its named layout and its scaling.
+
+The design solves, at every sample, with x the state deviation from the operating point::
+
+    minimize   Σ_{k=0}^{N-1} (x_k − r_k)ᵀ Q (x_k − r_k) + u_kᵀ R u_k
+             + (x_N − r_N)ᵀ S (x_N − r_N)
+             + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
+    subject to x_0 = x(t),   x_{k+1} = A x_k + B u_k                (k = 0..N−1)
+               F_min ≤ u_op + u_k ≤ F_max                         (hard)
+               |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied   (hard, optional)
+               |x_op,j + x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0     (soft: cart track, pole angle)
+
+S is the DARE solution for (A, B, Q, R), so with no active constraint the first move is the LQR
+move u = −K x. The slack σ is the violation as a fraction of its bound b_j (dimensionless); the
+exact L1 penalty ρ₁ makes the soft constraint hold whenever the hard-constrained problem is
+feasible, and the problem is feasible for every x(t). r_k = (p_ref(t + k dt), 0, 0, 0) carries
+the cart-position reference [m].
+
+Scaling: the QP is solved in x̃ = x / x_scale, ũ = u / u_scale, with x_scale and u_scale the
+maximum acceptable values of Bryson's rule read backwards from the weights (1/√Q_jj, 1/√R):
+Q_θ = 100 against R = 1/400 becomes Q̃ = I, R̃ = 1.
+:func:`build_qp` assembles that scaled sparse QP once; :class:`QPLayout` names its pieces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from designs.linear_model import LinearModel
+from designs.lqr import LQRDesign, dlqr
+from designs.validation import as_matrix, check_symmetric_psd
+
+#: Names of the states that carry the soft bounds ``x_max`` and ``theta_max``.
+TRACK_STATE = "x"
+ANGLE_STATE = "theta"
+
+
+@dataclass(frozen=True)
+class QPLayout:
+    """Where each block lives in the decision vector z and in the constraint rows.
+
+    z = [x̃_0 … x̃_N | ũ_0 … ũ_{N−1} | σ_1 … σ_N] with x̃_k (n_x,), ũ_k (n_u,), σ_k (n_soft,).
+    Rows = [initial state + dynamics | input bounds | rate bounds | soft upper | soft lower |
+    slack ≥ 0]. Each accessor returns a ``slice``; the ``*_all`` ones cover a whole block.
+    """
+
+    horizon: int
+    n_x: int
+    n_u: int
+    n_soft: int
+    has_rate: bool
+
+    # ---- decision vector ------------------------------------------------------------------
+    @property
+    def n_z(self) -> int:
+        return (self.horizon + 1) * self.n_x + self.horizon * self.n_u + self.horizon * self.n_soft
+
+    @property
+    def _u_start(self) -> int:
+        return (self.horizon + 1) * self.n_x
+
+    @property
+    def _s_start(self) -> int:
+        return self._u_start + self.horizon * self.n_u
+
+    def x(self, k: int) -> slice:
+        """Scaled state x̃_k, k = 0..N."""
+        self._check_k(k, 0, self.horizon, "x")
+        return slice(k * self.n_x, (k + 1) * self.n_x)
+
+    def u(self, k: int) -> slice:
+        """Scaled input ũ_k, k = 0..N−1."""
+        self._check_k(k, 0, self.horizon - 1, "u")
+        a = self._u_start + k * self.n_u
+        return slice(a, a + self.n_u)
+
+    def slack(self, k: int) -> slice:
+        """Slacks σ_k of the soft bounds at stage k = 1..N (fraction of the bound)."""
+        self._check_k(k, 1, self.horizon, "slack")
+        a = self._s_start + (k - 1) * self.n_soft
+        return slice(a, a + self.n_soft)
+
+    def x_all(self) -> slice:
+        return slice(0, self._u_start)
+
+    def u_all(self) -> slice:
+        return slice(self._u_start, self._s_start)
+
+    def slack_all(self) -> slice:
+        return slice(self._s_start, self.n_z)
+
+    # ---- constraint rows ------------------------------------------------------------------
+    @property
+    def n_rows(self) -> int:
+        n = self.horizon
+        return (n + 1) * self.n_x + n * self.n_u * (2 if self.has_rate else 1) + 3 * n * self.n_soft
+
+    def row_initial(self) -> slice:
+        """x̃_0 = x̃(t): the rows whose bounds carry the measured state."""
+        return slice(0, self.n_x)
+
+    def row_dynamics(self, k: int) -> slice:
+        """x̃_{k+1} − Ã x̃_k − B̃ ũ_k = 0, k = 0..N−1."""
+        self._check_k(k, 0, self.horizon - 1, "row_dynamics")
+        return slice((k + 1) * self.n_x, (k + 2) * self.n_x)
+
+    @property
+    def _r_input(self) -> int:
+        return (self.horizon + 1) * self.n_x
+
+    @property
+    def _r_rate(self) -> int:
+        return self._r_input + self.horizon * self.n_u
+
+    @property
+    def _r_soft(self) -> int:
+        return self._r_rate + (self.horizon * self.n_u if self.has_rate else 0)
+
+    def row_input(self, k: int) -> slice:
+        """Hard input bound on ũ_k."""
+        self._check_k(k, 0, self.horizon - 1, "row_input")
+        a = self._r_input + k * self.n_u
+        return slice(a, a + self.n_u)
+
+    def row_rate(self, k: int) -> slice:
+        """Hard rate bound on ũ_k − ũ_{k−1}; row k = 0 carries the last applied input."""
+        if not self.has_rate:
+            raise ValueError("row_rate: this layout has no rate constraint (dF_max=None)")
+        self._check_k(k, 0, self.horizon - 1, "row_rate")
+        a = self._r_rate + k * self.n_u
+        return slice(a, a + self.n_u)
+
+    def row_soft_upper(self, k: int) -> slice:
+        """x̃_{k,j} − σ_{k,j} b̃_j ≤ b̃_j for the soft states j, stage k = 1..N."""
+        self._check_k(k, 1, self.horizon, "row_soft_upper")
+        a = self._r_soft + (k - 1) * self.n_soft
+        return slice(a, a + self.n_soft)
+
+    def row_soft_lower(self, k: int) -> slice:
+        """x̃_{k,j} + σ_{k,j} b̃_j ≥ −b̃_j."""
+        self._check_k(k, 1, self.horizon, "row_soft_lower")
+        a = self._r_soft + (self.horizon + k - 1) * self.n_soft
+        return slice(a, a + self.n_soft)
+
+    def row_slack(self, k: int) -> slice:
+        """σ_k ≥ 0."""
+        self._check_k(k, 1, self.horizon, "row_slack")
+        a = self._r_soft + (2 * self.horizon + k - 1) * self.n_soft
+        return slice(a, a + self.n_soft)
+
+    # ---- index maps for warm starts ---------------------------------------------------------
+    def shift_primal(self) -> np.ndarray:
+        """Index array i ↦ source index: z_shifted = z[idx] moves every stage one step earlier
+        and repeats the last stage (the shifted previous solution used as warm start)."""
+        idx = np.arange(self.n_z)
+        n = self.horizon
+        for k in range(n + 1):
+            idx[self.x(k)] = np.arange(self.n_z)[self.x(min(k + 1, n))]
+        for k in range(n):
+            idx[self.u(k)] = np.arange(self.n_z)[self.u(min(k + 1, n - 1))]
+        for k in range(1, n + 1):
+            idx[self.slack(k)] = np.arange(self.n_z)[self.slack(min(k + 1, n))]
+        return idx
+
+    def shift_dual(self) -> np.ndarray:
+        """Row index array for the shifted multipliers (same convention as :meth:`shift_primal`)."""
+        idx = np.arange(self.n_rows)
+        rows = np.arange(self.n_rows)
+        n = self.horizon
+        for k in range(n):
+            idx[self.row_dynamics(k)] = rows[self.row_dynamics(min(k + 1, n - 1))]
+            idx[self.row_input(k)] = rows[self.row_input(min(k + 1, n - 1))]
+            if self.has_rate:
+                idx[self.row_rate(k)] = rows[self.row_rate(min(k + 1, n - 1))]
+        idx[self.row_initial()] = rows[self.row_dynamics(0)]
+        for k in range(1, n + 1):
+            for acc in (self.row_soft_upper, self.row_soft_lower, self.row_slack):
+                idx[acc(k)] = rows[acc(min(k + 1, n))]
+        return idx
+
+    def _check_k(self, k: int, lo: int, hi: int, what: str) -> None:
+        if not lo <= k <= hi:
+            raise IndexError(f"{what}({k}): stage must be in {lo}..{hi}")
+
+
+@dataclass(frozen=True)
+class MPCDesign:
+    """A frozen linear MPC design (see the module docstring for the problem).
+
+    Attributes
+    ----------
+    model : the discrete model restricted to the control input (B has one column per input)
+    horizon : N, number of predicted moves
+    Q, R : stage weights, (n_x, n_x), (n_u, n_u)
+    S : terminal weight, the DARE solution (n_x, n_x)
+    lqr : the discrete LQR design whose gain K is the unconstrained solution and the fallback
+    F_min, F_max : hard force bounds [N] (absolute, not deviations)
+    dF_max : hard bound on the force change per sample [N] or None
+    soft_index : indices of the soft-bounded states in the model's state order
+    soft_bound : their bounds b_j (n_soft,) [m, rad]
+    slack_l1, slack_l2 : ρ₁, ρ₂ of the slack penalty (per unit fractional violation)
+    x_scale, u_scale : the scaling of the QP (n_x,), (n_u,), in the states' and inputs' units
+    """
+
+    model: LinearModel
+    horizon: int
+    Q: np.ndarray
+    R: np.ndarray
+    S: np.ndarray
+    lqr: LQRDesign
+    F_min: float
+    F_max: float
+    dF_max: float | None
+    soft_index: tuple[int, ...]
+    soft_bound: np.ndarray
+    slack_l1: float
+    slack_l2: float
+    x_scale: np.ndarray
+    u_scale: np.ndarray
+
+    @property
+    def n_x(self) -> int:
+        return self.model.n_x
+
+    @property
+    def n_u(self) -> int:
+        return self.model.n_u
+
+    @property
+    def dt(self) -> float:
+        return self.model.dt
+
+    @property
+    def layout(self) -> QPLayout:
+        return QPLayout(self.horizon, self.n_x, self.n_u, len(self.soft_index), self.dF_max is not None)
+
+    @property
+    def position_index(self) -> int:
+        """Index of the cart position, the state that the reference moves."""
+        return self.model.state_names.index(TRACK_STATE)
+
+
+def _positive_or_none(name: str, value) -> float | None:
+    if value is None:
+        return None
+    v = float(value)
+    if not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a positive finite number or None, got {value!r}")
+    return v
+
+
+def mpc_design(
+    model_d: LinearModel,
+    horizon: int,
+    Q,
+    R,
+    F_max: float,
+    x_max: float | None = None,
+    theta_max: float | None = None,
+    dF_max: float | None = None,
+    *,
+    F_min: float | None = None,
+    control_input: str = "F",
+    slack_l1: float = 1.0e3,
+    slack_l2: float = 10.0,
+    x_scale=None,
+    u_scale=None,
+) -> MPCDesign:
+    """Design a constrained linear MPC (problem in the module docstring).
+
+    Parameters
+    ----------
+    model_d : discrete LinearModel (dt > 0 [s]) in deviation variables around (x_op, u_op)
+    horizon : N ≥ 1, number of predicted moves
+    Q : (n_x, n_x) symmetric PSD stage weight on the states
+    R : (1, 1) positive weight on the force [1/N²]
+    F_max : upper force bound [N] (> 0); the lower bound is −F_max unless ``F_min`` is given
+    x_max, theta_max : soft bounds on |x| [m] and |θ| [rad] (None = unbounded)
+    dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = no rate bound)
+    F_min : lower force bound [N] (< F_max); default −F_max
+    control_input : name of the model input that the MPC moves; other inputs are dropped
+    slack_l1, slack_l2 : ρ₁ > 0, ρ₂ ≥ 0 of the slack penalty (σ = violation / bound)
+    x_scale, u_scale : override the Bryson scaling, (n_x,) [state units] and (1,) [N]
+
+    Raises
+    ------
+    ValueError naming the parameter: N < 1, a continuous model, negative or zero bounds,
+    weights of the wrong size or definiteness, or hard force bounds that exclude u_op.
+    """
+    if not isinstance(model_d, LinearModel) or not model_d.is_discrete:
+        raise ValueError("model_d must be a discrete LinearModel (dt > 0); use discretize(model, dt)")
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+    if control_input not in model_d.input_names:
+        raise ValueError(f"control_input {control_input!r} is not an input of model_d; inputs are {list(model_d.input_names)}")
+    j = model_d.input_names.index(control_input)
+    model = LinearModel(
+        A=model_d.A, B=model_d.B[:, [j]], C=model_d.C, D=model_d.D[:, [j]], dt=model_d.dt,
+        x_op=np.asarray(model_d.x_op, float), u_op=np.asarray(model_d.u_op, float).reshape(-1)[[j]],
+        state_names=model_d.state_names, input_names=(control_input,), output_names=model_d.output_names,
+    )
+    n_x = model.n_x
+    Q = as_matrix("Q", Q)
+    if Q.shape != (n_x, n_x):
+        raise ValueError(f"Q has shape {Q.shape}, expected ({n_x}, {n_x}) for states {list(model.state_names)}")
+    check_symmetric_psd("Q", Q, strict=False)
+    R = as_matrix("R", R)
+    if R.shape != (1, 1):
+        raise ValueError(f"R has shape {R.shape}, expected (1, 1) for the input {control_input!r}")
+    check_symmetric_psd("R", R, strict=True)
+
+    F_max_v = _positive_or_none("F_max", F_max)
+    if F_max_v is None:
+        raise ValueError("F_max must be a positive finite number [N], got None")
+    F_min_v = -F_max_v if F_min is None else float(F_min)
+    if not np.isfinite(F_min_v) or F_min_v >= F_max_v:
+        raise ValueError(f"F_min must be finite and < F_max={F_max_v}, got {F_min!r}")
+    u_op = float(model.u_op[0])
+    if not F_min_v <= u_op <= F_max_v:
+        raise ValueError(f"F_max/F_min: hard force bounds [{F_min_v}, {F_max_v}] N exclude the operating-point force u_op={u_op} N (infeasible)")
+    dF_v = _positive_or_none("dF_max", dF_max)
+
+    soft_index: list[int] = []
+    soft_bound: list[float] = []
+    for name, state, value in (("x_max", TRACK_STATE, x_max), ("theta_max", ANGLE_STATE, theta_max)):
+        v = _positive_or_none(name, value)
+        if v is None:
+            continue
+        if state not in model.state_names:
+            raise ValueError(f"{name}: model has no state {state!r}; states are {list(model.state_names)}")
+        i = model.state_names.index(state)
+        if abs(model.x_op[i]) >= v:
+            raise ValueError(f"{name}={v} does not contain the operating point {state}={model.x_op[i]}")
+        soft_index.append(i)
+        soft_bound.append(v)
+
+    for name, value, strict in (("slack_l1", slack_l1, True), ("slack_l2", slack_l2, False)):
+        v = float(value)
+        if not np.isfinite(v) or v < 0 or (strict and v == 0):
+            raise ValueError(f"{name} must be a finite number {'> 0' if strict else '>= 0'}, got {value!r}")
+
+    if x_scale is None:
+        # Bryson's rule read backwards: Q_jj = 1/x_max,j² → x_max,j = 1/√Q_jj; a state with no
+        # weight is scaled by its soft bound if it has one, else left in its own unit.
+        diag = np.diag(Q)
+        xs = np.ones(n_x)
+        for i, b in zip(soft_index, soft_bound):
+            xs[i] = b
+        xs = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), xs)
+    else:
+        xs = np.asarray(x_scale, float).reshape(-1)
+        if xs.shape != (n_x,) or np.any(~np.isfinite(xs)) or np.any(xs <= 0):
+            raise ValueError(f"x_scale must be {n_x} positive finite numbers, got {x_scale!r}")
+    if u_scale is None:
+        us = np.array([1.0 / np.sqrt(R[0, 0])])   # Bryson: R = 1/u_max²
+    else:
+        us = np.asarray(u_scale, float).reshape(-1)
+        if us.shape != (1,) or not np.isfinite(us[0]) or us[0] <= 0:
+            raise ValueError(f"u_scale must be one positive finite number [N], got {u_scale!r}")
+
+    lqr_d = dlqr(model.A, model.B, Q, R, dt=model.dt)
+    return MPCDesign(
+        model=model, horizon=int(horizon), Q=Q, R=R, S=lqr_d.S, lqr=lqr_d,
+        F_min=F_min_v, F_max=F_max_v, dF_max=dF_v,
+        soft_index=tuple(soft_index), soft_bound=np.array(soft_bound, float),
+        slack_l1=float(slack_l1), slack_l2=float(slack_l2), x_scale=xs, u_scale=us,
+    )
+
+
+@dataclass(frozen=True)
+class ScaledQP:
+    """The MPC as  minimize ½ zᵀPz + qᵀz  subject to  l ≤ A z ≤ u  in scaled variables.
+
+    ``l`` and ``u`` are templates for x(t) = x_op, no reference and no previous input; the
+    controller overwrites the rows named by the layout. The linear term is
+    q = q_ref @ r with r the position reference [m] at stages 0..N (q is 0 for r = 0).
+    """
+
+    P: sp.csc_matrix
+    A: sp.csc_matrix
+    l: np.ndarray
+    u: np.ndarray
+    q0: np.ndarray
+    q_ref: np.ndarray
+    layout: QPLayout
+    cost_scale: float
+
+
+def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
+    """Assemble the scaled sparse QP of ``design`` once (P upper triangle + lower, CSC).
+
+    With ``normalize_cost`` the cost is divided by ``cost_scale`` = max diagonal of the scaled
+    P (same minimizer). The default keeps the Bryson-scaled cost (Q̃ = 2I, R̃ = 2) as it is: the
+    terminal weight dominates the maximum, and dividing by it flattens the cost in ũ so that
+    OSQP's dual tolerance no longer bounds the error of the force.
+    """
+    L = design.layout
+    N, n_x, n_u, n_s = L.horizon, L.n_x, L.n_u, L.n_soft
+    Dx, Du = design.x_scale, design.u_scale
+    A_t = design.model.A * (1.0 / Dx)[:, None] * Dx[None, :]   # Dx⁻¹ A Dx
+    B_t = design.model.B * (1.0 / Dx)[:, None] * Du[None, :]   # Dx⁻¹ B Du
+    Q_t = design.Q * np.outer(Dx, Dx)
+    S_t = design.S * np.outer(Dx, Dx)
+    R_t = design.R * np.outer(Du, Du)
+
+    # ---- cost: ½zᵀPz = Σ x̃ᵀQ̃x̃ + x̃_NᵀS̃x̃_N + Σ ũᵀR̃ũ + ρ₂ Σ σ² ----
+    blocks = [2.0 * Q_t] * N + [2.0 * S_t] + [2.0 * R_t] * N
+    if n_s:
+        blocks.append(2.0 * design.slack_l2 * np.eye(N * n_s))
+    P = sp.block_diag(blocks, format="csc")
+    q0 = np.zeros(L.n_z)
+    if n_s:
+        q0[L.slack_all()] = design.slack_l1
+    # reference: −2 Q̃ r̃_k on x̃_k, with r̃_k = e_pos · r_k / Dx_pos
+    ipos = design.position_index
+    e = np.zeros(n_x)
+    e[ipos] = 1.0 / Dx[ipos]
+    q_ref = np.zeros((L.n_z, N + 1))
+    for k in range(N + 1):
+        W = S_t if k == N else Q_t
+        q_ref[L.x(k), k] = -2.0 * W @ e
+    cost_scale = float(max(P.diagonal().max(), 1e-12)) if normalize_cost else 1.0
+    P = (P / cost_scale).tocsc()
+    q0 = q0 / cost_scale
+    q_ref = q_ref / cost_scale
+
+    # ---- constraints ----
+    rows = []
+    # initial state and dynamics: x̃_0 = x̃(t); x̃_{k+1} − Ã x̃_k − B̃ ũ_k = 0
+    Ax_dyn = sp.eye((N + 1) * n_x) - sp.kron(sp.eye(N + 1, k=-1), A_t)
+    Au_dyn = sp.vstack([sp.csc_matrix((n_x, N * n_u)), sp.kron(sp.eye(N), -B_t)])
+    As_dyn = sp.csc_matrix(((N + 1) * n_x, N * n_s))
+    rows.append(sp.hstack([Ax_dyn, Au_dyn, As_dyn]))
+    l_parts = [np.zeros((N + 1) * n_x)]
+    u_parts = [np.zeros((N + 1) * n_x)]
+    # hard input bounds
+    u_op = design.model.u_op
+    rows.append(sp.hstack([sp.csc_matrix((N * n_u, (N + 1) * n_x)), sp.eye(N * n_u), sp.csc_matrix((N * n_u, N * n_s))]))
+    l_parts.append(np.tile((design.F_min - u_op) / Du, N))
+    u_parts.append(np.tile((design.F_max - u_op) / Du, N))
+    # hard rate bounds: ũ_k − ũ_{k−1}; row 0 is ũ_0 with bounds around the last input
+    if design.dF_max is not None:
+        D = sp.eye(N * n_u) - sp.eye(N * n_u, k=-n_u)
+        rows.append(sp.hstack([sp.csc_matrix((N * n_u, (N + 1) * n_x)), D, sp.csc_matrix((N * n_u, N * n_s))]))
+        lim = np.tile(design.dF_max / Du, N)
+        lo, hi = -lim.copy(), lim.copy()
+        lo[:n_u], hi[:n_u] = -np.inf, np.inf   # no previous input known yet
+        l_parts.append(lo)
+        u_parts.append(hi)
+    # soft bounds: x̃_j ∓ σ b̃_j within ±b̃_j, σ ≥ 0 (σ in fractions of the bound)
+    if n_s:
+        sel = np.zeros((n_s, n_x))
+        for r, i in enumerate(design.soft_index):
+            sel[r, i] = 1.0
+        b_t = design.soft_bound / Dx[list(design.soft_index)]
+        x_op_soft = design.model.x_op[list(design.soft_index)] / Dx[list(design.soft_index)]
+        Sx = sp.hstack([sp.csc_matrix((N * n_s, n_x)), sp.kron(sp.eye(N), sel)])
+        Zu = sp.csc_matrix((N * n_s, N * n_u))
+        Bs = sp.kron(sp.eye(N), sp.diags(b_t))
+        rows.append(sp.hstack([Sx, Zu, -Bs]))
+        l_parts.append(np.full(N * n_s, -np.inf))
+        u_parts.append(np.tile(b_t - x_op_soft, N))
+        rows.append(sp.hstack([Sx, Zu, Bs]))
+        l_parts.append(np.tile(-b_t - x_op_soft, N))
+        u_parts.append(np.full(N * n_s, np.inf))
+        rows.append(sp.hstack([sp.csc_matrix((N * n_s, (N + 1) * n_x + N * n_u)), sp.eye(N * n_s)]))
+        l_parts.append(np.zeros(N * n_s))
+        u_parts.append(np.full(N * n_s, np.inf))
+    A = sp.vstack(rows, format="csc")
+    A.eliminate_zeros()
+    P.eliminate_zeros()
+    l = np.concatenate(l_parts)
+    u = np.concatenate(u_parts)
+    assert A.shape == (L.n_rows, L.n_z), (A.shape, L.n_rows, L.n_z)
+    return ScaledQP(P=P, A=A, l=l, u=u, q0=q0, q_ref=q_ref, layout=L, cost_scale=cost_scale)

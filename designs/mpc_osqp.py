@@ -1,0 +1,290 @@
+"""Linear MPC controller on OSQP: the scaled sparse QP of :func:`designs.mpc.build_qp`, built once.
+
+Each step writes the measured state into the initial-state rows' bounds (and the last applied
+force into the first rate row), updates the linear cost only when the reference changes, warm
+starts from the previous solution shifted by one stage, solves and checks the status.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+import osqp
+
+from cosim.protocol import (
+    STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, ControlStep,
+)
+from designs.mpc import MPCDesign, build_qp
+
+#: What a controller does when its solver does not return a solution.
+FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
+
+#: OSQP settings of ``mpc-osqp`` (chosen with ``python -m benchmarks``; see designs/MPC.md).
+#: With the Bryson scaling and the warm start (shifted solution + LQR tail + LQR correction of
+#: the prediction gap), ADMM stops at its first termination check on most steps, so a tight
+#: tolerance is cheap; it bounds the force error near 1e-6 N without polishing (which costs
+#: one extra sparse factorization, ~110 µs, per step).
+DEFAULT_OSQP_SETTINGS: dict = dict(
+    eps_abs=1e-7, eps_rel=1e-7, rho=3.0, polishing=False, check_termination=5,
+    adaptive_rho=True, warm_starting=True, max_iter=4000, scaling=10, verbose=False,
+)
+
+_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+_INFTY = 1e30  # OSQP_INFTY: bounds beyond it mean "no bound"
+
+
+class _OsqpHandle:
+    """The calls of the hot path on one set-up OSQP problem.
+
+    Uses the low-level solver object behind :class:`osqp.OSQP` when present: the public
+    ``update``/``solve`` add per-call clipping and a copy of every info field, which is a
+    tenth of a step here. Falls back to the public API otherwise.
+    """
+
+    def __init__(self, problem: osqp.OSQP) -> None:
+        self.problem = problem
+        self.ext = getattr(problem, "_solver", None)
+        if not all(hasattr(self.ext, a) for a in ("update_data_vec", "warm_start", "solve", "info", "solution")):
+            self.ext = None
+
+    def update(self, q, l, u) -> None:
+        if self.ext is not None:
+            self.ext.update_data_vec(q=q, l=l, u=u)
+        else:
+            self.problem.update(**{k: v for k, v in (("q", q), ("l", l), ("u", u)) if v is not None})
+
+    def warm_start(self, x, y) -> None:
+        (self.ext or self.problem).warm_start(x, y)
+
+    def solve(self):
+        """Solve; returns (status_val, status, iterations, x, y)."""
+        if self.ext is not None:
+            self.ext.solve()
+            info, sol = self.ext.info, self.ext.solution
+            return info.status_val, info.status, info.iter, sol.x, sol.y
+        res = self.problem.solve(raise_error=False)
+        return res.info.status_val, res.info.status, res.info.iter, res.x, res.y
+
+
+class MPCSolverError(RuntimeError):
+    """The MPC solver returned no usable solution and the failure policy is ``raise``."""
+
+
+def check_failure_policy(on_failure: str) -> str:
+    if on_failure not in FAILURE_POLICIES:
+        raise ValueError(f"on_failure must be one of {FAILURE_POLICIES}, got {on_failure!r}")
+    return on_failure
+
+
+class OsqpMPC:
+    """Constrained linear MPC (see :mod:`designs.mpc`) solved by OSQP, as a cosim Controller.
+
+    Parameters
+    ----------
+    design : MPCDesign
+    reference : cart-position setpoint [m] as a function of time [s], held over the horizon
+        (None = the operating point)
+    on_failure : "raise" (MPCSolverError), "hold_last" (repeat the last applied force) or
+        "fallback_lqr" (u = u_op − K x, clipped to the force bounds); recorded as the status
+    settings : OSQP settings overriding :data:`DEFAULT_OSQP_SETTINGS`
+
+    ``step(t, y)`` takes y = the full state in design order (x, v, θ, ω) and returns a
+    ControlStep whose extras hold ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x)
+    [absolute state units], ``slack_max`` (largest predicted soft-bound violation, as a
+    fraction of its bound) and ``violation_now`` (same measure for the measured state).
+    """
+
+    def __init__(self, design: MPCDesign, reference: Callable[[float], float] | None = None,
+                 on_failure: str = "fallback_lqr", settings: dict | None = None,
+                 normalize_cost: bool = False) -> None:
+        self.design = design
+        self.reference = reference
+        self.on_failure = check_failure_policy(on_failure)
+        opts = dict(DEFAULT_OSQP_SETTINGS)
+        opts.update(settings or {})
+        self.settings = opts
+        self.qp = qp = build_qp(design, normalize_cost=normalize_cost)
+        L = self.layout = qp.layout
+        self._l0 = np.clip(qp.l, -_INFTY, _INFTY)
+        self._u0 = np.clip(qp.u, -_INFTY, _INFTY)
+        problem = osqp.OSQP()
+        problem.setup(qp.P, qp.q0.copy(), qp.A, self._l0.copy(), self._u0.copy(), **opts)
+        self._solver = _OsqpHandle(problem)
+        # index arrays and buffers for the hot path
+        self._rows_x0 = np.arange(L.row_initial().start, L.row_initial().stop)
+        self._z_x0 = L.x(0)
+        self._z_u0 = L.u(0)
+        self._row_rate0 = L.row_rate(0) if L.has_rate else None
+        self._shift_z = L.shift_primal()
+        self._shift_y = L.shift_dual()
+        self._inv_xs = 1.0 / design.x_scale
+        self._x_op = np.asarray(design.model.x_op, float)
+        self._u_op = np.asarray(design.model.u_op, float)
+        self._q_ref_sum = qp.q_ref.sum(axis=1)
+        ipos = design.position_index
+        self._ipos = ipos
+        self._soft_idx = list(design.soft_index)
+        self._soft_bound = design.soft_bound
+        self._xs_block = np.tile(design.x_scale, L.horizon + 1)
+        self._x_slice = L.x_all()
+        self._s_slice = L.slack_all()
+        self._K = design.lqr.K
+        # LQR tail of the shifted warm start: with the DARE terminal cost the shifted solution
+        # plus one LQR move is optimal again whenever no constraint is active (Bellman).
+        N = L.horizon
+        Dx, Du = design.x_scale, design.u_scale
+        self._K_t = design.lqr.K * (1.0 / Du)[:, None] * Dx[None, :]
+        self._A_t = design.model.A * (1.0 / Dx)[:, None] * Dx[None, :]
+        self._B_t = design.model.B * (1.0 / Dx)[:, None] * Du[None, :]
+        self._costate_t = -2.0 * (design.S * np.outer(Dx, Dx)) / qp.cost_scale
+        self._z_xN1, self._z_xN, self._z_uN1 = L.x(N - 1), L.x(N), L.u(N - 1)
+        self._row_dynN1 = L.row_dynamics(N - 1)
+        # warm-start sensitivities: the unconstrained solution is affine in x̃0, z = Φ x̃0,
+        # y = Ψ x̃0 + y_c; Φ, Ψ correct the shifted guess for the gap between the measured
+        # state and the predicted one (exact while no bound is active)
+        z_c, self._y_c = self._lqr_warm_start(np.zeros(design.n_x))
+        cols = [self._lqr_warm_start(e) for e in np.eye(design.n_x)]
+        self._Phi = np.column_stack([c[0] - z_c for c in cols])
+        self._Psi = np.column_stack([c[1] - self._y_c for c in cols])
+        self._z_x1 = L.x(1)
+        self.reset()
+
+    # ---- Controller protocol -------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget warm starts, the last input and the reference; restore the QP bounds."""
+        self._l = self._l0.copy()
+        self._u = self._u0.copy()
+        self._q = self.qp.q0.copy()
+        self._r_last = 0.0
+        self._solver.update(self._q, self._l, self._u)
+        self._solver.warm_start(np.zeros(self.layout.n_z), np.zeros(self.layout.n_rows))
+        self._z_prev: np.ndarray | None = None
+        self._y_prev: np.ndarray | None = None
+        self._u_applied: np.ndarray | None = None
+        self._u_cmd_last: np.ndarray | None = None
+
+    def observe_applied(self, t: float, u_applied) -> None:
+        self._u_applied = np.asarray(u_applied, float).reshape(-1)[: self.design.n_u].copy()
+
+    def step(self, t: float, y) -> ControlStep:
+        t0 = time.perf_counter()
+        y = np.asarray(y, dtype=float)
+        x0 = y - self._x_op
+        if not np.all(np.isfinite(x0)):
+            return self._failure(t0, x0, "non-finite state", -1)
+        xt0 = x0 * self._inv_xs
+        l, u = self._l, self._u
+        l[self._rows_x0] = xt0
+        u[self._rows_x0] = xt0
+        if self._row_rate0 is not None:
+            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+            if last is not None:
+                c = (last - self._u_op) / self.design.u_scale
+                lim = self.design.dF_max / self.design.u_scale
+                l[self._row_rate0] = c - lim
+                u[self._row_rate0] = c + lim
+        solver = self._solver
+        q = None
+        if self.reference is not None:
+            r = float(self.reference(t)) - self._x_op[self._ipos]
+            if r != self._r_last:
+                np.multiply(self._q_ref_sum, r, out=self._q)
+                self._q += self.qp.q0
+                self._r_last = r
+                q = self._q
+        solver.update(q, l, u)
+        if self._z_prev is not None:
+            z_ws = self._z_prev[self._shift_z]
+            gap = xt0 - self._z_prev[self._z_x1]
+            z_ws += self._Phi @ gap
+            x_last = z_ws[self._z_xN1]
+            u_last = -self._K_t @ x_last
+            z_ws[self._z_uN1] = u_last
+            x_end = self._A_t @ x_last + self._B_t @ u_last
+            z_ws[self._z_xN] = x_end
+            y_ws = self._y_prev[self._shift_y]
+            y_ws[self._row_dynN1] = self._costate_t @ x_end
+            y_ws += self._Psi @ gap
+            solver.warm_start(z_ws, y_ws)
+        else:
+            solver.warm_start(self._Phi @ xt0, self._Psi @ xt0 + self._y_c)
+        status_val, status, iterations, z, y_dual = solver.solve()
+        if status_val != _SOLVED:
+            self._z_prev = None
+            return self._failure(t0, x0, status, iterations)
+        self._z_prev = z
+        self._y_prev = y_dual
+        u_cmd = self._u_op + z[self._z_u0] * self.design.u_scale
+        self._u_cmd_last = u_cmd
+        x_pred = (z[self._x_slice] * self._xs_block).reshape(-1, self.design.n_x) + self._x_op
+        slack = z[self._s_slice]
+        extras = {
+            "iterations": int(iterations),
+            "solver_status": status,
+            "x_pred": x_pred,
+            "slack_max": float(slack.max()) if slack.size else 0.0,
+            "violation_now": self._violation(y),
+        }
+        return ControlStep(u=u_cmd, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
+
+    # ---- helpers --------------------------------------------------------------------------
+    def _lqr_warm_start(self, xt0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Primal and dual guess from the unconstrained LQR rollout x_{k+1} = (A − BK) x_k.
+
+        With the DARE terminal cost this is the exact solution when no bound is active: the
+        dynamics multipliers are the costates −2 S̃ x̃_{k+1}, the slack rows carry −ρ₁.
+        """
+        L = self.layout
+        z = np.zeros(L.n_z)
+        y = np.zeros(L.n_rows)
+        x = xt0
+        y[L.row_initial()] = self._costate_t @ x
+        for k in range(L.horizon):
+            z[L.x(k)] = x
+            u = -self._K_t @ x
+            z[L.u(k)] = u
+            x = self._A_t @ x + self._B_t @ u
+            y[L.row_dynamics(k)] = self._costate_t @ x
+            if L.n_soft:
+                y[L.row_slack(k + 1)] = -self.qp.q0[L.slack(k + 1)]
+        z[L.x(L.horizon)] = x
+        return z, y
+
+    def _violation(self, y: np.ndarray) -> float:
+        if not self._soft_idx:
+            return 0.0
+        return float(max(0.0, np.max(np.abs(y[self._soft_idx]) / self._soft_bound - 1.0)))
+
+    def _failure(self, t0: float, x0: np.ndarray, solver_status: str, iterations: int) -> ControlStep:
+        extras = {
+            "iterations": int(iterations), "solver_status": solver_status,
+            "x_pred": np.full((self.design.horizon + 1, self.design.n_x), np.nan),
+            "slack_max": float("nan"), "violation_now": float("nan"),
+        }
+        return apply_failure_policy(
+            self.on_failure, solver_status, x0, self._K, self._u_op, self.design.F_min,
+            self.design.F_max, self._u_applied if self._u_applied is not None else self._u_cmd_last,
+            extras, t0,
+        )
+
+
+def apply_failure_policy(policy: str, solver_status: str, x0: np.ndarray, K: np.ndarray,
+                         u_op: np.ndarray, F_min: float, F_max: float, u_last: np.ndarray | None,
+                         extras: dict, t0: float) -> ControlStep:
+    """The ControlStep for a failed solve under ``policy`` (shared by the MPC controllers).
+
+    ``fallback_lqr`` applies u = u_op − K x0 clipped to [F_min, F_max]; if x0 is not finite it
+    cannot, and holds the last input instead (status ``hold_last``, extras["fallback"] says why).
+    ``hold_last`` repeats ``u_last`` (u_op before the first move).
+    """
+    if policy == "raise":
+        raise MPCSolverError(f"MPC solver failed: {solver_status}")
+    hold = u_op.copy() if u_last is None else np.asarray(u_last, float).copy()
+    if policy == "fallback_lqr":
+        u = np.clip(u_op - K @ x0, F_min, F_max)
+        if np.all(np.isfinite(u)):
+            return ControlStep(u=u, status=STATUS_FALLBACK_LQR, solve_time=time.perf_counter() - t0, extras=extras)
+        extras = dict(extras, fallback="state not finite: LQR move undefined, held last input")
+    return ControlStep(u=hold, status=STATUS_HOLD_LAST, solve_time=time.perf_counter() - t0, extras=extras)

@@ -1,0 +1,374 @@
+"""Nonlinear MPC on the CasADi twin: multiple shooting, RK4 per interval, soft state bounds.
+
+At every sample it solves, with F(x, u) one control interval of RK4 (``substeps`` steps) on
+the nonlinear plant ẋ = f(x, u, p)::
+
+    minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + u_kᵀ R u_k + (x_N − r)ᵀ S (x_N − r)
+             + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
+    subject to x_0 = x(t),  x_{k+1} = F(x_k, u_k),  F_min ≤ u_k ≤ F_max,
+               |x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0         (soft: cart track, pole angle)
+
+S is the DARE solution of the model linearized upright and discretized (ZOH) with dt, so near
+upright the problem is the linear MPC of :mod:`designs.mpc` up to the RK4-vs-ZOH difference
+and the nonlinearity. The NLP is built once, in Bryson-scaled variables (x̃ = x / x_scale,
+ũ = u / u_scale, as the linear MPC), with the measured state and the reference as parameters;
+each step warm starts from the previous primal and dual solution shifted by one stage.
+
+Variables are stored stage by stage, w = [x̃_0, ũ_0, σ_1, x̃_1, ũ_1, σ_2, …, x̃_N], and the soft
+bound on x_{k+1} is written on F(x_k, u_k) so that every constraint of stage k involves only
+stage-k variables (the structure FATROP detects).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from cosim.protocol import STATUS_OK, ControlStep
+from designs.linear_model import discretize
+from designs.linearize import linearize
+from designs.lqr import dlqr
+from designs.mpc import ANGLE_STATE, TRACK_STATE, _positive_or_none
+from designs.mpc_osqp import apply_failure_policy, check_failure_policy
+from designs.validation import as_matrix, check_symmetric_psd
+from plants.casadi_model import NonlinearModel
+
+#: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
+#: real-time iteration (one SQP step per sample, warm started); "ipopt", "fatrop" interior point.
+SOLVERS = ("ipopt", "fatrop", "sqp-qrqp", "sqp-osqp", "sqp-hpipm", "sqp-qpoases",
+           "rti-qrqp", "rti-osqp", "rti-hpipm", "rti-qpoases")
+
+#: The default, chosen by ``python -m benchmarks`` (see designs/MPC.md).
+DEFAULT_SOLVER = "sqp-hpipm"
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """Named pieces of w = [x̃_0, ũ_0, σ_1, …, x̃_{N−1}, ũ_{N−1}, σ_N, x̃_N] (index arrays)."""
+
+    horizon: int
+    n_x: int
+    n_u: int
+    n_soft: int
+
+    @property
+    def block(self) -> int:
+        return self.n_x + self.n_u + self.n_soft
+
+    @property
+    def n_w(self) -> int:
+        return self.horizon * self.block + self.n_x
+
+    def x(self, k: int) -> slice:
+        a = k * self.block
+        return slice(a, a + self.n_x)
+
+    def u(self, k: int) -> slice:
+        a = k * self.block + self.n_x
+        return slice(a, a + self.n_u)
+
+    def slack(self, k: int) -> slice:
+        """σ_k, the fractional violation of the soft bounds at x_k, k = 1..N."""
+        a = (k - 1) * self.block + self.n_x + self.n_u
+        return slice(a, a + self.n_soft)
+
+    def all_x(self) -> np.ndarray:
+        return np.concatenate([np.arange(self.n_w)[self.x(k)] for k in range(self.horizon + 1)])
+
+    def all_slack(self) -> np.ndarray:
+        if not self.n_soft:
+            return np.zeros(0, dtype=int)
+        return np.concatenate([np.arange(self.n_w)[self.slack(k)] for k in range(1, self.horizon + 1)])
+
+    def shift(self) -> np.ndarray:
+        """w_shifted = w[idx]: every stage one step earlier, the last stage repeated."""
+        idx = np.arange(self.n_w)
+        b = self.block
+        idx[: (self.horizon - 1) * b] += b
+        last = np.arange((self.horizon - 1) * b, self.horizon * b)
+        idx[last] = last
+        return idx
+
+
+class NonlinearMPC:
+    """Nonlinear MPC (module docstring) as a cosim Controller.
+
+    Parameters
+    ----------
+    model : the CasADi twin (``plants.cartpole_model()``); only its control input is moved,
+        the other inputs are held at 0
+    dt : control period [s]
+    horizon : N ≥ 1
+    Q : (n_x, n_x) PSD stage weight; R : (1, 1) positive weight [1/N²]
+    F_max : force bound [N]; |F| ≤ F_max hard
+    x_max, theta_max : soft bounds on |x| [m] and |θ| [rad] (None = unbounded)
+    solver : one of :data:`SOLVERS` (default :data:`DEFAULT_SOLVER`)
+    on_failure : "raise", "hold_last" or "fallback_lqr" (u = −K x clipped, K of the DARE)
+    reference : cart-position setpoint [m] as a function of time [s], held over the horizon
+    substeps : RK4 steps per control interval
+    slack_l1, slack_l2 : ρ₁, ρ₂ of the slack penalty, as in :func:`designs.mpc.mpc_design`
+    solver_options : extra options merged into the CasADi solver options (e.g. a tiny
+        ``max_iter`` to force failures in tests)
+
+    ``step(t, y)`` takes the full state (x, v, θ, ω) and returns a ControlStep with extras
+    ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x), ``slack_max`` (largest predicted
+    fractional violation) and ``violation_now``.
+    """
+
+    def __init__(self, model: NonlinearModel, dt: float, horizon: int, Q, R, F_max: float,
+                 x_max: float | None = None, theta_max: float | None = None,
+                 solver: str = DEFAULT_SOLVER, on_failure: str = "fallback_lqr",
+                 reference: Callable[[float], float] | None = None, *, substeps: int = 1,
+                 slack_l1: float = 1.0e3, slack_l2: float = 10.0,
+                 solver_options: dict | None = None) -> None:
+        if not isinstance(model, NonlinearModel):
+            raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
+        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        self.on_failure = check_failure_policy(on_failure)
+        n_x = model.n_x
+        Q = as_matrix("Q", Q)
+        if Q.shape != (n_x, n_x):
+            raise ValueError(f"Q has shape {Q.shape}, expected ({n_x}, {n_x}) for states {list(model.state_names)}")
+        check_symmetric_psd("Q", Q, strict=False)
+        R = as_matrix("R", R)
+        if R.shape != (1, 1):
+            raise ValueError(f"R has shape {R.shape}, expected (1, 1) for the force")
+        check_symmetric_psd("R", R, strict=True)
+        F_max_v = _positive_or_none("F_max", F_max)
+        if F_max_v is None:
+            raise ValueError("F_max must be a positive finite number [N], got None")
+        soft_index, soft_bound = [], []
+        for name, state, value in (("x_max", TRACK_STATE, x_max), ("theta_max", ANGLE_STATE, theta_max)):
+            v = _positive_or_none(name, value)
+            if v is not None:
+                soft_index.append(model.state_names.index(state))
+                soft_bound.append(v)
+        for name, value, strict in (("slack_l1", slack_l1, True), ("slack_l2", slack_l2, False)):
+            v = float(value)
+            if not np.isfinite(v) or v < 0 or (strict and v == 0):
+                raise ValueError(f"{name} must be a finite number {'> 0' if strict else '>= 0'}, got {value!r}")
+
+        self.model, self.dt, self.horizon = model, float(dt), int(horizon)
+        self.Q, self.R, self.F_max = Q, R, F_max_v
+        self.soft_index, self.soft_bound = tuple(soft_index), np.array(soft_bound, float)
+        self.solver_name, self.reference, self.substeps = solver, reference, int(substeps)
+        lin_d = discretize(linearize(model, inputs=(model.control_input,)), self.dt)
+        self.lqr = dlqr(lin_d.A, lin_d.B, Q, R, dt=self.dt)
+        self.S = self.lqr.S
+        diag = np.diag(Q)
+        xs = np.ones(n_x)
+        for i, b in zip(soft_index, soft_bound):
+            xs[i] = b
+        self.x_scale = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), xs)
+        self.u_scale = float(1.0 / np.sqrt(R[0, 0]))
+        self.layout = StageLayout(self.horizon, n_x, 1, len(soft_index))
+        self._build(float(slack_l1), float(slack_l2), solver_options or {})
+        self._shift = self.layout.shift()
+        self._x_idx = self.layout.all_x()
+        self._s_idx = self.layout.all_slack()
+        self._u0 = self.layout.u(0)
+        self._x0 = self.layout.x(0)
+        self.reset()
+
+    # ---- NLP, built once -------------------------------------------------------------------
+    def _build(self, rho1: float, rho2: float, extra: dict) -> None:
+        L = self.layout
+        N, n_x, n_s = L.horizon, L.n_x, L.n_soft
+        xs, us = self.x_scale, self.u_scale
+        p_vec = self.model.params.as_vector()
+        n_in = self.model.n_u
+        j_in = self.model.input_names.index(self.model.control_input)
+
+        # RK4 interval map F(x̃, ũ) in scaled variables
+        xt = ca.SX.sym("x", n_x)
+        ut = ca.SX.sym("u", 1)
+        x = xt * xs
+        u_full = [0.0] * n_in
+        u_full[j_in] = ut[0] * us
+        u_full = ca.vertcat(*u_full)
+        h = self.dt / self.substeps
+        xk = x
+        for _ in range(self.substeps):
+            k1 = self.model.f(xk, u_full, p_vec)
+            k2 = self.model.f(xk + h / 2 * k1, u_full, p_vec)
+            k3 = self.model.f(xk + h / 2 * k2, u_full, p_vec)
+            k4 = self.model.f(xk + h * k3, u_full, p_vec)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        F = ca.Function("F", [xt, ut], [xk / xs])
+        self._F = F
+
+        # ---- decision variables and parameters ----
+        w = ca.SX.sym("w", L.n_w)
+        p = ca.SX.sym("p", 1)                  # r̃; x̃_0 = x̃(t) is fixed through its bounds
+        r_t = p[0]
+        ipos = self.model.state_names.index(TRACK_STATE)
+        e = np.zeros(n_x)
+        e[ipos] = 1.0
+        Qt = self.Q * np.outer(xs, xs)
+        St = self.S * np.outer(xs, xs)
+        Rt = self.R[0, 0] * us * us
+        bt = self.soft_bound / xs[list(self.soft_index)] if n_s else np.zeros(0)
+
+        # ---- cost, dynamics, constraints (stage by stage) ----
+        J = 0
+        g, lbg, ubg, equality = [], [], [], []
+        for k in range(N):
+            xk_, uk_ = w[L.x(k)], w[L.u(k)]
+            dev = xk_ - e * r_t
+            J += ca.bilin(Qt, dev, dev) + Rt * uk_[0] ** 2
+            xnext = F(xk_, uk_)
+            g.append(w[L.x(k + 1)] - xnext)
+            lbg += [0.0] * n_x
+            ubg += [0.0] * n_x
+            equality += [True] * n_x
+            if n_s:
+                sk = w[L.slack(k + 1)]
+                J += rho1 * ca.sum1(sk) + rho2 * ca.sumsqr(sk)
+                for r_, i in enumerate(self.soft_index):
+                    g.append(xnext[i] - bt[r_] * sk[r_])
+                    lbg.append(-np.inf)
+                    ubg.append(bt[r_])
+                    g.append(xnext[i] + bt[r_] * sk[r_])
+                    lbg.append(-bt[r_])
+                    ubg.append(np.inf)
+                    equality += [False, False]
+        devN = w[L.x(N)] - e * r_t
+        J += ca.bilin(St, devN, devN)
+        g = ca.vertcat(*g)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        lbw = np.full(L.n_w, -np.inf)
+        ubw = np.full(L.n_w, np.inf)
+        for k in range(N):
+            lbw[L.u(k)] = -self.F_max / us
+            ubw[L.u(k)] = self.F_max / us
+            if n_s:
+                lbw[L.slack(k + 1)] = 0.0
+        self._lbw, self._ubw = lbw, ubw
+
+        nlp = {"x": w, "p": p, "f": J, "g": g}
+        name = self.solver_name
+        if name == "ipopt":
+            plugin = "ipopt"
+            opts = {"expand": True, "print_time": False,
+                    "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200,
+                              "warm_start_init_point": "yes", "mu_init": 1e-5,
+                              "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8}}
+        elif name == "fatrop":
+            plugin = "fatrop"
+            opts = {"expand": True, "print_time": False, "structure_detection": "auto",
+                    "equality": equality, "fatrop": {"print_level": 0, "tol": 1e-8, "mu_init": 1e-5}}
+        else:
+            kind, qp = name.split("-")
+            plugin = "sqpmethod"
+            qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "error_on_fail": False},
+                       "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-8, "eps_rel": 1e-8, "polishing": True},
+                                "error_on_fail": False, "warm_start_primal": True, "warm_start_dual": True},
+                       "hpipm": {"hpipm": {"warm_start": True, "mode": "robust"}, "error_on_fail": False},
+                       "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True}}[qp]
+            opts = {"expand": True, "print_time": False, "print_header": False, "print_iteration": False,
+                    "print_status": False, "qpsol": qp, "qpsol_options": qp_opts,
+                    "max_iter": 1 if kind == "rti" else 50, "tol_pr": 1e-8, "tol_du": 1e-8,
+                    "error_on_fail": False}
+        _merge(opts, extra)
+        self._solver = ca.nlpsol("nmpc", plugin, nlp, opts)
+
+    # ---- Controller protocol -------------------------------------------------------------
+    def reset(self) -> None:
+        """Cold start: the warm start becomes the upright equilibrium, the last input 0."""
+        self._w = np.zeros(self.layout.n_w)
+        self._lam_x = np.zeros(self.layout.n_w)
+        self._lam_g = np.zeros(self._lbg.size)
+        self._have_ws = False
+        self._u_applied: np.ndarray | None = None
+        self._u_cmd_last: np.ndarray | None = None
+
+    def observe_applied(self, t: float, u_applied) -> None:
+        self._u_applied = np.asarray(u_applied, float).reshape(-1)[:1].copy()
+
+    def step(self, t: float, y) -> ControlStep:
+        t0 = time.perf_counter()
+        x = np.asarray(y, dtype=float).reshape(-1)
+        if x.shape != (self.layout.n_x,) or not np.all(np.isfinite(x)):
+            return self._failure(t0, x, "non-finite state", -1)
+        xt0 = x / self.x_scale
+        r = 0.0 if self.reference is None else float(self.reference(t))
+        p = r / self.x_scale[self.model.state_names.index(TRACK_STATE)]
+        lbw, ubw = self._lbw, self._ubw
+        lbw[self._x0] = xt0
+        ubw[self._x0] = xt0
+        if self._have_ws:
+            w0 = self._w[self._shift]
+            lam_x0 = self._lam_x[self._shift]
+            lam_g0 = self._shift_dual(self._lam_g)
+        else:
+            w0 = np.zeros(self.layout.n_w)
+            for k in range(self.horizon + 1):
+                w0[self.layout.x(k)] = xt0
+            lam_x0 = self._lam_x
+            lam_g0 = self._lam_g
+        w0[self.layout.x(0)] = xt0
+        sol = self._solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
+                           lam_x0=lam_x0, lam_g0=lam_g0)
+        stats = self._solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", -1))
+        w = np.asarray(sol["x"]).reshape(-1)
+        ok = bool(stats.get("success", False)) or (self.solver_name.startswith("rti") and np.all(np.isfinite(w))
+                                                    and status in ("Maximum_Iterations_Exceeded", "Solve_Succeeded"))
+        if not ok or not np.all(np.isfinite(w)):
+            self._have_ws = False
+            return self._failure(t0, x, status, iterations)
+        self._w = w
+        self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+        self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+        self._have_ws = True
+        u = np.array([w[self._u0][0] * self.u_scale])
+        self._u_cmd_last = u
+        x_pred = w[self._x_idx].reshape(-1, self.layout.n_x) * self.x_scale
+        slack = w[self._s_idx]
+        extras = {"iterations": iterations, "solver_status": status, "x_pred": x_pred,
+                  "slack_max": float(slack.max()) if slack.size else 0.0,
+                  "violation_now": self._violation(x)}
+        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
+
+    # ---- helpers --------------------------------------------------------------------------
+    def _shift_dual(self, lam_g: np.ndarray) -> np.ndarray:
+        """Constraint multipliers one stage earlier: rows are [stage 0 | … | stage N−1]."""
+        per = self.layout.n_x + 2 * self.layout.n_soft
+        out = lam_g.copy()
+        out.reshape(self.horizon, per)[:-1] = lam_g.reshape(self.horizon, per)[1:]
+        return out
+
+    def _violation(self, x: np.ndarray) -> float:
+        if not self.soft_index:
+            return 0.0
+        return float(max(0.0, np.max(np.abs(x[list(self.soft_index)]) / self.soft_bound - 1.0)))
+
+    def _failure(self, t0: float, x: np.ndarray, status: str, iterations: int) -> ControlStep:
+        extras = {"iterations": int(iterations), "solver_status": status,
+                  "x_pred": np.full((self.horizon + 1, self.layout.n_x), np.nan),
+                  "slack_max": float("nan"), "violation_now": float("nan")}
+        x0 = x if x.shape == (self.layout.n_x,) else np.full(self.layout.n_x, np.nan)
+        return apply_failure_policy(
+            self.on_failure, status, x0, self.lqr.K, np.zeros(1), -self.F_max, self.F_max,
+            self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
+
+
+def _merge(base: dict, extra: dict) -> None:
+    """Merge ``extra`` into ``base`` one level deep for nested option dicts."""
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            base[k] = {**base[k], **v}
+        else:
+            base[k] = v
