@@ -62,7 +62,8 @@ class HotPath:
     inputs (``FmuPlant.input_names + FmuPlant.disturbance_names``); write into it, then call
     ``set_inputs()``. ``do_step(t, h)`` returns the FMI status (0 ok, 1 warning, >= 2 failed)
     and, for FMI 3.0, whether the FMU asked to terminate. ``read()`` returns the values of
-    ``FmuPlant.read_names`` (states first, then outputs that are not states) as a list of floats.
+    ``FmuPlant.read_names`` (states first, then outputs that are not states) as a list of floats,
+    or None when the FMU refuses the read.
     """
 
     inputs: ctypes.Array
@@ -514,9 +515,9 @@ class FmuPlant:
             def do_step(t: float, h: float) -> int:
                 return f_step(comp, t, h, 1)
 
-            def read() -> list:
+            def read() -> list | None:
                 if f_get(comp, rd_vr, n_read, rd_buf) > _WARNING:
-                    return [math.nan] * n_read
+                    return None
                 return rd_buf[:]
         else:
             f_set, f_get, f_step = dll.fmi3SetFloat64, dll.fmi3GetFloat64, dll.fmi3DoStep
@@ -533,9 +534,9 @@ class FmuPlant:
                     return _DISCARD
                 return status
 
-            def read() -> list:
+            def read() -> list | None:
                 if f_get(comp, rd_vr, n_read, rd_buf, n_read) > _WARNING:
-                    return [math.nan] * n_read
+                    return None
                 return rd_buf[:]
 
         return HotPath(inputs=in_buf, set_inputs=set_inputs, do_step=do_step, read=read)

@@ -123,7 +123,7 @@ def run_closed_loop(
         if x0.size != plant.n_x:
             raise ValueError(f"x0 has {x0.size} values, expected {plant.n_x} for states {list(plant.state_names)}")
 
-    n_u, n_d, n_x, n_y = plant.n_u, plant.n_d, plant.n_x, plant.n_y
+    n_u, n_d, n_x = plant.n_u, plant.n_d, plant.n_x
     h = schedule.comm_step
     start = schedule.start
     m = schedule.steps_per_control
@@ -181,7 +181,7 @@ def run_closed_loop(
 
     try:
         plant.reset(x0=None if x0 is None else x0.tolist(), parameters=parameters, start_time=start,
-                    inputs=u_init + [r for r in (dist_table[0].tolist() if n_d else [])])
+                    inputs=u_init + (dist_table[0].tolist() if n_d else []))
         hot = plant.hot_path()
     except FmuError as exc:
         failure = f"fmu_error: {exc}"
@@ -210,9 +210,12 @@ def run_closed_loop(
         limits = u_hi is not None or du_max is not None
 
         vals = read()
-        rows[0] = vals
-        failure = _check_sample(vals, safe_checks, start, plant)
-        if not failure.startswith("non_finite"):
+        if vals is None:
+            failure = f"fmu_error: {plant.status_message('getReal(states, outputs)', 3, start)}"
+        else:
+            rows[0] = vals
+            failure = _check_sample(vals, safe_checks, start, plant)
+        if vals is not None and not failure.startswith("non_finite"):
             last_good = 0  # a start outside the safe set is recorded, then the run stops
 
         prev_cmd = list(u_init)
@@ -328,6 +331,9 @@ def run_closed_loop(
                     failure = f"fmu_error: {plant.status_message('doStep', st, tk)}"
                     break
                 vals = read()
+                if vals is None:
+                    failure = f"fmu_error: {plant.status_message('getReal(states, outputs)', 3, tk + h)}"
+                    break
                 rows[k + 1] = vals
                 s = sum(vals)
                 if not isfinite(s):
@@ -345,47 +351,29 @@ def run_closed_loop(
 
     # ---- assemble the record
     K = last_good + 1
-    values = np.array(rows[:K], dtype=float).reshape(K, len(plant.read_names))
-    x = values[:, list(plant.state_index)]
-    y = values[:, list(out_idx)] + noise[:K]
     J = len(cmd_rec)
+    values = np.array(rows[:K], dtype=float).reshape(K, len(plant.read_names))
+    hold = np.minimum(np.arange(K) // m, max(J - 1, 0))  # controller sample held at each k
     if J:
-        idx = np.minimum(np.arange(K) // m, J - 1)
-        cmd_arr = np.array(cmd_rec, dtype=float).reshape(J, n_u)
-        app_arr = np.array(app_rec, dtype=float).reshape(J, n_u)
-        u_cmd, u = cmd_arr[idx], app_arr[idx]
+        u_cmd = np.array(cmd_rec, dtype=float).reshape(J, n_u)[hold]
+        u = np.array(app_rec, dtype=float).reshape(J, n_u)[hold]
     else:
-        idx = np.zeros(K, dtype=int)
-        u_cmd = np.tile(np.array(u_init), (K, 1))
+        u_cmd = np.tile(np.array(u_init, dtype=float), (K, 1))
         u = u_cmd.copy()
-    xhat_ctrl = np.full((max(J, 1), n_x), np.nan)
-    for jj, xh in enumerate(xhat_rec):
-        if xh is not None:
-            xh = np.asarray(xh, dtype=float).reshape(-1)
-            if xh.size == n_x:
-                xhat_ctrl[jj] = xh
-            else:
-                meta_out.setdefault("notes", []).append(
-                    f"extras['x_hat'] has {xh.size} values, expected {n_x}; not recorded")
-                break
-    x_hat = xhat_ctrl[idx] if K else np.zeros((0, n_x))
-    refs = [r for r in ref_rec if r is not None]
-    n_r = int(np.asarray(refs[0]).size) if refs else 0
-    ref_ctrl = np.full((max(J, 1), n_r), np.nan)
-    for jj, r in enumerate(ref_rec):
-        if r is not None and np.asarray(r).size == n_r:
-            ref_ctrl[jj] = np.asarray(r, dtype=float).reshape(-1)
-    reference = ref_ctrl[idx] if K else np.zeros((0, n_r))
+    notes: list[str] = []
+    x_hat, _ = _per_sample(xhat_rec, n_x, hold, "x_hat", notes)
+    reference, n_r = _per_sample(ref_rec, None, hold, "reference", notes)
     if reference_names is None:
         reference_names = ("x",) if n_r == 1 else tuple(f"r{i}" for i in range(n_r))
     elif len(reference_names) != n_r:
-        meta_out.setdefault("notes", []).append(
-            f"reference_names {list(reference_names)} do not match {n_r} reference component(s)")
+        notes.append(f"reference_names {list(reference_names)} do not match {n_r} reference component(s)")
         reference_names = tuple(f"r{i}" for i in range(n_r))
 
     meta_out["controller_errors"] = ctrl_errors
     if predictions:
         meta_out["predictions"] = predictions
+    if notes:
+        meta_out["notes"] = notes
     meta_out["steps_completed"] = max(K - 1, 0)
     meta_out["steps_planned"] = n_steps
     meta_out["wall_time_s"] = _time.perf_counter() - wall_start
@@ -394,8 +382,8 @@ def run_closed_loop(
 
     return Trajectory(
         t=t_grid[:K].copy(),
-        x=x,
-        y=y,
+        x=values[:, list(plant.state_index)],
+        y=values[:, list(out_idx)] + noise[:K],
         u_cmd=u_cmd,
         u=u,
         d=dist_table[:K].copy(),
@@ -415,6 +403,27 @@ def run_closed_loop(
         failure_reason=failure,
         meta=meta_out,
     )
+
+
+def _per_sample(values: list, width: int | None, hold: np.ndarray, what: str, notes: list) -> tuple[np.ndarray, int]:
+    """Per-controller-sample vectors (None where absent) held on the communication grid.
+
+    Returns an array (K, width) with NaN where a sample gave nothing, and the width; ``width``
+    None takes the size of the first vector given (0 when none was).
+    """
+    if width is None:
+        first = next((v for v in values if v is not None), None)
+        width = 0 if first is None else int(np.asarray(first).size)
+    table = np.full((max(len(values), 1), width), np.nan)
+    for j, v in enumerate(values):
+        if v is None:
+            continue
+        v = np.asarray(v, dtype=float).reshape(-1)
+        if v.size != width:
+            notes.append(f"extras[{what!r}] has {v.size} values, expected {width}; not recorded")
+            break
+        table[j] = v
+    return table[hold], width
 
 
 def _keep_prediction(predictions: list, t: float, dt: float, x_pred, n_x: int) -> None:
