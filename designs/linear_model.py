@@ -30,7 +30,14 @@ class LinearModel:
     output_names: tuple[str, ...]
 
     def __post_init__(self) -> None:
-        n_x = self.A.shape[0]
+        for name in ("A", "B", "C", "D", "x_op", "u_op"):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"LinearModel.{name} has non-finite entries (NaN or inf)")
+            object.__setattr__(self, name, arr)
+        for name in ("state_names", "input_names", "output_names"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        n_x = self.A.shape[0] if self.A.ndim == 2 else -1
         checks = {
             "A": (self.A, (n_x, n_x)),
             "B": (self.B, (n_x, self.B.shape[1] if self.B.ndim == 2 else -1)),
@@ -43,7 +50,11 @@ class LinearModel:
             raise ValueError(f"LinearModel.D has shape {self.D.shape}, expected {(self.C.shape[0], self.B.shape[1])}")
         if len(self.state_names) != n_x or len(self.input_names) != self.B.shape[1] or len(self.output_names) != self.C.shape[0]:
             raise ValueError("LinearModel names do not match the matrix sizes")
-        if self.dt < 0:
+        if self.x_op.shape != (n_x,) or self.u_op.shape != (self.B.shape[1],):
+            raise ValueError(
+                f"LinearModel.x_op {self.x_op.shape} / u_op {self.u_op.shape} must have shapes ({n_x},) / ({self.B.shape[1]},)"
+            )
+        if not np.isfinite(self.dt) or self.dt < 0:
             raise ValueError(f"LinearModel.dt must be >= 0 (0 = continuous), got {self.dt}")
 
     @property

@@ -62,3 +62,22 @@ def test_discretize_matches_python_control(lin):
         discretize(d, 0.02)
     with pytest.raises(ValueError, match="dt must be > 0"):
         discretize(lin, 0.0)
+
+
+def test_linear_model_validation(lin):
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="LinearModel.A has non-finite"):
+        replace(lin, A=np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="LinearModel.B has shape"):
+        replace(lin, B=np.ones((3, 1)))
+    with pytest.raises(ValueError, match="x_op"):
+        replace(lin, x_op=np.zeros(3))
+    with pytest.raises(ValueError, match="names do not match"):
+        replace(lin, state_names=("a", "b"))
+    with pytest.raises(ValueError, match="dt must be >= 0"):
+        replace(lin, dt=-1.0)
+    m = replace(lin, x_op=[0.0, 0.0, 0.0, 0.0])  # lists are coerced to float arrays
+    assert m.x_op.dtype == float
+    with pytest.raises(ValueError, match="output 'q' is not a state"):
+        lin.with_outputs(("q",))
