@@ -174,6 +174,9 @@ def main(out_dir: str | os.PathLike = REPO / "build" / "bench", fmu_path: str | 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "cosim.json").write_text(json.dumps(result, indent=1, sort_keys=True))
+    print(f"cosim: bare fmpy loop {result['bare_us']:.2f} us/step, master loop {result['master_us']:.2f} us/step, "
+          f"ratio {result['ratio']:.3f} (target <= {result['target_ratio']}); raw ctypes floor "
+          f"{result['raw_us']:.2f} us/step -> {out / 'cosim.json'}")
     return result
 
 
@@ -182,6 +185,4 @@ if __name__ == "__main__":
     parser.add_argument("--fmu", default=str(DEFAULT_FMU))
     parser.add_argument("--out", default=str(REPO / "build" / "bench"))
     args = parser.parse_args()
-    res = main(args.out, args.fmu)
-    print(f"bare {res['bare_us']:.2f} us/step, master {res['master_us']:.2f} us/step, "
-          f"ratio {res['ratio']:.3f} (raw floor {res['raw_us']:.2f} us/step)")
+    main(args.out, args.fmu)
