@@ -119,7 +119,7 @@ def _ordered_metrics(results: ExperimentResults, defs: dict) -> list[str]:
 
 def _json_script(data: Any) -> str:
     """JSON safe to place inside a <script> element."""
-    text = json.dumps(data, separators=(",", ":"), allow_nan=False, default=_json_default)
+    text = json.dumps(data, separators=(",", ":"), allow_nan=False, ensure_ascii=False, default=_json_default)
     return text.replace("</", "<\\/").replace("<!--", "<\\!--")
 
 

@@ -221,3 +221,14 @@ def test_cli_builds_from_results_root_and_rejects_bad_dir(tmp_path, synthetic_re
         cli_main(["build", str(tmp_path / "nowhere"), "--out", str(out)])
     assert exc.value.code == 2
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_mpc_predicted_horizons_drawn(built_reports, real_results):
+    """The runner records MPC horizons in the trajectory meta; the report overlays them."""
+    results = load_experiment(real_results)
+    mpc = next(r for r in results.runs if r.controller == "MPC" and r.scenario == "small tilt")
+    n_pred = len(mpc.load_trajectory().meta["predictions"])
+    assert n_pred > 0
+    _, doc = _page(built_reports, "tiny_report")
+    traj_fig = next(s.text for s in doc.xpath("//script[@data-figure]") if "Trajectories — small tilt" in s.text)
+    assert traj_fig.count('"name":"MPC predicted at t=') == 2 * min(n_pred, 8)  # position and angle rows
