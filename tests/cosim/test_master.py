@@ -229,3 +229,14 @@ def test_trajectory_meta_and_save_load_roundtrip(plant, seed_lqr, tmp_path):
     assert back.failure_reason == traj.failure_reason
     import json
     assert back.meta == json.loads(json.dumps(traj.meta))
+
+
+def test_outputs_that_are_not_states(cartpole_fmu):
+    """Measured outputs may be any real variable: der(theta) equals omega, time equals t."""
+    with FmuPlant(cartpole_fmu, outputs=("theta", "der(theta)", "time")) as plant:
+        traj = run_closed_loop(plant, FeedForward(np.ones((100, 1))), Schedule(1.0, 0.01, 0.005),
+                               Signals(safe_set={}), x0=[0.0, 0.0, 0.05, 0.0])
+    assert traj.success and traj.x.shape == (201, 4) and traj.y.shape == (201, 3)
+    np.testing.assert_array_equal(traj.output("theta"), traj.state("theta"))
+    np.testing.assert_array_equal(traj.output("der(theta)"), traj.state("omega"))
+    np.testing.assert_allclose(traj.output("time"), traj.t, rtol=0, atol=1e-12)
