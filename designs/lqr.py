@@ -3,7 +3,8 @@
 The seed LQR guide's script (A, B of its linearized cart-pole, Bryson Q = diag(4, 0.25, 100, 1),
 R = 1/400) gives K = [-40.00, -48.59, -288.10, -50.62] with poles −40.52, −10.02,
 −1.05 ± 0.91j when run; the "Expected Output" it prints ([-2.0, -2.83, 39.21, 7.04]) does not
-follow from its own code. This module reproduces the computation, not the printed text.
+follow from its own code (with the article's A, B that printed gain leaves eigenvalues 21.5 and
+0.87 in the right half-plane). This module reproduces the computation, not the printed text.
 """
 
 from __future__ import annotations

@@ -22,7 +22,9 @@ def test_seed_script_in_our_api(seed_AB):
     np.testing.assert_allclose(d.K, SEED_K, atol=5e-3)
     np.testing.assert_allclose(d.poles, SEED_POLES, atol=5e-3)
     # The seed's printed "Expected Output" does not follow from its code.
-    assert not np.allclose(d.K, [[-2.0, -2.83, 39.21, 7.04]], atol=1.0)
+    printed = np.array([[-2.0, -2.83, 39.21, 7.04]])
+    assert not np.allclose(d.K, printed, atol=1.0)
+    assert np.linalg.eigvals(A - B @ printed).real.max() > 20  # the printed gain destabilizes
     # K = R⁻¹ Bᵀ S as in the seed's script, S solves the CARE.
     np.testing.assert_allclose(d.K, np.linalg.solve(R, B.T @ d.S), rtol=1e-12)
     residual = A.T @ d.S + d.S @ A - d.S @ B @ np.linalg.solve(R, B.T @ d.S) + Q
