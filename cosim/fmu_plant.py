@@ -25,8 +25,15 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 import fmpy
-from fmpy import extract, read_model_description
+from fmpy import extract, fmi2, read_model_description
 from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
+
+try:  # fmpy's native helper that formats the FMI 2 logger's variadic arguments
+    from fmpy.logging import addLoggerProxy
+except Exception:  # pragma: no cover - platform without the helper: messages stay unformatted
+    addLoggerProxy = None
 
 from plants.casadi_model import CONTROL_INPUT, DISTURBANCE_INPUTS, STATE_NAMES
 
@@ -266,10 +273,6 @@ class FmuPlant:
         }
 
     # ------------------------------------------------------------------ lifecycle
-    def _log(self, status: int, message: bytes | str) -> None:
-        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-        self.messages.append(f"[{_label(status)}] {text}")
-
     def _instantiate(self) -> None:
         if self._unzipdir is None:
             self._unzipdir = extract(str(self.fmu_path))
@@ -281,35 +284,23 @@ class FmuPlant:
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=self._instance_name,
         )
+        messages = self.messages  # the FMU's log; the callbacks do not hold a reference to self
+
+        def log(status: int, message: bytes) -> None:
+            messages.append(f"[{_label(status)}] {message.decode('utf-8', 'replace')}")
+
         if self.fmi_version.startswith("2."):
-            from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
-                fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
-            from fmpy import calloc, free
-
             fmu = FMU2Slave(**kwargs)
-
-            def logger(component, instance_name, status, category, message):
-                self._log(status, message)
-
-            callbacks = fmi2CallbackFunctions()
-            callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-            callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            try:
-                from fmpy.logging import addLoggerProxy
-                addLoggerProxy(ctypes.byref(callbacks))
-            except Exception:  # pragma: no cover - the proxy only formats varargs
-                pass
+            callbacks = fmi2.fmi2CallbackFunctions()
+            callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(lambda env, name, status, category, message: log(status, message))
+            callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+            callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
+            if addLoggerProxy is not None:
+                addLoggerProxy(ctypes.byref(callbacks))  # formats the printf-style arguments
             fmu.instantiate(callbacks=callbacks)
         else:
-            from fmpy.fmi3 import FMU3Slave
-
             fmu = FMU3Slave(**kwargs)
-
-            def log_message(env, status, category, message):
-                self._log(status, message)
-
-            fmu.instantiate(logMessage=log_message)
+            fmu.instantiate(logMessage=lambda env, status, category, message: log(status, message))
         self._fmu = fmu
 
     def _free(self) -> None:
