@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim import ControlStep, FmuPlant, Schedule, Signals, run_closed_loop
+from cosim import ControlStep, FmuPlant, Schedule, Signals, Trajectory, run_closed_loop
 from cosim.protocol import STATUS_ERROR, StatelessObserveMixin
 from designs import StateFeedbackController, linearize, lqr
 from plants import cartpole_model
@@ -110,10 +110,13 @@ def test_fmu_error_during_the_run_is_reported(plant):
     assert np.all(np.isfinite(traj.x))
 
 
-def test_fmu_refusing_to_start_is_reported(plant):
+def test_fmu_refusing_to_start_is_reported(plant, tmp_path):
     traj = run_closed_loop(plant, Zero(), SCHEDULE, x0=X0, parameters={"M": -1.0})
     assert not traj.success and traj.failure_reason.startswith("fmu_error") and "M = -1" in traj.failure_reason
-    assert traj.t.size == 0
+    assert traj.t.size == 0 and traj.x.shape == (0, 4) and traj.u.shape == (0, 1)
+    assert traj.meta["plant_parameters"]["M"] == -1.0  # what was asked for is on record
+    back = Trajectory.load(traj.save(tmp_path / "refused"))
+    assert back.x.shape == (0, 4) and back.failure_reason == traj.failure_reason
     # the same plant runs normally afterwards
     assert run_closed_loop(plant, Zero(), Schedule(0.1, 0.01, 0.005), x0=[0.0] * 4).success
 
