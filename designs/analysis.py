@@ -199,3 +199,31 @@ def integral_margins(design) -> Margins:
 
     A_aug, B_aug = augmented_system(design.model_d, design.C_track)
     return loop_margins(A_aug, B_aug, design.K, design.dt)
+
+
+def pid_loop(tuning, model_d: LinearModel, position: str = "x", angle: str = "theta"):
+    """(A_ol, B_ol, K_ol) of the cascade PID loop broken at the plant input (ZOH plant at its dt).
+
+    States [plant x; PID ξ] (see :func:`designs.pid.pid_state_space`); the return ratio is
+    L(z) = K_ol (zI − A_ol)⁻¹ B_ol and the closed loop is A_ol − B_ol K_ol.
+    """
+    from designs.pid import pid_state_space
+
+    if not model_d.is_discrete:
+        raise ValueError("pid_loop needs the discrete (ZOH) plant model at the controller's sample time")
+    for role, name in (("position", position), ("angle", angle)):
+        if name not in model_d.state_names:
+            raise ValueError(f"{role} {name!r} is not a state {list(model_d.state_names)}")
+    Cy = np.eye(model_d.n_x)[[model_d.state_names.index(position), model_d.state_names.index(angle)]]
+    Ac, Bc, Cc, Dc = pid_state_space(tuning, model_d.dt)
+    n_x, n_c = model_d.n_x, Ac.shape[0]
+    A_ol = np.block([[model_d.A, np.zeros((n_x, n_c))], [Bc @ Cy, Ac]])
+    B_ol = np.vstack([model_d.B, np.zeros((n_c, model_d.n_u))])
+    K_ol = -np.hstack([Dc @ Cy, Cc])
+    return A_ol, B_ol, K_ol
+
+
+def pid_margins(tuning, model_d: LinearModel, position: str = "x", angle: str = "theta") -> Margins:
+    """Margins of the sampled cascade PID loop broken at the plant input (see :func:`pid_loop`)."""
+    A_ol, B_ol, K_ol = pid_loop(tuning, model_d, position, angle)
+    return loop_margins(A_ol, B_ol, K_ol, model_d.dt)

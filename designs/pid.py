@@ -114,6 +114,36 @@ def default_cascade_tuning(params=None) -> CascadePIDTuning:
     return cascade_from_state_feedback(place(lin.A, lin.B, DEFAULT_POLES).K)
 
 
+def pid_state_space(tuning: CascadePIDTuning, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The unsaturated cascade as a discrete linear system ξ[k+1] = Ac ξ + Bc y, F = Cc ξ + Dc y.
+
+    y = [x, θ] (deviations, reference 0); ξ = [x[k−1], θ[k−1], D[x], D[θ], ∫(r − x), ∫(θ − θ_ref)]
+    with the integrator states dropped when their gain is 0 (so that no uncontrollable unit
+    pole remains). Equal to :class:`PIDController` while θ_ref and F are inside their limits and
+    from the second sample on (the controller starts with zero derivatives).
+    """
+    pos, ang = tuning.position, tuning.angle
+    a_x, a_t = pos.tf / (pos.tf + dt), ang.tf / (ang.tf + dt)
+    # Filter updates as rows over [ξ; y]: D_new = a D + (1 − a)(y − y_prev)/dt.
+    # Order of the full state: 0 x_prev, 1 th_prev, 2 Dx, 3 Dth, 4 i_pos, 5 i_ang; then y: 6 x, 7 θ.
+    dx_new = np.zeros(8)
+    dx_new[[2, 0, 6]] = [a_x, -(1 - a_x) / dt, (1 - a_x) / dt]
+    dth_new = np.zeros(8)
+    dth_new[[3, 1, 7]] = [a_t, -(1 - a_t) / dt, (1 - a_t) / dt]
+    th_ref = -pos.kp * np.eye(8)[6] + pos.ki * np.eye(8)[4] - pos.kd * dx_new
+    e_th = np.eye(8)[7] - th_ref
+    force = ang.kp * e_th + ang.ki * np.eye(8)[5] + ang.kd * dth_new
+    nxt = np.vstack([np.eye(8)[6], np.eye(8)[7], dx_new, dth_new,
+                     np.eye(8)[4] - dt * np.eye(8)[6], np.eye(8)[5] + dt * e_th])
+    keep = [0, 1, 2, 3] + ([4] if pos.ki > 0 else []) + ([5] if ang.ki > 0 else [])
+    cols = keep + [6, 7]
+    M = nxt[np.ix_(keep, cols)]
+    n = len(keep)
+    Ac, Bc = M[:, :n], M[:, n:]
+    Cc, Dc = force[keep].reshape(1, -1), force[[6, 7]].reshape(1, 2)
+    return Ac, Bc, Cc, Dc
+
+
 class _FilteredDerivative:
     def __init__(self, tf: float, dt: float):
         self.a = tf / (tf + dt)

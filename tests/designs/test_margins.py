@@ -107,3 +107,30 @@ def test_lqi_loop_margins_include_the_integrator(lin):
     assert m.gm_low == pytest.approx(0.1441, abs=1e-3)
     assert m.gm_high == pytest.approx(2.786, abs=1e-2)
     assert m.pm_deg == pytest.approx(54.10, abs=0.05)
+
+
+def test_pid_loop_is_stable_at_50_hz_with_computed_margins(lin):
+    from designs import PIDController, default_cascade_tuning
+    from designs.analysis import pid_loop, pid_margins
+    from designs.pid import pid_state_space
+
+    ld = discretize(lin, DT)
+    tuning = default_cascade_tuning()
+    A, B, K = pid_loop(tuning, ld)
+    assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 0.999
+    m = pid_margins(tuning, ld)
+    _check_interval_by_eigenvalues(A, B, K, m, DT)
+    assert m.gm_low == pytest.approx(0.3694, abs=1e-3)
+    assert m.gm_high == pytest.approx(4.972, abs=1e-2)
+    assert m.pm_deg == pytest.approx(42.84, abs=0.05)
+    # The state-space form reproduces the controller (unsaturated, from the first sample on).
+    Ac, Bc, Cc, Dc = pid_state_space(tuning, DT)
+    rng = np.random.default_rng(5)
+    ys = rng.normal(size=(60, 2)) * [0.01, 0.002]
+    ctrl = PIDController(tuning, DT)
+    xi = np.zeros(Ac.shape[0])
+    xi[:2] = ys[0]
+    for k, y in enumerate(ys):
+        u = ctrl.step(k * DT, [y[0], 0.0, y[1], 0.0]).u[0]
+        assert u == pytest.approx((Cc @ xi + Dc @ y)[0], abs=1e-12)
+        xi = Ac @ xi + Bc @ y
