@@ -384,10 +384,12 @@ def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: 
                          "error_y": {"type": "data", "array": errs, "visible": True, "thickness": 1.2},
                          "text": texts, "textposition": "outside", "legendgroup": c,
                          "hovertemplate": f"{c}<br>%{{x}}<br>%{{y:.4g}} {unit}<extra></extra>"})
-    layout = _base_layout(f"{metric}" + (f" [{unit}]" if unit else ""), 340)
+    layout = _base_layout(f"{metric}" + (f" [{unit}]" if unit else ""), 380)
     layout.update({"xaxis": {"type": "category", "automargin": True},
                    "yaxis": {"title": {"text": unit}, "gridcolor": "#eee", "rangemode": "tozero"},
-                   "margin": {"l": 60, "r": 10, "t": 70, "b": 40}})
+                   "margin": {"l": 60, "r": 10, "t": 40, "b": 40},
+                   "legend": {"orientation": "h", "y": -0.12, "yanchor": "top", "x": 0.0, "xanchor": "left",
+                              "font": {"size": 10}}})
     if box:
         layout["boxmode"] = "group"
     else:
