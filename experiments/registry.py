@@ -166,6 +166,11 @@ class Kind:
         if self.casadi_only and design.model != "casadi":
             return ("kind", "needs the CasADi twin of the plant (design.model = 'casadi')",
                     "design.model = 'casadi', or a linear kind")
+        if "solver" in self.params and params.get("solver") is not None:
+            from designs.nmpc_casadi import SOLVERS
+
+            if params["solver"] not in SOLVERS:
+                return ("solver", f"unknown value {params['solver']!r}", ", ".join(SOLVERS))
         return None
 
 
@@ -269,7 +274,7 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
 
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
     """Nonlinear MPC on the CasADi twin (multiple shooting, RK4)."""
-    from designs import NonlinearMPC
+    from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
     lim = _mpc_limits(ctx)

@@ -347,7 +347,7 @@ def _progress(total: int, enabled: bool):
 
 def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jobs: int | None = None,
               scheduler: str | None = None, progress: bool = True, command: str | None = None,
-              log: Callable[[str], None] | None = None) -> BatchReport:
+              log: Callable[[str], None] | None = None, code: str | None = None) -> BatchReport:
     """Run every run of ``configs`` that is not cached under ``out`` and write the results.
 
     Parameters
@@ -358,6 +358,9 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
     scheduler : address of a Dask distributed scheduler; when given, runs go there
     progress : show a tqdm progress bar with ETA on stderr
     command : the command line recorded in the provenance
+    log : called with the one-line summary at the end
+    code : code version for the cache keys (default :func:`code_version` of the sources now);
+        pin it to keep keys stable while the sources are being edited
     """
     t0 = time.perf_counter()
     out = Path(out)
@@ -365,7 +368,7 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise ValueError(f"experiment names must be unique in a batch; repeated: {sorted(dup)}")
-    code = code_version()
+    code = code_version() if code is None else code
     shas: dict[Path, str] = {}
     plans = [plan_experiment(c, out, code, shas) for c in configs]
     records: dict[str, dict] = {}

@@ -1,0 +1,224 @@
+"""The batch runner on small real runs: determinism, cache, SIGKILL + resume, Dask, failures."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.trajectory import Trajectory
+from experiments.config import expand_runs, load_experiment
+from experiments.runner import code_version, run_batch, run_key
+
+REPO = Path(__file__).resolve().parents[2]
+#: Wall-clock measurements: the only columns allowed to differ between two executions.
+TIMING = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "deadline_misses")
+#: Pinned for the module: other sources may be edited while the suite runs.
+CODE = code_version()
+
+SMALL = '''name = "{name}"
+duration = {duration}
+control_period = 0.02
+comm_step = 0.01
+seeds = {seeds}
+
+[plant]
+fmu = "{fmu}"
+states = ["x", "v", "theta", "omega"]
+input = "F"
+
+[constraints]
+force = 20.0
+track = 0.5
+
+[[controllers]]
+name = "LQR"
+kind = "lqr"
+
+[[controllers]]
+name = "LQI"
+kind = "lqi"
+
+[[controllers]]
+name = "MPC"
+kind = "mpc-osqp"
+horizon = 10
+
+[[scenarios]]
+name = "tilt"
+x0 = {{ theta = 0.05 }}
+noise = {{ x = 0.001, theta = 0.001 }}
+
+[[scenarios]]
+name = "push"
+x0 = {{}}
+noise = {{ x = 0.001, theta = 0.001 }}
+disturbances = [{{ input = "F_dist", kind = "pulse", start = 0.2, duration = 0.1, amplitude = 5.0 }}]
+'''
+
+
+def write(tmp_path: Path, fmu: Path, name="small", duration=1.0, seeds="[0, 1]", extra="") -> Path:
+    f = tmp_path / f"{name}.toml"
+    f.write_text(SMALL.format(name=name, duration=duration, seeds=seeds, fmu=fmu) + extra)
+    return f
+
+
+def read_rows(path: Path, drop=TIMING) -> list[dict]:
+    rows = list(csv.DictReader(io.StringIO(path.read_text())))
+    return [{k: v for k, v in r.items() if k not in drop} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def small_file(tmp_path_factory, cartpole_fmu) -> Path:
+    return write(tmp_path_factory.mktemp("exp"), cartpole_fmu)
+
+
+@pytest.fixture(scope="module")
+def serial_out(small_file, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("serial")
+    report = run_batch([load_experiment(small_file)], out, jobs=1, progress=False, code=CODE)
+    assert report.total == 12 and report.executed == 12 and report.cached == 0
+    return out / "small"
+
+
+def test_results_layout(serial_out, small_file):
+    exp = json.loads((serial_out / "experiment.json").read_text())
+    assert exp["name"] == "small" and exp["source"] == str(small_file) and exp["question"]
+    manifest = json.loads((serial_out / "manifest.json").read_text())
+    assert manifest["experiment"] == "small" and manifest["question"] == exp["question"]
+    assert len(manifest["runs"]) == 12
+    keys = {r["key"] for r in manifest["runs"]}
+    assert len(keys) == 12
+    run = manifest["runs"][0]
+    traj = Trajectory.load(serial_out / run["trajectory"])
+    assert traj.meta["run_key"] == run["key"] and traj.t.size == 101
+    lqr = manifest["designs"]["LQR"]
+    assert lqr["kind"] == "lqr" and np.asarray(lqr["gains"]["K"]).shape == (1, 4)
+    assert len(lqr["poles"]) == 4 and all(abs(complex(*p)) < 1 for p in lqr["poles"])  # z-plane
+    assert lqr["margins"]["sampled"]["gm_high"] > 1
+    prov = manifest["provenance"]
+    for k in ("git_commit", "git_dirty", "date", "machine", "python", "packages", "fmu", "command", "wall_time_s"):
+        assert k in prov, k
+    assert len(prov["fmu"]["sha256"]) == 64 and prov["packages"]["numpy"]
+    rows = read_rows(serial_out / "metrics.csv", drop=())
+    assert [r["success"] for r in rows] == ["true"] * 12
+    assert sorted(rows, key=lambda r: (r["controller"], r["scenario"], int(r["sweep_index"]), int(r["seed"]))) == rows
+    # noise makes the seeds differ; the same seed is the same run
+    a, b = (r for r in rows if r["controller"] == "LQR" and r["scenario"] == "tilt")
+    assert a["effort_u2"] != b["effort_u2"]
+
+
+def test_serial_and_parallel_identical_and_rerun_cached(serial_out, small_file, tmp_path):
+    cfg = load_experiment(small_file)
+    report = run_batch([cfg], tmp_path, jobs=2, progress=False, code=CODE)
+    assert report.executed == 12
+    par = tmp_path / "small"
+    # every deterministic column is bit-identical (floats are written with repr)
+    assert read_rows(par / "metrics.csv") == read_rows(serial_out / "metrics.csv")
+    for r in json.loads((par / "manifest.json").read_text())["runs"]:
+        t1 = Trajectory.load(par / r["trajectory"])
+        t2 = Trajectory.load(serial_out / r["trajectory"])
+        assert np.array_equal(t1.x, t2.x) and np.array_equal(t1.u, t2.u) and np.array_equal(t1.y, t2.y)
+    before = (par / "metrics.csv").read_bytes()
+    again = run_batch([cfg], tmp_path, jobs=2, progress=False, code=CODE)
+    assert (again.cached, again.executed) == (12, 0)
+    assert (par / "metrics.csv").read_bytes() == before   # cached timings too: byte for byte
+
+
+def test_cache_key_covers_run_fmu_and_code(small_file):
+    run = expand_runs(load_experiment(small_file))[0]
+    code = code_version()
+    k = run_key(run, "a" * 64, code)
+    assert k == run_key(json.loads(json.dumps(run)), "a" * 64, code)
+    assert k != run_key(run, "b" * 64, code)
+    assert k != run_key(run, "a" * 64, "0" * 64)
+    changed = json.loads(json.dumps(run))
+    changed["scenario"]["x0"]["theta"] = 0.06
+    assert k != run_key(changed, "a" * 64, code)
+
+
+def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu):
+    f = write(tmp_path, cartpole_fmu, name="killme", duration=1.0, seeds="[0, 1, 2, 3]")
+    out = tmp_path / "out"
+    script = ("import sys; from experiments.config import load_experiment; from experiments.runner import run_batch; "
+              "run_batch([load_experiment(sys.argv[1])], sys.argv[2], jobs=2, progress=False, code=sys.argv[3])")
+    cmd = [sys.executable, "-c", script, str(f), str(out), CODE]
+    proc = subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    runs_dir = out / "killme" / "runs"
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list(runs_dir.glob("*/result.json"))) >= 3:
+                break
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)   # the runner and its workers, no cleanup
+        proc.wait()
+    done_before = len(list(runs_dir.glob("*/result.json")))
+    assert 3 <= done_before < 24, "the batch was not interrupted mid-way"
+    assert not (out / "killme" / "metrics.csv").exists()
+    report = run_batch([load_experiment(f)], out, jobs=2, progress=False, code=CODE)
+    assert report.total == 24 and report.cached == done_before and report.executed == 24 - done_before
+    rows = read_rows(out / "killme" / "metrics.csv", drop=())
+    assert len(rows) == 24 and len({r["key"] for r in rows}) == 24
+    assert all(r["success"] == "true" for r in rows)
+    for r in rows:
+        assert Trajectory.load(runs_dir / r["key"] / "trajectory").t.size == 101
+
+
+def test_dask_local_cluster(serial_out, small_file, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        report = run_batch([load_experiment(small_file)], tmp_path, scheduler=cluster.scheduler_address,
+                           progress=False, code=CODE)
+    assert report.executed == 12 and report.failed == 0
+    assert read_rows(tmp_path / "small" / "metrics.csv") == read_rows(serial_out / "metrics.csv")
+
+
+def test_failed_runs_are_recorded_and_others_kept(tmp_path, cartpole_fmu):
+    text = f'''name = "failing"
+duration = 2.0
+control_period = 0.02
+[plant]
+fmu = "{cartpole_fmu}"
+states = ["x", "v", "theta", "omega"]
+input = "F"
+[constraints]
+force = 1.0
+[[controllers]]
+name = "LQR"
+kind = "lqr"
+[[controllers]]
+name = "bad poles"
+kind = "pole-placement"
+poles = [-2.0, -2.0, -3.0, -4.0]
+[[scenarios]]
+name = "small"
+x0 = {{ theta = 0.01 }}
+[[scenarios]]
+name = "too much for 1 N"
+x0 = {{ theta = 0.4 }}
+'''
+    f = tmp_path / "failing.toml"
+    f.write_text(text)
+    report = run_batch([load_experiment(f)], tmp_path, jobs=1, progress=False, code=CODE)
+    assert report.total == 4 and report.failed == 3
+    rows = {(r["controller"], r["scenario"]): r for r in read_rows(tmp_path / "failing" / "metrics.csv", drop=())}
+    assert rows[("LQR", "small")]["success"] == "true"
+    fell = rows[("LQR", "too much for 1 N")]
+    assert fell["success"] == "false" and "safe_set" in fell["failure_reason"] and fell["cost_J"] == "nan"
+    bad = rows[("bad poles", "small")]
+    assert bad["success"] == "false" and bad["failure_reason"].startswith("setup_error: ValueError: poles")
+    manifest = json.loads((tmp_path / "failing" / "manifest.json").read_text())
+    assert {r["key"]: r["trajectory"] for r in manifest["runs"]}[bad["key"]] is None
+    assert Trajectory.load(tmp_path / "failing" / "runs" / fell["key"] / "trajectory").success is False
