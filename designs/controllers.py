@@ -130,10 +130,12 @@ class LQIController:
         if not (math.isfinite(self.tracking_time) and self.tracking_time >= dt):
             raise ValueError(f"tracking_time must be a finite time >= dt = {dt} [s], got {tracking_time}")
         md = design.model_d
+        if reference is not None and not callable(reference):
+            raise ValueError(f"reference must be a callable t [s] -> setpoint or None, got {type(reference).__name__}")
         first = design.tracked[0]
-        self._ref_idx = _reference_index(md.state_names, first, reference) if first in md.state_names else None
-        if reference is not None and self._ref_idx is None:
-            _reference_index(md.state_names, "x", reference)  # validates callability
+        # The reference is the setpoint of the first tracked output; when that output is a state
+        # the proportional part also acts on x − x_ref (no integrator lag on setpoint changes).
+        self._ref_idx = md.state_names.index(first) if (reference is not None and first in md.state_names) else None
         self._back = np.linalg.pinv(-design.Ki)  # (n_t, n_u)
         self.reset()
 
