@@ -308,7 +308,7 @@ def _headline(results: ExperimentResults, defs: dict) -> dict[str, Any]:
         failures = [r for r in runs if not r.success]
         if runs and len(failures) == len(runs):
             reasons = list(dict.fromkeys(r.failure_reason or "no reason recorded" for r in failures))
-            rows.append({"scenario": s, "cells": [], "n_failed": len(failures),
+            rows.append({"scenario": s, "cells": [], "n_failed": len(failures), "failed_by": "",
                          "all_failed": "every run failed: " + "; ".join(reasons[:3])
                          + (f" (+{len(reasons) - 3} more)" if len(reasons) > 3 else "")})
             continue
@@ -336,7 +336,11 @@ def _headline(results: ExperimentResults, defs: dict) -> dict[str, Any]:
                 detail = f"next: {v.runner_up} ({fmt(v.runner_up_value)})"
             cells.append({"best": v.best, "value": fmt(v.best_value), "unit": unit, "detail": detail,
                           "tie": v.tie})
-        rows.append({"scenario": s, "cells": cells, "n_failed": len(failures), "all_failed": ""})
+        per_controller = [f"{c} {sum(not r.success for r in results.runs_of(c, s))}/{len(results.runs_of(c, s))}"
+                          for c in results.controllers
+                          if any(not r.success for r in results.runs_of(c, s))]
+        rows.append({"scenario": s, "cells": cells, "n_failed": len(failures), "all_failed": "",
+                     "failed_by": ", ".join(per_controller)})
     return {"metrics": metrics, "rows": rows}
 
 
@@ -548,8 +552,12 @@ def _index_row(results: ExperimentResults, report: Path, defs: dict) -> dict[str
     if metric:
         for s in results.scenarios:
             v = verdict(results, metric, s, defs.get(metric))
-            if v is not None:
-                bests.append(f"{s}: {v.best}")
+            if v is None:
+                bests.append(f"{s}: n/a")
+            elif v.runner_up is None or v.tie or not math.isfinite(v.relative):
+                bests.append(f"{s}: {v.best}" + (f" (tied with {v.runner_up})" if v.tie else ""))
+            else:
+                bests.append(f"{s}: {v.best} ({_percent(v.relative)} below {v.runner_up})")
     return {"name": results.name, "href": report.name, "question": results.question or "n/a",
             "n_runs": len(results.runs), "n_failed": sum(not r.success for r in results.runs),
             "controllers": len(results.controllers), "scenarios": len(results.scenarios),

@@ -227,13 +227,15 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
     Bounds are dashed grey lines; stretches outside them are overdrawn in translucent red; a
     failed run ends with a black cross. A run's recorded MPC predictions (``meta["predictions"]``: list of
     ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thin dotted
-    lines on the position and angle rows.
+    lines on the position and angle rows. Non-zero disturbance inputs and a non-zero cart
+    reference of the first run are drawn in black (dash-dot and dashed).
     """
     layout = _base_layout(f"Trajectories — {scenario}", 720)
     layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]", "force F [N]"]))
     shapes: list[dict] = []
     data: list[dict] = []
     ref_drawn = False
+    dist_traces: list[dict] = []
     for run in runs:
         traj = run.trajectory
         if traj is None or len(traj.t) == 0:
@@ -282,13 +284,32 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
                 data.append(_line(t, ref, "reference x", "#000000", dash="dash", width=1.2, group="reference",
                                   hover_unit="m (reference)"))
                 ref_drawn = True
+        if not dist_traces:
+            dist_traces = _disturbance_traces(traj)
         if predictions:
             data.extend(_prediction_traces(traj, color, group))
+    data.extend(dist_traces)
     for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.force, "3")):
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
     return {"data": data, "layout": layout}
+
+
+def _disturbance_traces(traj: Trajectory) -> list[dict]:
+    """The run's non-zero disturbance inputs as traces of the force row."""
+    d = np.asarray(traj.d, dtype=float)
+    if d.ndim != 2 or d.shape[0] != len(traj.t):
+        return []
+    names = tuple(traj.names.get("disturbance_names", ())) or tuple(f"d{i}" for i in range(d.shape[1]))
+    out = []
+    for i in range(min(d.shape[1], len(names))):
+        col = d[:, i]
+        if np.any(np.isfinite(col)) and np.nanmax(np.abs(col)) > 0:
+            out.append(_line(traj.t, col, f"disturbance {names[i]}", "#000000", dash="dashdot", width=1.2,
+                              group=f"disturbance {names[i]}", xaxis="x3", yaxis="y3",
+                             hover_unit="(disturbance input)"))
+    return out
 
 
 def _prediction_traces(traj: Trajectory, color: str, group: str) -> list[dict]:
