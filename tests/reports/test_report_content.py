@@ -232,3 +232,34 @@ def test_mpc_predicted_horizons_drawn(built_reports, real_results):
     _, doc = _page(built_reports, "tiny_report")
     traj_fig = next(s.text for s in doc.xpath("//script[@data-figure]") if "Trajectories — small tilt" in s.text)
     assert traj_fig.count('"name":"MPC predicted at t=') == 2 * min(n_pred, 8)  # position and angle rows
+
+
+def test_truncated_failed_runs_are_drawn_to_where_they_stopped(built_reports, synthetic_results):
+    results = load_experiment(synthetic_results)
+    failed = [r for r in results.runs if not r.success and r.scenario == "extreme-tilt"]
+    assert failed
+    _, doc = _page(built_reports, "synthetic")
+    fig_text = next(s.text for s in doc.xpath("//script[@data-figure]") if "Trajectories — extreme-tilt" in s.text)
+    figure = json.loads(fig_text)
+    for c in {r.controller for r in failed}:
+        ends = [t for t in figure["data"] if t.get("hovertemplate", "").startswith(f"{c} (failed) stopped:")]
+        assert len(ends) == 2  # position and angle rows
+        reason = next(r.failure_reason for r in failed if r.controller == c and r.seed == "0")
+        assert reason in ends[0]["hovertemplate"]
+
+
+def test_folders_with_almost_nothing_still_render(tmp_path):
+    only_manifest = tmp_path / "results" / "empty"
+    only_manifest.mkdir(parents=True)
+    (only_manifest / "manifest.json").write_text("{}")
+    only_csv = tmp_path / "results" / "csv_only"
+    only_csv.mkdir()
+    (only_csv / "metrics.csv").write_text(
+        "experiment,controller,scenario,seed,success,failure_reason,effort_u2\n"
+        "csv_only,A,s1,0,false,solver diverged,\ncsv_only,B,s1,0,true,,nan\n")
+    built = build_reports([tmp_path / "results"], tmp_path / "out")
+    assert sorted(p.name for p in built.reports) == ["csv_only.html", "empty.html"]
+    doc = lxml.html.fromstring((tmp_path / "out" / "csv_only.html").read_text(encoding="utf-8"))
+    assert "solver diverged" in doc.xpath('string(//table[@id="failures-table"])')
+    cells = doc.xpath('//table[@id="metrics-table"]/tbody/tr/td[4]')
+    assert [c.text_content().strip() for c in cells] == ["failed", "n/a"]
