@@ -131,3 +131,15 @@ def test_bad_arguments_raise_value_error(plant):
         run_closed_loop(plant, Zero(), SCHEDULE, Signals(disturbances={"u_dist": Step(0.1, 1.0)}), x0=X0)
     with pytest.raises(ValueError, match="safe_set names"):
         run_closed_loop(plant, Zero(), SCHEDULE, Signals(safe_set={"phi": 1.0}), x0=X0)
+
+
+def test_non_finite_sample_is_named(plant):
+    """Our FMUs refuse to produce a non-finite state themselves (see the doStep test above);
+    the loop's own check names the variable and time for FMUs that do not."""
+    from cosim.master import _check_sample
+
+    safe = ((2, -1.0, 1.0, "theta"),)
+    assert _check_sample([0.0, 0.0, 0.5, 0.0], safe, 0.1, plant) == ""
+    assert _check_sample([0.0, math.inf, 0.5, 0.0], safe, 0.1, plant).startswith("non_finite: v = inf at t=0.1 s")
+    assert _check_sample([0.0, 0.0, math.nan, 0.0], safe, 0.1, plant).startswith("non_finite: theta = nan")
+    assert _check_sample([0.0, 0.0, 1.5, 0.0], safe, 0.1, plant).startswith("safe_set: theta = 1.5 left [-1, 1]")

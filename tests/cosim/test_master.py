@@ -240,3 +240,28 @@ def test_outputs_that_are_not_states(cartpole_fmu):
     np.testing.assert_array_equal(traj.output("theta"), traj.state("theta"))
     np.testing.assert_array_equal(traj.output("der(theta)"), traj.state("omega"))
     np.testing.assert_allclose(traj.output("time"), traj.t, rtol=0, atol=1e-12)
+
+
+def test_start_time_shifts_the_grid_only(plant):
+    """The cart-pole is time-invariant: starting at t0 = 1.5 s gives the same states on the
+    shifted grid t0 + k h; a disturbance profile is sampled in absolute time."""
+    commands = np.linspace(-2.0, 2.0, 50)
+    base = run_closed_loop(plant, FeedForward(commands), Schedule(0.5, 0.01, 0.005), x0=[0.0, 0.0, 0.02, 0.0])
+    late = run_closed_loop(plant, FeedForward(commands), Schedule(0.5, 0.01, 0.005, start=1.5),
+                           x0=[0.0, 0.0, 0.02, 0.0])
+    assert late.t[0] == 1.5 and late.t[-1] == pytest.approx(2.0) and late.t_ctrl[0] == 1.5
+    np.testing.assert_allclose(late.x, base.x, rtol=0, atol=1e-13)
+    step = Signals(disturbances={"F_dist": Sine(1.0, 1.0, start=1.7)})
+    dist = run_closed_loop(plant, FeedForward(commands), Schedule(0.5, 0.01, 0.005, start=1.5), step,
+                           x0=[0.0, 0.0, 0.02, 0.0])
+    assert np.all(dist.d[dist.t < 1.7 - 1e-12, 0] == 0.0) and np.abs(dist.d[:, 0]).max() > 0.5
+
+
+def test_state_order_is_the_callers(cartpole_fmu):
+    order = ("theta", "omega", "x", "v")
+    with FmuPlant(cartpole_fmu) as a, FmuPlant(cartpole_fmu, states=order) as b:
+        ta = run_closed_loop(a, FeedForward(np.ones((50, 1))), Schedule(0.5, 0.01, 0.005), x0=[0.1, 0.0, 0.02, 0.0])
+        tb = run_closed_loop(b, FeedForward(np.ones((50, 1))), Schedule(0.5, 0.01, 0.005), x0=[0.02, 0.0, 0.1, 0.0])
+    np.testing.assert_array_equal(tb.x, ta.x[:, [2, 3, 0, 1]])
+    assert tb.names["state_names"] == order
+    np.testing.assert_array_equal(tb.state("theta"), ta.state("theta"))
