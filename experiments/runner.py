@@ -138,6 +138,8 @@ class Planned:
     key: str
     run: dict
     run_dir: Path
+    fmu: Path
+    fmu_sha256: str
 
     @property
     def result_path(self) -> Path:
@@ -168,7 +170,7 @@ def plan_experiment(config: ExperimentConfig, out: Path, code: str, fmu_shas: di
         if key in seen:  # identical runs (e.g. a sweep listing a value twice) run once
             continue
         seen.add(key)
-        plan.runs.append(Planned(config.name, key, run, out_dir / "runs" / key))
+        plan.runs.append(Planned(config.name, key, run, out_dir / "runs" / key, config.plant.fmu, sha))
     return plan
 
 
@@ -372,7 +374,7 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
     shas: dict[Path, str] = {}
     plans = [plan_experiment(c, out, code, shas) for c in configs]
     records: dict[str, dict] = {}
-    pending: list[tuple[Planned, str, str]] = []
+    pending: list[Planned] = []
     total = 0
     for plan in plans:
         for p in plan.runs:
@@ -381,13 +383,16 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
             if rec is not None:
                 records[p.key] = rec
             else:
-                pending.append((p, str(plan.config.plant.fmu), plan.fmu_sha256))
+                pending.append(p)
     cached = total - len(pending)
-    pending.sort(key=lambda item: -item[0].cost())
+    pending.sort(key=lambda p: -p.cost())
     failed = lost = 0
     bar = _progress(len(pending), progress)
     try:
         for p, result in _execute(pending, jobs, scheduler):
+            if not result.get("lost") and _fmu_changed(p, result):
+                result = {"lost": True, "failure_reason": "fmu_changed: the FMU file was replaced or "
+                          f"removed during the batch ({result['failure_reason']})"}
             if result.get("lost"):
                 records[p.key] = _lost(p, result["failure_reason"])
                 lost += 1
@@ -408,15 +413,25 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
     return report
 
 
-def _task_for(p: Planned, fmu: str, sha: str) -> dict:
-    return {"key": p.key, "run": p.run, "fmu_path": fmu, "fmu_sha256": sha}
+def _fmu_changed(p: Planned, result: dict) -> bool:
+    """A set-up failure while the FMU is not the planned one is environmental: not cached."""
+    if result["success"] or result.get("trajectory") is not None:
+        return False
+    try:
+        return file_sha256(p.fmu) != p.fmu_sha256
+    except FileNotFoundError:
+        return True
+
+
+def _task_for(p: Planned) -> dict:
+    return {"key": p.key, "run": p.run, "fmu_path": str(p.fmu), "fmu_sha256": p.fmu_sha256}
 
 
 def _execute(pending, jobs: int | None, scheduler: str | None):
     """Yield (Planned, result) as runs finish, locally or on a Dask cluster."""
     if not pending:
         return
-    tasks = [(p, _task_for(p, fmu, sha)) for p, fmu, sha in pending]
+    tasks = [(p, _task_for(p)) for p in pending]
     if scheduler is not None:
         yield from _execute_dask(tasks, scheduler)
         return

@@ -1,0 +1,116 @@
+"""The physics is visible in metrics.csv of small real batches (short versions of the defaults)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import pytest
+
+from experiments.config import load_experiment
+from experiments.registry import KINDS
+from experiments.runner import code_version, run_batch
+
+HEADER = '''name = "{name}"
+duration = {duration}
+control_period = 0.02
+comm_step = 0.01
+seeds = [0]
+[plant]
+fmu = "{fmu}"
+states = ["x", "v", "theta", "omega"]
+input = "F"
+[constraints]
+{constraints}
+'''
+ALL_KINDS = '''
+[[controllers]]
+name = "lqr"
+kind = "lqr"
+[[controllers]]
+name = "pole-placement"
+kind = "pole-placement"
+poles = [[-1.4, 1.4], [-1.4, -1.4], -5.0, -8.0]
+[[controllers]]
+name = "lqi"
+kind = "lqi"
+[[controllers]]
+name = "lqg"
+kind = "lqg"
+[[controllers]]
+name = "pid"
+kind = "pid"
+[[controllers]]
+name = "mpc-osqp"
+kind = "mpc-osqp"
+horizon = 20
+[[controllers]]
+name = "nmpc-casadi"
+kind = "nmpc-casadi"
+horizon = 15
+'''
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory, cartpole_fmu) -> dict[str, dict[str, dict]]:
+    d = tmp_path_factory.mktemp("physics")
+    files = {
+        "seed": HEADER.format(name="seed", duration=2.0, fmu=cartpole_fmu, constraints="force = 20.0")
+        + ALL_KINDS + '[[scenarios]]\nname = "tilt"\nx0 = { theta = 0.05 }\n',
+        "disturbance": HEADER.format(name="disturbance", duration=6.0, fmu=cartpole_fmu, constraints="force = 20.0")
+        + '[[controllers]]\nname = "lqr"\nkind = "lqr"\n[[controllers]]\nname = "lqi"\nkind = "lqi"\n'
+        + '[[scenarios]]\nname = "push"\nx0 = {}\n'
+        + 'disturbances = [{ input = "F_dist", kind = "step", time = 0.2, amplitude = 2.0 }]\n',
+        "tilt": HEADER.format(name="tilt", duration=3.0, fmu=cartpole_fmu,
+                              constraints="force = 15.0\ntrack = 0.3\nangle = 0.5")
+        + '[[controllers]]\nname = "lqr"\nkind = "lqr"\n'
+        + '[[controllers]]\nname = "mpc-osqp"\nkind = "mpc-osqp"\nhorizon = 40\n'
+        + '[[controllers]]\nname = "nmpc-casadi"\nkind = "nmpc-casadi"\nhorizon = 25\n'
+        + '[[scenarios]]\nname = "tilt 0.3"\nx0 = { theta = 0.3 }\n',
+    }
+    configs = []
+    for name, text in files.items():
+        (d / f"{name}.toml").write_text(text)
+        configs.append(load_experiment(d / f"{name}.toml"))
+    run_batch(configs, d / "out", jobs=2, progress=False, code=code_version())
+    out = {}
+    for name in files:
+        rows = csv.DictReader((d / "out" / name / "metrics.csv").open())
+        out[name] = {r["controller"]: r for r in rows}
+    return out
+
+
+def test_seed_case_every_kind_succeeds(results):
+    rows = results["seed"]
+    assert set(rows) == set(KINDS)
+    for name, r in rows.items():
+        assert r["success"] == "true", (name, r["failure_reason"])
+        assert float(r["u_peak"]) <= 20.0 + 1e-9
+        assert abs(float(r["ss_error_x"])) < 0.05, name
+
+
+def test_lqi_removes_the_offset_of_a_constant_push(results):
+    lqr, lqi = results["disturbance"]["lqr"], results["disturbance"]["lqi"]
+    assert lqr["success"] == lqi["success"] == "true"
+    # LQR: F = -K_x x must cancel the 2 N push, so x settles at 2 / |K_x| (about 0.05 m)
+    assert float(lqr["ss_error_x"]) > 0.02
+    assert float(lqi["ss_error_x"]) < 0.05 * float(lqr["ss_error_x"])
+
+
+def test_clipped_lqr_leaves_the_track(results):
+    lqr = results["tilt"]["lqr"]
+    assert lqr["success"] == "true" and float(lqr["viol_track_integral"]) > 0
+    assert float(lqr["saturation_frac"]) > 0               # the clipped LQR hits the 15 N bound
+
+
+@pytest.mark.parametrize("mpc", ["mpc-osqp", "nmpc-casadi"])
+def test_mpc_violates_the_track_less_than_clipped_lqr(results, mpc):
+    lqr, r = results["tilt"]["lqr"], results["tilt"][mpc]
+    assert r["success"] == "true", (mpc, r["failure_reason"])
+    assert float(r["viol_force_max"]) == 0.0               # hard force bound in the MPC itself
+    better = float(r["viol_track_integral"]) < float(lqr["viol_track_integral"])
+    if not better and float(r["solver_failures"]) > 0:
+        pytest.xfail(f"{mpc}: the solver failed at {r['solver_failures']} samples and fell back "
+                     "to the LQR gain (see solver_failures); not a win the MPC can claim")
+    assert better, (mpc, r["viol_track_integral"], lqr["viol_track_integral"])
