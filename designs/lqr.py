@@ -43,6 +43,18 @@ def _sorted(poles: np.ndarray) -> np.ndarray:
     return poles[np.lexsort((poles.imag, poles.real))]
 
 
+def _check_stabilizing(poles: np.ndarray, discrete: bool) -> None:
+    """A mode on the stability boundary that Q does not weight stays there: say so, naming Q."""
+    margin = 1 - np.abs(poles) if discrete else -poles.real
+    bad = poles[margin <= 1e-9]
+    if bad.size:
+        modes = ", ".join(f"{z.real + 0.0:.4g}{z.imag + 0.0:+.4g}j" for z in bad)
+        raise ValueError(
+            f"Q leaves closed-loop pole(s) {modes} on the stability boundary: (A, Q) is not detectable; "
+            "weight the states of those modes (e.g. the cart position)"
+        )
+
+
 def lqr(A, B, Q, R, N=None) -> LQRDesign:
     """Continuous LQR: u = −K x minimizing J = ∫ xᵀQx + uᵀRu + 2xᵀNu dt subject to ẋ = Ax + Bu.
 
@@ -54,6 +66,7 @@ def lqr(A, B, Q, R, N=None) -> LQRDesign:
     S = scipy.linalg.solve_continuous_are(A, B, Q, R, s=N)
     K = np.linalg.solve(R, B.T @ S + N.T)
     poles = _sorted(np.linalg.eigvals(A - B @ K))
+    _check_stabilizing(poles, discrete=False)
     return LQRDesign(K=K, S=S, poles=poles, Q=Q, R=R, N=N, dt=0.0)
 
 
@@ -67,6 +80,7 @@ def dlqr(Ad, Bd, Q, R, N=None, dt: float = 1.0) -> LQRDesign:
     S = scipy.linalg.solve_discrete_are(Ad, Bd, Q, R, s=N)
     K = np.linalg.solve(R + Bd.T @ S @ Bd, Bd.T @ S @ Ad + N.T)
     poles = _sorted(np.linalg.eigvals(Ad - Bd @ K))
+    _check_stabilizing(poles, discrete=True)
     return LQRDesign(K=K, S=S, poles=poles, Q=Q, R=R, N=N, dt=float(dt))
 
 

@@ -159,3 +159,12 @@ def test_bryson_bad_input():
     Q, R = bryson([0.5, np.inf], [2.0])
     np.testing.assert_allclose(np.diag(Q), [4.0, 0.0])
     np.testing.assert_allclose(R, [[0.25]])
+
+
+def test_unweighted_boundary_mode_is_refused(lin):
+    """Q without cart-position weight leaves the cart's double integrator at s = 0."""
+    with pytest.raises(ValueError, match="Q leaves closed-loop pole.*not detectable"):
+        lqr(lin.A, lin.B, np.diag([0.0, 0.0, 1.0, 0.0]), 1.0)
+    ld = discretize(lin, 0.02)
+    with pytest.raises(ValueError, match="Q leaves closed-loop pole"):
+        dlqr(ld.A, ld.B, np.diag([0.0, 0.0, 1.0, 0.0]), 1.0)
