@@ -78,7 +78,8 @@ class QPLayout:
         return slice(a, a + self.n_u)
 
     def slack(self, k: int) -> slice:
-        """Slacks σ_k of the soft bounds at stage k = 1..N (fraction of the bound)."""
+        """Slacks of the soft bounds at stage k = 1..N, in units of ``MPCDesign.slack_scale``
+        (σ_k = slack_scale · z[slack(k)], σ the violation as a fraction of the bound)."""
         self._check_k(k, 1, self.horizon, "slack")
         a = self._s_start + (k - 1) * self.n_soft
         return slice(a, a + self.n_soft)
@@ -236,6 +237,11 @@ class MPCDesign:
     @property
     def layout(self) -> QPLayout:
         return QPLayout(self.horizon, self.n_x, self.n_u, len(self.soft_index), self.dF_max is not None)
+
+    @property
+    def slack_scale(self) -> float:
+        """σ per unit of the QP's slack variable: 1/ρ₁ (so the L1 term has weight 1)."""
+        return 1.0 / self.slack_l1
 
     @property
     def position_index(self) -> int:
@@ -406,14 +412,17 @@ def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
     S_t = design.S * np.outer(Dx, Dx)
     R_t = design.R * np.outer(Du, Du)
 
+    # slacks enter as s = σ / sig with sig = 1/ρ₁, so the L1 term is Σ s with unit weight:
+    # a linear cost of size ρ₁ would otherwise set OSQP's relative dual tolerance
+    sig = design.slack_scale
     # ---- cost: ½zᵀPz = Σ x̃ᵀQ̃x̃ + x̃_NᵀS̃x̃_N + Σ ũᵀR̃ũ + ρ₂ Σ σ² ----
     blocks = [2.0 * Q_t] * N + [2.0 * S_t] + [2.0 * R_t] * N
     if n_s:
-        blocks.append(2.0 * design.slack_l2 * np.eye(N * n_s))
+        blocks.append(2.0 * design.slack_l2 * sig**2 * np.eye(N * n_s))
     P = sp.block_diag(blocks, format="csc")
     q0 = np.zeros(L.n_z)
     if n_s:
-        q0[L.slack_all()] = design.slack_l1
+        q0[L.slack_all()] = design.slack_l1 * sig   # = 1: ρ₁σ = s
     # reference: −2 Q̃ r̃_k on x̃_k, with r̃_k = e_pos · r_k / Dx_pos
     ipos = design.position_index
     e = np.zeros(n_x)
@@ -459,7 +468,7 @@ def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
         x_op_soft = design.model.x_op[list(design.soft_index)] / Dx[list(design.soft_index)]
         Sx = sp.hstack([sp.csc_matrix((N * n_s, n_x)), sp.kron(sp.eye(N), sel)])
         Zu = sp.csc_matrix((N * n_s, N * n_u))
-        Bs = sp.kron(sp.eye(N), sp.diags(b_t))
+        Bs = sp.kron(sp.eye(N), sp.diags(b_t * sig))
         rows.append(sp.hstack([Sx, Zu, -Bs]))
         l_parts.append(np.full(N * n_s, -np.inf))
         u_parts.append(np.tile(b_t - x_op_soft, N))

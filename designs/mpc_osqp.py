@@ -10,8 +10,10 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+import clarabel
 import numpy as np
 import osqp
+import scipy.sparse as sp
 
 from cosim.protocol import (
     STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, ControlStep,
@@ -22,13 +24,15 @@ from designs.mpc import MPCDesign, build_qp
 FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
 
 #: OSQP settings of ``mpc-osqp`` (chosen with ``python -m benchmarks``; see designs/MPC.md).
-#: With the Bryson scaling and the warm start (shifted solution + LQR tail + LQR correction of
-#: the prediction gap), ADMM stops at its first termination check on most steps, so a tight
-#: tolerance is cheap; it bounds the force error near 1e-6 N without polishing (which costs
-#: one extra sparse factorization, ~110 µs, per step).
+#: The problem arrives Bryson-scaled (and its slacks scaled so the L1 weight is 1); OSQP's own
+#: Ruiz equilibration on top of that slowed convergence and failed on some states, so it is
+#: off. With the warm start (shifted solution + LQR tail + LQR correction of the prediction
+#: gap) ADMM stops at its first termination check on most steps, so a tight tolerance is
+#: cheap; it keeps the force error near 1e-5 N without polishing (polishing costs one more
+#: sparse factorization, ~110 µs, per step).
 DEFAULT_OSQP_SETTINGS: dict = dict(
-    eps_abs=1e-7, eps_rel=1e-7, rho=3.0, polishing=False, check_termination=5,
-    adaptive_rho=True, warm_starting=True, max_iter=4000, scaling=10, verbose=False,
+    eps_abs=1e-7, eps_rel=1e-7, rho=0.1, scaling=0, polishing=False, check_termination=5,
+    adaptive_rho=True, warm_starting=True, max_iter=1000, verbose=False,
 )
 
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
@@ -68,6 +72,40 @@ class _OsqpHandle:
         return res.info.status_val, res.info.status, res.info.iter, res.x, res.y
 
 
+class ClarabelRetry:
+    """The same scaled QP solved by Clarabel (interior point): slower, but it converges where
+    ADMM stalls — typically when the state is far outside a soft bound and many slacks are
+    active, an LP-like corner where OSQP may run out of iterations or report a false
+    infeasibility. l ≤ Az ≤ u becomes Az + s = b with s in {0} (equality rows) or s ≥ 0."""
+
+    def __init__(self, P, A, settings: dict | None = None) -> None:
+        self.P = sp.triu(P, format="csc")
+        self.A = A.tocsr()
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        for k, v in (settings or {}).items():
+            setattr(self.settings, k, v)
+
+    def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray):
+        """Returns (solved, status, iterations, z, y) with y in OSQP's sign convention."""
+        eq = l == u
+        up = ~eq & (u < _INFTY)
+        lo = ~eq & (l > -_INFTY)
+        A = sp.vstack([self.A[eq], self.A[up], -self.A[lo]], format="csc")
+        b = np.concatenate([u[eq], u[up], -l[lo]])
+        cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
+        sol = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings).solve()
+        status = str(sol.status)
+        solved = status == "Solved"
+        zd = np.asarray(sol.z)
+        y = np.zeros(l.size)
+        n_eq, n_up = int(eq.sum()), int(up.sum())
+        y[eq] = zd[:n_eq]
+        y[up] += zd[n_eq:n_eq + n_up]
+        y[lo] -= zd[n_eq + n_up:]
+        return solved, status, int(sol.iterations), np.asarray(sol.x), y
+
+
 class MPCSolverError(RuntimeError):
     """The MPC solver returned no usable solution and the failure policy is ``raise``."""
 
@@ -89,6 +127,9 @@ class OsqpMPC:
     on_failure : "raise" (MPCSolverError), "hold_last" (repeat the last applied force) or
         "fallback_lqr" (u = u_op − K x, clipped to the force bounds); recorded as the status
     settings : OSQP settings overriding :data:`DEFAULT_OSQP_SETTINGS`
+    retry : when OSQP does not return "solved", solve the same QP once more with Clarabel
+        (:class:`ClarabelRetry`) before ``on_failure`` applies; extras["solver"] says which
+        solver produced the move
 
     ``step(t, y)`` takes y = the full state in design order (x, v, θ, ω) and returns a
     ControlStep whose extras hold ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x)
@@ -98,7 +139,7 @@ class OsqpMPC:
 
     def __init__(self, design: MPCDesign, reference: Callable[[float], float] | None = None,
                  on_failure: str = "fallback_lqr", settings: dict | None = None,
-                 normalize_cost: bool = False) -> None:
+                 retry: bool = True, normalize_cost: bool = False) -> None:
         self.design = design
         self.reference = reference
         self.on_failure = check_failure_policy(on_failure)
@@ -112,6 +153,7 @@ class OsqpMPC:
         problem = osqp.OSQP()
         problem.setup(qp.P, qp.q0.copy(), qp.A, self._l0.copy(), self._u0.copy(), **opts)
         self._solver = _OsqpHandle(problem)
+        self._retry = ClarabelRetry(qp.P, qp.A) if retry else None
         # index arrays and buffers for the hot path
         self._rows_x0 = np.arange(L.row_initial().start, L.row_initial().stop)
         self._z_x0 = L.x(0)
@@ -211,9 +253,18 @@ class OsqpMPC:
         else:
             solver.warm_start(self._Phi @ xt0, self._Psi @ xt0 + self._y_c)
         status_val, status, iterations, z, y_dual = solver.solve()
+        used = "osqp"
         if status_val != _SOLVED:
-            self._z_prev = None
-            return self._failure(t0, x0, status, iterations)
+            if self._retry is None:
+                self._z_prev = None
+                return self._failure(t0, x0, status, iterations)
+            q_now = self._q if self.reference is not None else self.qp.q0
+            solved, r_status, r_iter, z, y_dual = self._retry.solve(q_now, l, u)
+            status = f"osqp: {status}; clarabel: {r_status}"
+            if not solved:
+                self._z_prev = None
+                return self._failure(t0, x0, status, iterations)
+            used = "clarabel"
         self._z_prev = z
         self._y_prev = y_dual
         u_cmd = self._u_op + z[self._z_u0] * self.design.u_scale
@@ -223,8 +274,9 @@ class OsqpMPC:
         extras = {
             "iterations": int(iterations),
             "solver_status": status,
+            "solver": used,
             "x_pred": x_pred,
-            "slack_max": float(slack.max()) if slack.size else 0.0,
+            "slack_max": float(slack.max()) * self.design.slack_scale if slack.size else 0.0,
             "violation_now": self._violation(y),
         }
         return ControlStep(u=u_cmd, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
@@ -259,7 +311,7 @@ class OsqpMPC:
 
     def _failure(self, t0: float, x0: np.ndarray, solver_status: str, iterations: int) -> ControlStep:
         extras = {
-            "iterations": int(iterations), "solver_status": solver_status,
+            "iterations": int(iterations), "solver_status": solver_status, "solver": "none",
             "x_pred": np.full((self.design.horizon + 1, self.design.n_x), np.nan),
             "slack_max": float("nan"), "violation_now": float("nan"),
         }
