@@ -175,3 +175,15 @@ x0 = {{ phi = 0.05 }}
     bad.write_text(text.replace("rod_mass", "m"))
     with pytest.raises(ConfigError, match=r"plant\.parameters\.m: 'm' is not a parameter of RodCart"):
         load_experiment(bad)
+
+
+def test_cli_validate_and_list(capsys):
+    from experiments.cli import main
+
+    assert main(["validate", str(HERE / "good_minimal.toml")]) == 0
+    assert "ok:" in capsys.readouterr().out
+    assert main(["validate", str(HERE / "good_minimal.toml"), str(BAD / "unknown_kind.toml")]) == 1
+    assert "controllers[0].kind: unknown value 'lqr2'" in capsys.readouterr().err
+    assert main(["list"]) == 0
+    listed = capsys.readouterr().out
+    assert all(p.name in listed for p in SHIPPED) and "monte_carlo_large" in listed
