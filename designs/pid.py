@@ -19,8 +19,10 @@ kp_θ = k3, kd_θ = k4, kp_x = k1/k3, kd_x = k2/k3 (:func:`cascade_from_state_fe
 Default tuning (:func:`default_cascade_tuning`): the gain of the pole-placement baseline
 (continuous poles −1.4 ± 1.4j, −5, −8 [1/s] on the default cart-pole) mapped as above, a slow
 position integrator (ki_x = kp_x / 8 s), no angle integrator, derivative filters tf = 0.01 s
-(half a 50 Hz sample), θ_ref limited to ±0.3 rad. Its linearized 50 Hz closed loop is stable
-(checked in tests/designs/test_pid.py by simulation of the nonlinear twin and of the ZOH model).
+(half a 50 Hz sample), θ_ref limited to ±0.3 rad. Its 50 Hz closed loop with the ZOH model is
+stable (largest |z| = 0.997, the position integrator; gain interval [0.37, 4.97], PM 42.8°,
+see :func:`designs.analysis.pid_margins`) and it balances the nonlinear twin from a 0.1 rad tilt
+(tests/designs/test_margins.py, tests/designs/test_controllers.py).
 
 Anti-windup (``anti_windup="clamping"``): an integrator is not advanced when its increment would
 push a saturated output (F at ±u_max, or θ_ref at ±theta_ref_max) further past its limit.
