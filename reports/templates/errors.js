@@ -8,3 +8,11 @@ window.addEventListener("unhandledrejection", function (event) {
   var box = document.getElementById("script-errors");
   if (box) { box.textContent += "unhandled rejection: " + event.reason + "\n"; }
 });
+(function () {
+  var original = console.error;
+  console.error = function () {
+    var box = document.getElementById("script-errors");
+    if (box) { box.textContent += "console.error: " + Array.prototype.join.call(arguments, " ") + "\n"; }
+    return original.apply(console, arguments);
+  };
+})();

@@ -72,3 +72,43 @@ def test_index_opens_without_script(built_reports, tmp_path):
     doc = lxml.html.fromstring(proc.stdout)
     names = {tr.get("data-experiment") for tr in doc.xpath('//table[@id="index-table"]/tbody/tr')}
     assert names == {"tiny_report", "synthetic"}
+
+
+SORT_PROBE = """
+<script>
+(function () {
+  var table = document.getElementById("metrics-table");
+  var heads = table.tHead.rows[0].cells, col = -1;
+  for (var i = 0; i < heads.length; i++) { if (heads[i].getAttribute("data-metric") === "effort_u2") { col = i; } }
+  var read = function () {
+    return Array.prototype.map.call(table.tBodies[0].rows, function (r) {
+      return r.cells[col].getAttribute("data-value"); }).join(" ");
+  };
+  heads[col].click();
+  var up = read();
+  heads[col].click();
+  document.getElementById("sort-probe").textContent = up + "\\n" + read();
+})();
+</script>
+"""
+
+
+def test_metrics_table_sorts_by_click(built_reports, tmp_path):
+    """A copy of the report with a probe script that clicks a header twice and records the order."""
+    browser = _chromium()
+    report = next(p for p in built_reports.reports if p.name == "synthetic.html")
+    probe = tmp_path / "probe.html"
+    probe.write_text(report.read_text(encoding="utf-8").replace(
+        "</body>", '<pre id="sort-probe"></pre>' + SORT_PROBE + "</body>"), encoding="utf-8")
+    proc = _run(browser, tmp_path / "profile", "--dump-dom", probe.resolve().as_uri())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = lxml.html.fromstring(proc.stdout)
+    assert doc.xpath('string(//pre[@id="script-errors"])').strip() == ""
+    up, down = (line.split() for line in doc.xpath('string(//pre[@id="sort-probe"])').strip().split("\n"))
+    up_f, down_f = [float(v) for v in up], [float(v) for v in down]
+    finite_up = [v for v in up_f if v == v]
+    finite_down = [v for v in down_f if v == v]
+    assert len(finite_up) >= 6 and finite_up == sorted(finite_up)
+    assert finite_down == sorted(finite_down, reverse=True)
+    n_nan = len(up_f) - len(finite_up)
+    assert n_nan > 0 and all(v != v for v in up_f[-n_nan:]) and all(v != v for v in down_f[-n_nan:])  # failures last
