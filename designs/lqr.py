@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from designs.validation import check_weights, as_matrix
+from designs.validation import check_weights
 
 
 @dataclass(frozen=True)

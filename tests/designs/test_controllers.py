@@ -11,7 +11,7 @@ from designs import (
 from designs.pid import CascadePIDTuning, PIDGains, cascade_from_state_feedback
 from designs.pole_placement import DEFAULT_POLES
 
-from design_helpers import simulate_linear, simulate_nonlinear
+from design_helpers import simulate_nonlinear
 
 DT = 0.02
 X0 = [0.0, 0.0, 0.1, 0.0]  # 0.1 rad tilt

@@ -1,6 +1,5 @@
 """Steady-state Kalman filter and LQG: python-control agreement, DARE covariance by simulation."""
 
-import time
 
 import control
 import numpy as np

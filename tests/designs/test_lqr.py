@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from designs import bryson, dlqr, lqr
-from designs.linear_model import LinearModel, discretize
+from designs.linear_model import discretize
 
 from design_helpers import assert_same_poles, random_system
 
