@@ -144,3 +144,13 @@ def test_fmpy_compile_rebuilds_from_sources(request, tmp_path, monkeypatch, fixt
     rebuilt = fmpy.simulate_fmu(str(unzipdir), stop_time=1.0, output_interval=0.05, start_values=start)
     original = fmpy.simulate_fmu(str(fmu), stop_time=1.0, output_interval=0.05, start_values=start)
     np.testing.assert_allclose(rebuilt["theta"], original["theta"], rtol=1e-12, atol=1e-14)
+
+
+def test_command_line_builds_both_fmus(tmp_path, capsys):
+    from plants.__main__ import main
+
+    assert main(["build", "--out", str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.glob("*.fmu")) == ["CartPole-fmi3.fmu", "CartPole.fmu"]
+    assert read_model_description(str(tmp_path / "CartPole-fmi3.fmu")).fmiVersion == "3.0"
+    assert main(["build", "--out", str(tmp_path), "--plant", str(tmp_path / "nowhere")]) == 1
+    assert "does not exist" in capsys.readouterr().err
