@@ -4,6 +4,7 @@ against the CartPole FMU, one synthetic with failures and MPC predictions) and t
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -63,8 +64,10 @@ x0 = {{ theta = 1.2 }}
 def real_results(tmp_path_factory, cartpole_fmu) -> Path:
     """``<tmp>/results/tiny_report`` written by ``python -m experiments run``."""
     root = tmp_path_factory.mktemp("real")
+    fmu = root / "CartPole.fmu"  # a private copy: other tests may rebuild build/fmus meanwhile
+    shutil.copyfile(cartpole_fmu, fmu)
     toml = root / "tiny_report.toml"
-    toml.write_text(TINY_TOML.format(fmu=Path(cartpole_fmu).resolve()))
+    toml.write_text(TINY_TOML.format(fmu=fmu))
     out = root / "results"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.run(

@@ -10,7 +10,7 @@ import pytest
 
 from reports import figures as fig
 from reports.aggregate import summarize, verdict
-from reports.build import _json_script, fmt
+from reports.display import fmt, json_script
 from reports.results import load_experiment
 
 
@@ -68,7 +68,7 @@ def test_verdict_is_best_and_margin_is_relative(synthetic_results):
 
 
 def test_json_script_cannot_close_its_script_element():
-    text = _json_script({"name": "</script><script>alert(1)</script>", "v": [1.0]})
+    text = json_script({"name": "</script><script>alert(1)</script>", "v": [1.0]})
     assert "</" not in text
 
 

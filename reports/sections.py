@@ -1,0 +1,381 @@
+"""The seven sections of a report, each as the plain data its part of ``report.html`` shows.
+
+Every builder takes the :class:`~reports.results.ExperimentResults` (and what earlier
+sections produced) and returns dicts of text; figures go into a :class:`FigureBag` that hands
+back the id of the ``<div>`` to draw them in.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from reports import figures as fig
+from reports.aggregate import KEY_METRICS, CellSummary, ranking, score, summarize, verdict
+from reports.display import complex_text, flatten, fmt, margin_table, matrix_text, percent, poles_array
+from reports.results import ExperimentResults, Run
+
+#: Metrics drawn as bar/box charts (section 4), when present in metrics.csv.
+CHART_METRICS: tuple[str, ...] = (
+    "cost_J", "effort_u2", "effort_abs", "u_variation", "settling_time_x", "settling_time_theta",
+    "viol_force_time", "viol_track_time", "viol_angle_time", "viol_track_max", "viol_angle_max",
+)
+#: Runs per cell from which charts show distributions (boxes, ECDF) instead of mean ± spread.
+DISTRIBUTION_MIN_SEEDS = 5
+#: The metric whose Monte Carlo distribution is drawn as an ECDF, first one present.
+DISTRIBUTION_METRICS: tuple[str, ...] = ("cost_J", "effort_u2", "settling_time_theta")
+
+
+class FigureBag:
+    """The figures of one page in drawing order; :meth:`add` returns the div id (or None)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, dict]] = []
+
+    def add(self, figure: dict | None) -> str | None:
+        if figure is None:
+            return None
+        fid = f"fig-{len(self.items)}"
+        self.items.append((fid, figure))
+        return fid
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every section needs: the results, metric definitions, names and colors."""
+
+    results: ExperimentResults
+    defs: dict[str, dict[str, str]]
+    metrics: tuple[str, ...]
+    colors: dict[str, str]
+    cells: dict[str, dict[tuple[str, str], CellSummary]]
+
+    def unit(self, metric: str) -> str:
+        return self.defs.get(metric, {}).get("unit", "")
+
+
+def make_context(results: ExperimentResults, defs: dict[str, dict[str, str]]) -> Context:
+    """Metric order (definitions first, then other columns) and every cell's summary."""
+    known = [m for m in defs if m in results.metric_columns]
+    metrics = tuple(known + [m for m in results.metric_columns if m not in known])
+    cells = {m: {(c, s): summarize(results, m, c, s) for c in results.controllers for s in results.scenarios}
+             for m in metrics}
+    return Context(results, defs, metrics, fig.colors_for(results.controllers), cells)
+
+
+# ----------------------------------------------------------------------------- 1 headline
+
+def headline(ctx: Context) -> dict[str, Any]:
+    """Per scenario and key metric: the best controller, its value and its margin."""
+    res = ctx.results
+    metrics = [m for m in KEY_METRICS if m in res.metric_columns
+               and any(math.isfinite(r.metrics.get(m, math.nan)) for r in res.runs)]
+    rows = []
+    for s in res.scenarios:
+        runs = res.runs_of(scenario=s)
+        failures = [r for r in runs if not r.success]
+        if runs and len(failures) == len(runs):
+            reasons = list(dict.fromkeys(r.failure_reason or "no reason recorded" for r in failures))
+            rows.append({"scenario": s, "cells": [], "n_failed": len(failures), "failed_by": "",
+                         "all_failed": "every run failed: " + "; ".join(reasons[:3])
+                         + (f" (+{len(reasons) - 3} more)" if len(reasons) > 3 else "")})
+            continue
+        cells = [_headline_cell(ctx, m, s, runs) for m in metrics]
+        failed_by = [f"{c} {sum(not r.success for r in res.runs_of(c, s))}/{len(res.runs_of(c, s))}"
+                     for c in res.controllers if any(not r.success for r in res.runs_of(c, s))]
+        rows.append({"scenario": s, "cells": cells, "n_failed": len(failures), "all_failed": "",
+                     "failed_by": ", ".join(failed_by)})
+    return {"metrics": metrics, "rows": rows}
+
+
+def _headline_cell(ctx: Context, m: str, s: str, runs: Sequence[Run]) -> dict[str, Any]:
+    unit = ctx.unit(m)
+    ranked = ranking(ctx.results, m, s, ctx.defs.get(m))
+    v = verdict(ctx.results, m, s, ctx.defs.get(m))
+    if v is None:
+        return {"best": None, "detail": "no successful run with a value"}
+    present = {r.controller for r in runs}
+    if len(ranked) > 1 and len(ranked) == len(present) and all(
+            score(m, x) == score(m, ranked[0][1]) for _, x in ranked):
+        return {"best": None, "text": "all equal", "detail": f"{fmt(v.best_value)} {unit}".strip()}
+    if v.runner_up is None:
+        others_failed = any(r.controller != v.best and not r.success for r in runs)
+        detail = "the only controller without a failed run" if others_failed else "only controller with a value"
+    elif v.tie:
+        detail = f"tied with {v.runner_up} ({fmt(v.runner_up_value)})"
+    elif math.isfinite(v.relative):
+        detail = f"{percent(v.relative)} better than {v.runner_up} ({fmt(v.runner_up_value)})"
+    else:
+        detail = f"next: {v.runner_up} ({fmt(v.runner_up_value)})"
+    return {"best": v.best, "value": fmt(v.best_value), "unit": unit, "detail": detail, "tie": v.tie}
+
+
+def index_summary(results: ExperimentResults, defs: dict) -> tuple[str, list[str]]:
+    """The index's headline: the first key metric and, per scenario, who is best by how much."""
+    metric = next((m for m in KEY_METRICS if m in results.metric_columns), None)
+    bests: list[str] = []
+    for s in results.scenarios if metric else ():
+        v = verdict(results, metric, s, defs.get(metric))
+        if v is None:
+            bests.append(f"{s}: n/a")
+        elif v.runner_up is None or v.tie or not math.isfinite(v.relative):
+            bests.append(f"{s}: {v.best}" + (f" (tied with {v.runner_up})" if v.tie else ""))
+        else:
+            bests.append(f"{s}: {v.best} ({percent(v.relative)} below {v.runner_up})")
+    return metric or "n/a", bests
+
+
+# ----------------------------------------------------------------------------- 2 metrics
+
+def _table_cell(cell: CellSummary, best: bool) -> dict[str, Any]:
+    """Text, sort value (NaN sorts last), flags and tooltip of one metrics-table cell."""
+    if cell.n_runs == 0:
+        return {"text": "—", "value": math.nan, "best": False, "failed": False, "title": "no run"}
+    if cell.all_failed:
+        return {"text": "failed", "value": math.nan, "best": False, "failed": True, "title": "; ".join(cell.reasons)}
+    text = fmt(cell.mean)
+    if math.isfinite(cell.spread) and text != "n/a":
+        text += f" ± {fmt(cell.spread, 2)}"
+    notes = [f"{len(cell.values)} seed(s)"]
+    if cell.n_nan:
+        notes.append(f"{cell.n_nan} n/a")
+    if cell.n_failed:
+        notes.append(f"{cell.n_failed} failed: " + "; ".join(cell.reasons))
+        text += f" ⚠{cell.n_failed}"
+    return {"text": text, "value": cell.mean, "best": best, "failed": cell.n_failed > 0, "title": ", ".join(notes)}
+
+
+def metrics_table(ctx: Context) -> dict[str, Any]:
+    """Rows (scenario, controller) × metric columns; best per scenario flagged; failures; every run."""
+    res = ctx.results
+    best: dict[tuple[str, str], str] = {}
+    for m in ctx.metrics:
+        for s in res.scenarios:
+            v = verdict(res, m, s, ctx.defs.get(m))
+            if v is not None and not v.tie and v.runner_up is not None:
+                best[(m, s)] = v.best
+    rows = []
+    for s in res.scenarios:
+        for c in res.controllers:
+            runs = res.runs_of(c, s)
+            if not runs:
+                continue
+            n_ok = sum(r.success for r in runs)
+            rows.append({"scenario": s, "controller": c, "runs": f"{n_ok}/{len(runs)}", "runs_value": n_ok,
+                         "failed": n_ok < len(runs),
+                         "cells": [_table_cell(ctx.cells[m][(c, s)], best.get((m, s)) == c) for m in ctx.metrics]})
+    heads = [{"name": m, "unit": ctx.unit(m), "doc": ctx.defs.get(m, {}).get("doc", "")} for m in ctx.metrics]
+    failures = sorted((r for r in res.runs if not r.success), key=lambda r: (r.scenario, r.controller, r.order))
+    all_runs = []
+    for r in sorted(res.runs, key=lambda r: (r.scenario, r.controller, r.order)):
+        sweep = ", ".join(f"{k} = {fmt(v) if isinstance(v, (int, float)) else v}" for k, v in r.sweep.items())
+        all_runs.append({"scenario": r.scenario, "controller": r.controller, "seed": r.seed, "success": r.success,
+                         "sweep": sweep, "reason": r.failure_reason,
+                         "metric_cells": [(fmt(r.metrics.get(m, math.nan), 6), r.metrics.get(m, math.nan))
+                                          for m in ctx.metrics]})
+    return {"heads": heads, "rows": rows, "failures": failures, "all_runs": all_runs}
+
+
+# ----------------------------------------------------------------------------- 3 trajectories
+
+def constraint_bounds(results: ExperimentResults) -> fig.Bounds:
+    """Force [N], track [m] and angle [rad] limits from experiment.json ``constraints``."""
+    c = results.config.get("constraints") or {}
+
+    def num(key):
+        v = c.get(key) if isinstance(c, dict) else None
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+    return fig.Bounds(force=num("force"), track=num("track"), angle=num("angle"))
+
+
+def shown_runs(results: ExperimentResults, scenario: str) -> list[fig.ShownRun]:
+    """The first run (sweep draw 0, lowest seed) of each controller in ``scenario``."""
+    shown = []
+    for c in results.controllers:
+        runs = sorted(results.runs_of(c, scenario), key=lambda r: r.order)
+        if runs:
+            run = runs[0]
+            label = run.seed if not run.sweep else f"{run.seed}, sweep draw {run.sweep_index}"
+            shown.append(fig.ShownRun(c, label, run.load_trajectory(), run.success, run.failure_reason))
+    return shown
+
+
+def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]], fig.Bounds, list]:
+    """Per scenario: the trajectory and estimate figures; also the bounds and trajectories drawn."""
+    bounds = constraint_bounds(ctx.results)
+    views, drawn = [], []
+    for s in ctx.results.scenarios:
+        shown = shown_runs(ctx.results, s)
+        drawn += [r.trajectory for r in shown if r.trajectory is not None]
+        missing = [r.controller for r in shown if r.trajectory is None]
+        traj_id = figures.add(fig.trajectory_figure(s, shown, ctx.colors, bounds)) if len(missing) < len(shown) else None
+        has_pred = any(r.trajectory is not None and isinstance(r.trajectory.meta.get("predictions"), list)
+                       for r in shown)
+        views.append({"name": s, "traj": traj_id, "est": figures.add(fig.estimate_figure(s, shown, ctx.colors)),
+                      "missing": missing, "seeds": sorted({r.seed for r in shown}), "has_pred": has_pred})
+    return views, bounds, drawn
+
+
+# ----------------------------------------------------------------------------- 4 charts
+
+def charts(ctx: Context, figures: FigureBag) -> dict[str, Any]:
+    """Bar (few seeds) or box (many) charts of CHART_METRICS, and ECDFs for Monte Carlo cells."""
+    res = ctx.results
+    max_seeds = max((len(res.runs_of(c, s)) for c in res.controllers for s in res.scenarios), default=0)
+    box = max_seeds >= DISTRIBUTION_MIN_SEEDS
+    ids, quiet = [], []
+    for m in CHART_METRICS:
+        if m not in ctx.cells:
+            continue
+        vals = [v for cell in ctx.cells[m].values() for v in cell.values]
+        if not vals:
+            quiet.append(f"{m}: n/a in every run")
+        elif all(v == 0 for v in vals):
+            quiet.append(f"{m} = 0 in every run")
+        else:
+            ids.append(figures.add(fig.metric_chart(m, ctx.unit(m), res.scenarios, res.controllers,
+                                                    ctx.cells[m], ctx.colors, box)))
+    distributions = []
+    metric = next((m for m in DISTRIBUTION_METRICS if m in ctx.cells), None)
+    if box and metric:
+        for s in res.scenarios:
+            if max(len(res.runs_of(c, s)) for c in res.controllers) >= DISTRIBUTION_MIN_SEEDS:
+                distributions.append(figures.add(fig.ecdf_figure(metric, ctx.unit(metric), s, res.controllers,
+                                                                 ctx.cells[metric], ctx.colors)))
+    return {"ids": ids, "quiet": quiet, "distributions": distributions, "box": box, "max_seeds": max_seeds}
+
+
+# ----------------------------------------------------------------------------- 5 solver time
+
+def control_period_s(results: ExperimentResults, drawn: Sequence[Any] = ()) -> float | None:
+    """The controller period [s] from the config, else from the first trajectory's t_ctrl."""
+    p = results.config.get("control_period")
+    if isinstance(p, (int, float)) and not isinstance(p, bool) and p > 0:
+        return float(p)
+    for traj in drawn:
+        if len(traj.t_ctrl) > 1:
+            return float(np.median(np.diff(traj.t_ctrl)))
+    return None
+
+
+def solve_times_ms(runs: Sequence[Run]) -> np.ndarray:
+    """Every controller step's solve time [ms] of ``runs`` (the trajectories' ``solve_time``)."""
+    parts = []
+    for run in runs:
+        if run.trajectory_path is None:
+            continue
+        try:
+            with np.load(run.trajectory_path.with_suffix(".npz"), allow_pickle=False) as data:
+                parts.append(np.asarray(data["solve_time"], dtype=float).reshape(-1) * 1e3)
+        except (OSError, KeyError, ValueError):
+            continue
+    return np.concatenate(parts) if parts else np.array([])
+
+
+def solver(ctx: Context, figures: FigureBag, drawn: Sequence[Any]) -> dict[str, Any]:
+    """Histogram of solve times per controller against the period, and a summary table."""
+    period = control_period_s(ctx.results, drawn)
+    period_ms = None if period is None else period * 1e3
+    samples = {c: solve_times_ms(ctx.results.runs_of(c)) for c in ctx.results.controllers}
+    fid = figures.add(fig.solve_time_figure(samples, ctx.colors, period_ms)) \
+        if any(v.size for v in samples.values()) else None
+    rows = []
+    for c, v in samples.items():
+        v = v[np.isfinite(v)]
+        rows.append({"controller": c, "n": int(v.size),
+                     "median": fmt(np.median(v)) if v.size else "n/a",
+                     "p95": fmt(np.percentile(v, 95)) if v.size else "n/a",
+                     "max": fmt(v.max()) if v.size else "n/a",
+                     "misses": int(np.sum(v > period_ms)) if (v.size and period_ms) else "n/a"})
+    return {"id": fid, "rows": rows, "period_ms": None if period_ms is None else fmt(period_ms)}
+
+
+# ----------------------------------------------------------------------------- 6 designs
+
+def is_discrete(entry: dict, poles: np.ndarray) -> bool:
+    """Whether a design's poles are z-plane poles: an explicit ``dt`` > 0, else all poles in
+    the closed unit disc with one in the right half plane (impossible for a stable s-plane design)."""
+    dt = entry.get("dt")
+    if isinstance(dt, (int, float)) and not isinstance(dt, bool):
+        return dt > 0
+    return bool(np.all(np.abs(poles) <= 1 + 1e-9) and np.any(poles.real > 0))
+
+
+def _design_card(name: str, entry: dict) -> dict[str, Any]:
+    gains = entry.get("gains") if isinstance(entry.get("gains"), dict) else {}
+    margins = entry.get("margins") if isinstance(entry.get("margins"), dict) else {}
+    poles = poles_array(entry.get("poles"))
+    estimator = poles_array(entry.get("estimator_poles"))
+    extra = {k: v for k, v in entry.items() if k not in ("kind", "gains", "margins", "poles", "estimator_poles")}
+    return {"name": name, "kind": str(entry.get("kind", "")),
+            "gains": [(k, matrix_text(v)) for k, v in gains.items()],
+            "poles": [] if poles is None else [complex_text(p) for p in poles],
+            "estimator_poles": [] if estimator is None else [complex_text(p) for p in estimator],
+            "margins": margin_table(margins), "extra": flatten(extra)}
+
+
+def designs(ctx: Context, figures: FigureBag) -> dict[str, Any]:
+    """A card per design (controller order) and pole maps (s-plane and z-plane as recorded)."""
+    order = {c: i for i, c in enumerate(ctx.results.controllers)}
+    items = sorted(((n, e) for n, e in ctx.results.designs.items() if isinstance(e, dict)),
+                   key=lambda ne: (order.get(ne[0], len(order)), ne[0]))
+    planes: dict[bool, dict[str, np.ndarray]] = {False: {}, True: {}}
+    for name, entry in items:
+        for key, label in (("poles", name), ("estimator_poles", f"{name} estimator")):
+            p = poles_array(entry.get(key))
+            if p is not None:
+                planes[is_discrete(entry, p)][label] = p
+    colors = fig.colors_for([n for n, _ in items])
+    colors.update(ctx.colors)
+    pole_ids = [figures.add(fig.poles_figure(planes[d], colors, discrete=d)) for d in (False, True) if planes[d]]
+    return {"cards": [_design_card(n, e) for n, e in items], "pole_ids": pole_ids}
+
+
+# ----------------------------------------------------------------------------- 7 provenance
+
+def _machine_text(machine: Any) -> str:
+    if isinstance(machine, dict):
+        return ", ".join(f"{k}: {v}" for k, v in machine.items()) or "n/a"
+    return str(machine) if machine else "n/a"
+
+
+def _yes_no(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes (uncommitted changes)" if v else "no"
+    return "n/a"
+
+
+_PROVENANCE_SHOWN = ("fmu", "git_commit", "git_dirty", "date", "machine", "python", "wall_time_s", "command",
+                     "packages")
+
+
+def provenance(results: ExperimentResults) -> dict[str, Any]:
+    """Reproduce command, FMU and hash, git state, date, machine, run time, versions, config."""
+    prov = results.provenance
+    fmu = prov.get("fmu") if isinstance(prov.get("fmu"), dict) else {}
+    source = results.config.get("source")
+    command = prov.get("command") or (
+        f"python -m experiments run {source} --out build/results" if source else "n/a")
+    wall = prov.get("wall_time_s")
+    return {
+        "fmu_name": Path(str(fmu["path"])).name if fmu.get("path") else "n/a",
+        "fmu_path": fmu.get("path") or "n/a",
+        "fmu_sha256": fmu.get("sha256") or "n/a",
+        "git_commit": prov.get("git_commit") or "n/a",
+        "git_dirty": _yes_no(prov.get("git_dirty")),
+        "date": prov.get("date") or "n/a",
+        "machine": _machine_text(prov.get("machine")),
+        "python": prov.get("python") or "n/a",
+        "wall_time": f"{fmt(wall)} s" if isinstance(wall, (int, float)) and not isinstance(wall, bool) else "n/a",
+        "command": command,
+        "source": source or "n/a",
+        "packages": sorted((str(k), str(v)) for k, v in (prov.get("packages") or {}).items()),
+        "other": flatten({k: v for k, v in prov.items() if k not in _PROVENANCE_SHOWN}),
+        "config_json": json.dumps(results.config, indent=2, default=str) if results.config else "n/a",
+    }
