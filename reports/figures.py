@@ -221,14 +221,17 @@ def _force(traj: Trajectory, array: str) -> np.ndarray | None:
 
 
 def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, str],
-                      bounds: Bounds, predictions: bool = True) -> dict[str, Any]:
+                      bounds: Bounds, predictions: bool = True,
+                      setpoints: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
     """Cart position, pole angle and force (applied solid, commanded dotted) of ``runs`` overlaid.
 
     Bounds are dashed grey lines; stretches outside them are overdrawn in translucent red; a
     failed run ends with a black cross. A run's recorded MPC predictions (``meta["predictions"]``: list of
     ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thin dotted
     lines on the position and angle rows. Non-zero disturbance inputs and a non-zero cart
-    reference of the first run are drawn in black (dash-dot and dashed).
+    reference of the first run are drawn in black (dash-dot and dashed); when no trajectory
+    recorded a reference, the scenario's ``setpoints`` ((time [s], cart position [m]) steps,
+    0 before the first) are drawn instead.
     """
     layout = _base_layout(f"Trajectories — {scenario}", 720)
     layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]", "force F [N]"]))
@@ -289,6 +292,17 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         if predictions:
             data.extend(_prediction_traces(traj, color, group))
     data.extend(dist_traces)
+    t_end = max((float(r.trajectory.t[-1]) for r in runs if r.trajectory is not None and len(r.trajectory.t)),
+                default=None)
+    if not ref_drawn and setpoints and t_end is not None:
+        ts, xs = [0.0], [0.0]
+        for t_step, x_ref in sorted(setpoints):
+            ts += [float(t_step), float(t_step)]
+            xs += [xs[-1], float(x_ref)]
+        ts.append(max(t_end, ts[-1]))
+        xs.append(xs[-1])
+        data.append(_line(np.array(ts), np.array(xs), "setpoint x", "#000000", dash="dash", width=1.2,
+                          group="reference", hover_unit="m (setpoint)"))
     for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.force, "3")):
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]

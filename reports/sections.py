@@ -206,6 +206,21 @@ def shown_runs(results: ExperimentResults, scenario: str) -> list[fig.ShownRun]:
     return shown
 
 
+def _scenario_setpoints(results: ExperimentResults, scenario: str) -> list[tuple[float, float]]:
+    """The scenario's cart setpoint steps [(time [s], position [m])] from experiment.json."""
+    for sc in results.config.get("scenarios", []) or []:
+        if isinstance(sc, dict) and sc.get("name") == scenario:
+            steps = []
+            for step in sc.get("setpoints") or []:
+                try:
+                    pair = (step["time"], step["value"]) if isinstance(step, dict) else (step[0], step[1])
+                    steps.append((float(pair[0]), float(pair[1])))
+                except (TypeError, ValueError, IndexError, KeyError):
+                    continue
+            return steps
+    return []
+
+
 def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]], fig.Bounds, list]:
     """Per scenario: the trajectory and estimate figures; also the bounds and trajectories drawn."""
     bounds = constraint_bounds(ctx.results)
@@ -214,7 +229,9 @@ def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]]
         shown = shown_runs(ctx.results, s)
         drawn += [r.trajectory for r in shown if r.trajectory is not None]
         missing = [r.controller for r in shown if r.trajectory is None]
-        traj_id = figures.add(fig.trajectory_figure(s, shown, ctx.colors, bounds)) if len(missing) < len(shown) else None
+        setpoints = _scenario_setpoints(ctx.results, s)
+        traj_id = figures.add(fig.trajectory_figure(s, shown, ctx.colors, bounds, setpoints=setpoints)) \
+            if len(missing) < len(shown) else None
         has_pred = any(r.trajectory is not None and isinstance(r.trajectory.meta.get("predictions"), list)
                        for r in shown)
         views.append({"name": s, "traj": traj_id, "est": figures.add(fig.estimate_figure(s, shown, ctx.colors)),

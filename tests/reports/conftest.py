@@ -53,6 +53,7 @@ horizon = 10
 [[scenarios]]
 name = "small tilt"
 x0 = {{ theta = 0.05 }}
+setpoints = [{{ time = 1.0, value = 0.02 }}]
 
 [[scenarios]]
 name = "hopeless tilt"

@@ -263,3 +263,18 @@ def test_folders_with_almost_nothing_still_render(tmp_path):
     assert "solver diverged" in doc.xpath('string(//table[@id="failures-table"])')
     cells = doc.xpath('//table[@id="metrics-table"]/tbody/tr/td[4]')
     assert [c.text_content().strip() for c in cells] == ["failed", "n/a"]
+
+
+def test_setpoint_drawn_from_the_scenario(built_reports, real_results):
+    config = json.loads((real_results / "experiment.json").read_text())
+    steps = next(s["setpoints"] for s in config["scenarios"] if s["name"] == "small tilt")
+    assert steps == [[1.0, 0.02]]
+    _, doc = _page(built_reports, "tiny_report")
+    figure = json.loads(next(s.text for s in doc.xpath("//script[@data-figure]")
+                             if "Trajectories — small tilt" in s.text))
+    ref = [t for t in figure["data"] if t["name"] in ("setpoint x", "reference x")]
+    assert len(ref) == 1
+    import base64
+
+    y = np.frombuffer(base64.b64decode(ref[0]["y"]["bdata"]), dtype="<f4")
+    assert y[0] == 0.0 and y[-1] == np.float32(0.02)
