@@ -19,7 +19,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any, Mapping, NoReturn
 
 import numpy as np
 
@@ -285,7 +285,7 @@ class _Table:
     def key(self, name: str) -> str:
         return f"{self.path}.{name}" if self.path else name
 
-    def fail(self, path: str, problem: str, allowed: str) -> None:
+    def fail(self, path: str, problem: str, allowed: str) -> NoReturn:
         raise ConfigError(f"{self.file}: {path or '<top level>'}: {problem}; allowed: {allowed}")
 
     def check_keys(self, allowed: tuple[str, ...] | list[str]) -> None:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import csv
-import math
-from pathlib import Path
 
 import pytest
 
