@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jinja2
+from markupsafe import Markup, escape
 
 from reports import sections
 from reports.display import fmt, json_script
@@ -37,11 +38,20 @@ def metric_definitions() -> dict[str, dict[str, str]]:
     return {str(k): dict(v) for k, v in table.items()}
 
 
+def code_spans(text: str) -> Markup:
+    """Escape ``text`` and show its reStructuredText ````literal```` spans as <code>."""
+    parts = str(text).split("``")
+    return Markup("").join(Markup("<code>{}</code>").format(p) if i % 2 else escape(p)
+                           for i, p in enumerate(parts)) if len(parts) % 2 else escape(text)
+
+
 def environment() -> jinja2.Environment:
     """Jinja2 environment over ``reports/templates`` (HTML autoescaped, undefined names fail)."""
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
-                              autoescape=jinja2.select_autoescape(["html"]),
-                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                             autoescape=jinja2.select_autoescape(["html"]),
+                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env.filters["code_spans"] = code_spans
+    return env
 
 
 def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js: str,

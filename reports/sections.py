@@ -281,31 +281,39 @@ def control_period_s(results: ExperimentResults, drawn: Sequence[Any] = ()) -> f
     return None
 
 
-def solve_times_ms(runs: Sequence[Run]) -> np.ndarray:
-    """Every controller step's solve time [ms] of ``runs`` (the trajectories' ``solve_time``)."""
-    parts = []
+def solver_records(runs: Sequence[Run]) -> tuple[np.ndarray, dict[str, int]]:
+    """Every controller step of ``runs``: solve times [ms] and the count of each status
+    (from the trajectories' ``solve_time`` and ``status`` arrays)."""
+    parts, statuses = [], {}
     for run in runs:
         if run.trajectory_path is None:
             continue
         try:
             with np.load(run.trajectory_path.with_suffix(".npz"), allow_pickle=False) as data:
                 parts.append(np.asarray(data["solve_time"], dtype=float).reshape(-1) * 1e3)
+                names, counts = np.unique(np.asarray(data["status"]).astype(str), return_counts=True)
         except (OSError, KeyError, ValueError):
             continue
-    return np.concatenate(parts) if parts else np.array([])
+        for name, count in zip(names, counts):
+            statuses[str(name)] = statuses.get(str(name), 0) + int(count)
+    return (np.concatenate(parts) if parts else np.array([])), statuses
 
 
 def solver(ctx: Context, figures: FigureBag, drawn: Sequence[Any]) -> dict[str, Any]:
     """Histogram of solve times per controller against the period, and a summary table."""
     period = control_period_s(ctx.results, drawn)
     period_ms = None if period is None else period * 1e3
-    samples = {c: solve_times_ms(ctx.results.runs_of(c)) for c in ctx.results.controllers}
+    records = {c: solver_records(ctx.results.runs_of(c)) for c in ctx.results.controllers}
+    samples = {c: rec[0] for c, rec in records.items()}
     fid = figures.add(fig.solve_time_figure(samples, ctx.colors, period_ms)) \
         if any(v.size for v in samples.values()) else None
     rows = []
     for c, v in samples.items():
         v = v[np.isfinite(v)]
+        statuses = sorted(records[c][1].items(), key=lambda kv: (-kv[1], kv[0]))
         rows.append({"controller": c, "n": int(v.size),
+                     "statuses": ", ".join(f"{name} {count}" for name, count in statuses) or "n/a",
+                     "not_ok": any(name != "ok" for name, _ in statuses),
                      "median": fmt(np.median(v)) if v.size else "n/a",
                      "p95": fmt(np.percentile(v, 95)) if v.size else "n/a",
                      "max": fmt(v.max()) if v.size else "n/a",

@@ -162,7 +162,7 @@ def test_designs_and_definitions_shown(built_reports, real_results):
     assert "sampled" in cards["LQR"].text_content() and "pm_deg" in cards["LQR"].text_content()
     defs = doc.xpath('//dl[@id="metric-definitions"]')[0].text_content()
     for name, d in metric_definitions().items():
-        assert name in defs and " ".join(d["doc"].split())[:40] in " ".join(defs.split())
+        assert name in defs and " ".join(d["doc"].replace("``", "").split())[:40] in " ".join(defs.split())
 
 
 def test_headline_names_question_and_a_winner(built_reports, real_results):

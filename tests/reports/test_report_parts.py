@@ -75,3 +75,10 @@ def test_json_script_cannot_close_its_script_element():
 def test_fmt_handles_non_numbers():
     assert fmt(float("nan")) == "n/a" and fmt(None) == "n/a" and fmt(math.inf) == "n/a"
     assert fmt(0.000123456) == "0.0001235"
+
+
+def test_code_spans_escape_and_mark_literals():
+    from reports.build import code_spans
+
+    assert str(code_spans("calls ``step`` <fast>")) == "calls <code>step</code> &lt;fast&gt;"
+    assert str(code_spans("odd `` count")) == "odd `` count"
