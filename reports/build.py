@@ -73,7 +73,7 @@ def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js
         metric_heads=table["heads"], table_rows=table["rows"], failures=table["failures"],
         all_runs=table["all_runs"], metrics=ctx.metrics,
         scenario_views=scenario_views, bounds=bounds,
-        charts=charts["ids"], quiet=charts["quiet"], distributions=charts["distributions"],
+        charts=charts["ids"], quiet=charts["quiet"], distributions=charts["distributions"], envelopes=charts["envelopes"],
         box=charts["box"], max_seeds=charts["max_seeds"],
         solve_id=solver["id"], solve_rows=solver["rows"], period_ms=solver["period_ms"],
         designs=designs["cards"], pole_figs=designs["pole_ids"],

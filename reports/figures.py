@@ -158,6 +158,30 @@ def _base_layout(title: str, height: int) -> dict[str, Any]:
     }
 
 
+def _fit_legend(figure: dict[str, Any], width_px: int, bottom: bool = False) -> dict[str, Any]:
+    """Reserve room for a horizontal legend of ``figure``: estimate its rows from the entry
+    names at ~7 px per character in a plot ``width_px`` wide, and grow the top (or bottom)
+    margin and the height by one line per row, so that title and legend never overlap."""
+    names = [t.get("name", "") for t in figure["data"] if t.get("showlegend", True)]
+    entry_px = [44 + 7 * len(str(n)) for n in names]
+    rows, used = (1 if entry_px else 0), 0
+    for w in entry_px:
+        if used and used + w > width_px:
+            rows, used = rows + 1, 0
+        used += w
+    layout = figure["layout"]
+    extra = 22 * max(0, rows - 1)
+    margin = dict(layout.get("margin", {}))
+    if bottom:
+        margin["b"] = margin.get("b", 40) + 22 * rows
+        layout["height"] = layout["height"] + 22 * rows
+    else:
+        margin["t"] = margin.get("t", 60) + extra
+        layout["height"] = layout["height"] + extra
+    layout["margin"] = margin
+    return figure
+
+
 def _hline(y: float, axis_suffix: str, color=BOUND_COLOR) -> dict[str, Any]:
     return {"type": "line", "xref": f"x{axis_suffix} domain", "yref": f"y{axis_suffix}",
             "x0": 0, "x1": 1, "y0": y, "y1": y,
@@ -203,7 +227,12 @@ def _column(traj: Trajectory, group: str, name: str, fallback_index: int | None,
 STATE_ROLES = {"position": ("x", 0), "angle": ("theta", 2)}
 
 
-def _state(traj: Trajectory, role: str, state_names: Sequence[str] | None = None) -> np.ndarray | None:
+def state_column(traj: Trajectory, role: str) -> np.ndarray | None:
+    """The cart position (``role="position"``) or pole angle (``"angle"``) of ``traj``, (K,)."""
+    return _state(traj, role)
+
+
+def _state(traj: Trajectory, role: str) -> np.ndarray | None:
     name, index = STATE_ROLES[role]
     names = tuple(traj.names.get("state_names", ()))
     if name not in names and names:
@@ -307,7 +336,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
-    return {"data": data, "layout": layout}
+    return _fit_legend({"data": data, "layout": layout}, 1100)
 
 
 def _disturbance_traces(traj: Trajectory) -> list[dict]:
@@ -386,7 +415,7 @@ def estimate_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, s
             data.append(_line(t, traj.x_hat[:, i], f"{run.controller} estimate", color, dash="dash", width=1.4,
                               group=f"{run.controller} estimate", showlegend=i == 0, xaxis=f"x{row}",
                               yaxis=f"y{row}", opacity=0.85))
-    return {"data": data, "layout": layout}
+    return _fit_legend({"data": data, "layout": layout}, 1100)
 
 
 def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: Sequence[str],
@@ -429,7 +458,7 @@ def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: 
         layout["boxmode"] = "group"
     else:
         layout["barmode"] = "group"
-    return {"data": data, "layout": layout}
+    return _fit_legend({"data": data, "layout": layout}, 560, bottom=True)
 
 
 def ecdf_figure(metric: str, unit: str, scenario: str, controllers: Sequence[str],
@@ -448,7 +477,7 @@ def ecdf_figure(metric: str, unit: str, scenario: str, controllers: Sequence[str
     layout = _base_layout(f"Distribution over seeds — {metric}, {scenario}", 340)
     layout.update({"xaxis": {"title": {"text": f"{metric} [{unit}]" if unit else metric}, "gridcolor": "#eee"},
                    "yaxis": {"title": {"text": "fraction of runs ≤"}, "range": [0, 1.05], "gridcolor": "#eee"}})
-    return {"data": data, "layout": layout}
+    return _fit_legend({"data": data, "layout": layout}, 560)
 
 
 def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
@@ -480,7 +509,7 @@ def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
         layout["annotations"] = [{"x": math.log10(period_ms), "xref": "x", "y": 1, "yref": "paper",
                                   "text": f"deadline = period {period_ms:g} ms", "showarrow": False,
                                   "xanchor": "right", "yanchor": "top", "font": {"color": VIOLATION_COLOR}}]
-    return {"data": data, "layout": layout}
+    return _fit_legend({"data": data, "layout": layout}, 1100)
 
 
 def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete: bool) -> dict[str, Any]:
@@ -510,4 +539,50 @@ def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete:
         layout["shapes"] = [{"type": "line", "xref": "x", "yref": "paper", "x0": 0, "x1": 0, "y0": 0, "y1": 1,
                              "line": {"color": BOUND_COLOR, "dash": "dash", "width": 1}}]
     layout["yaxis"] = {k: v for k, v in layout["yaxis"].items() if v is not None}
-    return {"data": data, "layout": layout}
+    return _fit_legend({"data": data, "layout": layout}, 560)
+
+
+def _rgba(color: str, alpha: float) -> str:
+    h = color.lstrip("#")
+    r, g, b = (int(h[i:i + 2], 16) for i in (0, 2, 4))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Percentiles over runs of one signal on a common time grid, shape (K,) each."""
+
+    t: np.ndarray
+    low: np.ndarray
+    median: np.ndarray
+    high: np.ndarray
+    n_runs: int
+
+
+def envelope_figure(scenario: str, envelopes: dict[str, dict[str, Envelope]], colors: dict[str, str],
+                    band: tuple[float, float]) -> dict[str, Any]:
+    """Median (line) and ``band`` percentiles (shaded) over all runs of each controller, for
+    cart position and pole angle. ``envelopes[controller]["position" | "angle"]``."""
+    layout = _base_layout(f"All runs — {scenario}: median and {band[0]:g}–{band[1]:g} % band", 560)
+    layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]"]))
+    data = []
+    for c, rows in envelopes.items():
+        color = colors.get(c, PALETTE[0])
+        first = True
+        for row, role, unit in (("", "position", "m"), ("2", "angle", "rad")):
+            env = rows.get(role)
+            if env is None:
+                continue
+            common = {"legendgroup": c, "xaxis": f"x{row}", "yaxis": f"y{row}", "hoverinfo": "skip"}
+            td, lo = decimate(env.t, env.low)
+            data.append({"type": "scatter", "mode": "lines", "name": f"{c} {band[0]:g} %", "x": typed(td),
+                         "y": typed(lo), "line": {"width": 0, "color": color}, "showlegend": False, **common})
+            td, hi = decimate(env.t, env.high)
+            data.append({"type": "scatter", "mode": "lines", "name": f"{c} {band[1]:g} %", "x": typed(td),
+                         "y": typed(hi), "line": {"width": 0, "color": color}, "fill": "tonexty",
+                         "fillcolor": _rgba(color, 0.18), "showlegend": False, **common})
+            line = _line(env.t, env.median, f"{c} (median of {env.n_runs})", color, group=c, showlegend=first,
+                         xaxis=f"x{row}", yaxis=f"y{row}", hover_unit=unit)
+            data.append(line)
+            first = False
+    return _fit_legend({"data": data, "layout": layout}, 1100)

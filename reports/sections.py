@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -27,6 +28,8 @@ CHART_METRICS: tuple[str, ...] = (
 )
 #: Runs per cell from which charts show distributions (boxes, ECDF) instead of mean ± spread.
 DISTRIBUTION_MIN_SEEDS = 5
+#: Percentiles of the shaded band in the all-runs trajectory envelopes.
+ENVELOPE_BAND = (5.0, 95.0)
 #: The metric whose Monte Carlo distribution is drawn as an ECDF, first one present.
 DISTRIBUTION_METRICS: tuple[str, ...] = ("cost_J", "effort_u2", "settling_time_theta")
 
@@ -258,14 +261,45 @@ def charts(ctx: Context, figures: FigureBag) -> dict[str, Any]:
         else:
             ids.append(figures.add(fig.metric_chart(m, ctx.unit(m), res.scenarios, res.controllers,
                                                     ctx.cells[m], ctx.colors, box)))
-    distributions = []
+    distributions, envelope_ids = [], []
     metric = next((m for m in DISTRIBUTION_METRICS if m in ctx.cells), None)
     if box and metric:
         for s in res.scenarios:
             if max(len(res.runs_of(c, s)) for c in res.controllers) >= DISTRIBUTION_MIN_SEEDS:
                 distributions.append(figures.add(fig.ecdf_figure(metric, ctx.unit(metric), s, res.controllers,
                                                                  ctx.cells[metric], ctx.colors)))
-    return {"ids": ids, "quiet": quiet, "distributions": distributions, "box": box, "max_seeds": max_seeds}
+        for s in res.scenarios:
+            if max(len(res.runs_of(c, s)) for c in res.controllers) >= DISTRIBUTION_MIN_SEEDS:
+                envelopes = {c: _envelopes(res.runs_of(c, s)) for c in res.controllers}
+                envelopes = {c: e for c, e in envelopes.items() if e}
+                if envelopes:
+                    envelope_ids.append(figures.add(fig.envelope_figure(s, envelopes, ctx.colors, ENVELOPE_BAND)))
+    return {"ids": ids, "quiet": quiet, "distributions": distributions, "envelopes": envelope_ids, "box": box,
+            "max_seeds": max_seeds}
+
+
+def _envelopes(runs: Sequence[Run]) -> dict[str, fig.Envelope]:
+    """Percentiles over ``runs`` of cart position and pole angle on the longest time grid;
+    runs that stopped early count only while they ran."""
+    trajs = [t for t in (r.load_trajectory() for r in runs) if t is not None and len(t.t)]
+    if len(trajs) < 2:
+        return {}
+    longest = max(trajs, key=lambda t: len(t.t))
+    k = len(longest.t)
+    out = {}
+    for role in ("position", "angle"):
+        stack = np.full((len(trajs), k), np.nan)
+        for i, traj in enumerate(trajs):
+            y = fig.state_column(traj, role)
+            if y is not None and np.allclose(traj.t, longest.t[:len(traj.t)]):
+                stack[i, :len(y)] = y
+        if np.all(np.isnan(stack)):
+            continue
+        with warnings.catch_warnings():  # all-NaN columns (every run stopped) stay NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, med, hi = np.nanpercentile(stack, [ENVELOPE_BAND[0], 50.0, ENVELOPE_BAND[1]], axis=0)
+        out[role] = fig.Envelope(np.asarray(longest.t, dtype=float), lo, med, hi, len(trajs))
+    return out
 
 
 # ----------------------------------------------------------------------------- 5 solver time

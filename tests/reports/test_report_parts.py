@@ -82,3 +82,21 @@ def test_code_spans_escape_and_mark_literals():
 
     assert str(code_spans("calls ``step`` <fast>")) == "calls <code>step</code> &lt;fast&gt;"
     assert str(code_spans("odd `` count")) == "odd `` count"
+
+
+def test_envelopes_are_percentiles_over_runs(synthetic_results):
+    from reports.sections import ENVELOPE_BAND, _envelopes
+
+    res = load_experiment(synthetic_results)
+    runs = [r for r in res.runs if r.controller == "lqr" and r.scenario == "large-tilt"]
+    env = _envelopes(runs)["angle"]
+    thetas = np.stack([r.load_trajectory().x[:, 2] for r in runs])
+    lo, med, hi = np.percentile(thetas, [ENVELOPE_BAND[0], 50.0, ENVELOPE_BAND[1]], axis=0)
+    np.testing.assert_allclose(env.median, med, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(env.low, lo, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(env.high, hi, rtol=0, atol=1e-15)
+    # A run that stopped early counts only while it ran.
+    failed = [r for r in res.runs if r.controller == "lqr" and r.scenario == "extreme-tilt"]
+    mixed = _envelopes([runs[0], failed[0]])["angle"]
+    n_failed = len(failed[0].load_trajectory().t)
+    assert mixed.median[n_failed + 5] == pytest.approx(thetas[0, n_failed + 5])
