@@ -60,6 +60,8 @@
   try {
     Array.prototype.forEach.call(document.querySelectorAll("table.sortable"), makeSortable);
   } catch (err) { recordError("sortable tables: " + err); }
+  var started = performance.now();
   if (typeof Plotly === "undefined") { recordError("plotly.js did not load"); } else { drawFigures(); }
+  document.body.setAttribute("data-draw-ms", String(Math.round(performance.now() - started)));
   document.body.setAttribute("data-ready", "true");
 })();
