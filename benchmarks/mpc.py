@@ -8,13 +8,15 @@ Method: the reference closed loop is run once — Clarabel at tight tolerance on
 formulation, its first move applied to the CasADi twin integrated by RK4 (4 steps per
 sample). Its states are recorded, and every method is then stepped through that SAME state
 sequence in order (so each warm-starts from its own previous solution, as it would in a loop)
-and timed per call with ``time.perf_counter``. Its move is compared with the Clarabel move at
+and timed per call with ``time.perf_counter``; the sequence is run ``PASSES`` times from a
+fresh controller and the per-step minimum is kept (same work, less preemption noise). Its move is compared with the Clarabel move at
 the same state: ``max_dev_N`` = max_k |u_method − u_Clarabel| [N]. ``nmpc-casadi`` (N = 40) is
 compared with Clarabel on the linear MPC with N = 40 at the same states; its deviation is the
 model difference (nonlinear vs linear), not a solver error.
 
 Output: ``<out_dir>/mpc.json`` (list of {method, horizon, median_us, p95_us, max_dev_N, ...}),
-``<out_dir>/nmpc_solvers.json`` (the NMPC solver survey that picks its default) and a table.
+``<out_dir>/mpc_variants.json`` (mpc-osqp with other OSQP settings, the textbook loop at our
+tolerance, and the NMPC solver survey that picks its default) and printed tables.
 """
 
 from __future__ import annotations
@@ -106,11 +108,11 @@ def clarabel_moves(design: MPCDesign, X: np.ndarray) -> np.ndarray:
 
 class TextbookOsqpMPC:
     """OSQP's MPC example, the same problem: variables [x_0..x_N, u_0..u_{N−1}, slacks] in
-    physical units, OSQP defaults except eps_abs = eps_rel = 1e-5, no problem scaling beyond
-    OSQP's own, each step ``update(l=…, u=…)`` of the x0 rows, then ``solve()`` (OSQP's own
-    warm start from the unshifted previous solution)."""
+    physical units, OSQP defaults except eps_abs = eps_rel = ``eps`` (1e-5), no problem scaling
+    beyond OSQP's own, each step ``update(l=…, u=…)`` of the x0 rows, then ``solve()`` (OSQP's
+    own warm start from the unshifted previous solution)."""
 
-    def __init__(self, design: MPCDesign) -> None:
+    def __init__(self, design: MPCDesign, eps: float = 1e-5) -> None:
         d = design
         N, nx, nu = d.horizon, d.n_x, d.n_u
         Ad, Bd = d.model.A, d.model.B
@@ -139,7 +141,7 @@ class TextbookOsqpMPC:
         self.l = np.hstack([leq, lineq])
         self.u = np.hstack([leq, uineq])
         self.prob = osqp.OSQP()
-        self.prob.setup(P, q, self.A, self.l, self.u, eps_abs=1e-5, eps_rel=1e-5, verbose=False)
+        self.prob.setup(P, q, self.A, self.l, self.u, eps_abs=eps, eps_rel=eps, verbose=False)
         self.statuses: set[str] = set()
 
     def move(self, x0: np.ndarray) -> float:
@@ -183,18 +185,37 @@ def do_mpc_controller(design: MPCDesign):
         name = d.model.state_names[i]
         mpc.set_nl_cons(f"{name}_upper", x[i], ub=b, soft_constraint=True, penalty_term_cons=d.slack_l1 / b)
         mpc.set_nl_cons(f"{name}_lower", -x[i], ub=b, soft_constraint=True, penalty_term_cons=d.slack_l1 / b)
-    mpc.setup()
+    with warnings.catch_warnings():   # do-mpc's own bound check calls numpy on casadi values
+        warnings.simplefilter("ignore", FutureWarning)
+        mpc.setup()
     return mpc
 
 
-def time_sequence(move: Callable[[int, np.ndarray], float], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Call ``move(k, X[k])`` in order; per-call wall times [s] and moves [N]."""
-    times = np.empty(len(X))
+#: Timed passes over the state sequence per method; the per-step minimum over passes is kept,
+#: which filters preemption on a shared machine without changing the work done per step.
+PASSES = 3
+
+#: The NMPC solvers of the survey. qrqp (active set) failed on 81 of 250 steps as SQP and
+#: diverged as RTI, qpOASES took 20-30 ms per step; both stay selectable but are not surveyed.
+SURVEY_SOLVERS = ("ipopt", "fatrop", "sqp-osqp", "sqp-hpipm", "rti-osqp", "rti-hpipm")
+
+
+def time_sequence(make: Callable[[], Callable[[int, np.ndarray], float]], X: np.ndarray,
+                  passes: int = PASSES) -> tuple[np.ndarray, np.ndarray]:
+    """For each pass, a fresh ``move = make()`` called as ``move(k, X[k])`` in order (so warm
+    starts come from the method's own previous step). Returns the per-step minimum wall time
+    over the passes [s] and the moves of the first pass [N]."""
+    times = np.full(len(X), np.inf)
     moves = np.empty(len(X))
-    for k, x in enumerate(X):
-        t0 = time.perf_counter()
-        moves[k] = move(k, x)
-        times[k] = time.perf_counter() - t0
+    for i in range(passes):
+        move = make()
+        for k, x in enumerate(X):
+            t0 = time.perf_counter()
+            u = move(k, x)
+            dt = time.perf_counter() - t0
+            times[k] = min(times[k], dt)
+            if i == 0:
+                moves[k] = u
     return times, moves
 
 
@@ -205,80 +226,123 @@ def _record(method: str, horizon: int, times: np.ndarray, moves: np.ndarray, ref
             "max_dev_N": float(np.max(dev)) if np.all(np.isfinite(dev)) else float("inf"), **extra}
 
 
-def run(problem: BenchProblem = BenchProblem(), nmpc_solvers: tuple[str, ...] = SOLVERS) -> tuple[list[dict], list[dict]]:
-    """All records of ``mpc.json`` and of the NMPC solver survey."""
+def _osqp_record(method: str, design: MPCDesign, X: np.ndarray, U_ref: np.ndarray, dt: float, **kwargs) -> dict:
+    iters: list[int] = []
+    used: list[str] = []
+
+    def make():
+        ctrl = OsqpMPC(design, on_failure="raise", **kwargs)
+        ctrl.step(0.0, X[0])        # load code paths once, then start from reset
+        ctrl.reset()
+        iters.clear()
+        used.clear()
+
+        def move(k, x):
+            s = ctrl.step(k * dt, x)
+            iters.append(s.extras["iterations"])
+            used.append(s.extras["solver"])
+            return s.u[0]
+        return move
+    t, m = time_sequence(make, X)
+    return _record(method, design.horizon, t, m, U_ref, iterations_median=float(np.median(iters)),
+                   iterations_max=int(max(iters)), clarabel_retries=int(sum(u != "osqp" for u in used)))
+
+
+def _nmpc_record(problem: BenchProblem, model: NonlinearModel, X: np.ndarray, U_ref40: np.ndarray, **kwargs) -> dict:
+    dt = problem.dt
+    nm = NonlinearMPC(model, dt, problem.nmpc_horizon, np.diag(problem.Q), problem.R, problem.F_max,
+                      problem.x_max, problem.theta_max, on_failure="hold_last", **kwargs)
+    statuses: list[str] = []
+    its: list[int] = []
+    used: list[str] = []
+
+    def make():
+        nm.step(0.0, X[0])
+        nm.reset()
+        for lst in (statuses, its, used):
+            lst.clear()
+
+        def move(k, x):
+            s = nm.step(k * dt, x)
+            statuses.append(s.status)
+            its.append(s.extras["iterations"])
+            used.append(s.extras["solver"])
+            return s.u[0]
+        return move
+    t, m = time_sequence(make, X)
+    late = slice(len(X) // 5, None)   # past the large-angle transient: linear ≈ nonlinear
+    return _record("nmpc-casadi", problem.nmpc_horizon, t, m, U_ref40, solver=nm.solver_name,
+                   retry_solver=nm.retry_solver,
+                   max_dev_late_N=float(np.max(np.abs(m[late] - U_ref40[late]))),
+                   failed_steps=int(sum(s != "ok" for s in statuses)),
+                   retried_steps=int(sum(u != nm.solver_name for u in used)),
+                   iterations_median=float(np.median(its)))
+
+
+def _textbook_make(design: MPCDesign, eps: float, statuses: set):
+    def make():
+        tb = TextbookOsqpMPC(design, eps=eps)
+        tb.statuses = statuses
+        return lambda k, x: tb.move(x)
+    return make
+
+
+def _do_mpc_make(design: MPCDesign, x0: np.ndarray):
+    def make():
+        mpc = do_mpc_controller(design)
+        mpc.x0 = x0.reshape(-1, 1)
+        mpc.set_initial_guess()
+        return lambda k, x: float(np.asarray(mpc.make_step(x.reshape(-1, 1))).reshape(-1)[0])
+    return make
+
+
+def run(problem: BenchProblem = BenchProblem(), nmpc_solvers: tuple[str, ...] = SURVEY_SOLVERS) -> tuple[list[dict], dict]:
+    """The records of ``mpc.json`` and the variants (OSQP settings, NMPC solvers)."""
     model = cartpole_model()
     dt = problem.dt
     X, U_ref = reference_closed_loop(problem, model)
     design = problem.design(model, problem.horizon)
-    records: list[dict] = []
+    records: list[dict] = [_osqp_record("mpc-osqp", design, X, U_ref, dt)]
 
-    ctrl = OsqpMPC(design, on_failure="raise")
-    iters: list[int] = []
+    statuses: set[str] = set()
+    t, m = time_sequence(_textbook_make(design, 1e-5, statuses), X)
+    records.append(_record("osqp-textbook", design.horizon, t, m, U_ref, statuses=sorted(statuses)))
 
-    def ours(k, x):
-        s = ctrl.step(k * dt, x)
-        iters.append(s.extras["iterations"])
-        return s.u[0]
-    # one untimed pass to load code paths, then the timed pass from a reset
-    time_sequence(ours, X[:20])
-    ctrl.reset()
-    iters.clear()
-    t, m = time_sequence(ours, X)
-    records.append(_record("mpc-osqp", design.horizon, t, m, U_ref, iterations_median=float(np.median(iters)),
-                           iterations_max=int(max(iters))))
-
-    tb = TextbookOsqpMPC(design)
-    t, m = time_sequence(lambda k, x: tb.move(x), X)
-    records.append(_record("osqp-textbook", design.horizon, t, m, U_ref, statuses=sorted(tb.statuses)))
-
-    cp_param = CvxpyMPC(design)
-    cp_param.solve(X[0], solver_opts={})
-    t, m = time_sequence(lambda k, x: cp_param.solve(x, solver_opts={}).u[0], X)
+    def make_param():
+        prob = CvxpyMPC(design)
+        prob.solve(X[0], solver_opts={})
+        return lambda k, x: prob.solve(x, solver_opts={}).u[0]
+    t, m = time_sequence(make_param, X)
     records.append(_record("cvxpy-param", design.horizon, t, m, U_ref, solver="CLARABEL (defaults)"))
 
-    t, m = time_sequence(lambda k, x: cvxpy_solve(design, x, solver_opts={}).u[0], X)
+    t, m = time_sequence(lambda: (lambda k, x: cvxpy_solve(design, x, solver_opts={}).u[0]), X)
     records.append(_record("cvxpy-rebuild", design.horizon, t, m, U_ref, solver="CLARABEL (defaults)"))
 
-    # ---- nonlinear MPC at N = 40: survey of the solvers, default recorded in mpc.json ----
     design40 = problem.design(model, problem.nmpc_horizon)
     U_ref40 = clarabel_moves(design40, X)
-    late = slice(len(X) // 5, None)   # past the large-angle transient: linear ≈ nonlinear
+    records.append(_nmpc_record(problem, model, X, U_ref40))
+
+    t, m = time_sequence(_do_mpc_make(design, X[0]), X)
+    records.append(_record("do-mpc", design.horizon, t, m, U_ref, solver="IPOPT (do-mpc defaults)"))
+
+    # ---- variants: what each choice of mpc-osqp buys, and the NMPC solver survey ----
+    osqp_variants = [
+        dict(_osqp_record("mpc-osqp", design, X, U_ref, dt, settings={"polishing": True}), variant="+ polishing"),
+        dict(_osqp_record("mpc-osqp", design, X, U_ref, dt, settings={"scaling": 10}), variant="+ OSQP Ruiz scaling"),
+        dict(_osqp_record("mpc-osqp", design, X, U_ref, dt, settings={"eps_abs": 1e-5, "eps_rel": 1e-5}),
+             variant="eps 1e-5"),
+    ]
+    statuses7: set[str] = set()
+    t, m = time_sequence(_textbook_make(design, 1e-7, statuses7), X)
+    osqp_variants.append(dict(_record("osqp-textbook", design.horizon, t, m, U_ref, statuses=sorted(statuses7)),
+                              variant="eps 1e-7 (our tolerance)"))
     survey: list[dict] = []
     for solver in nmpc_solvers:
         try:
-            nm = NonlinearMPC(model, dt, problem.nmpc_horizon, np.diag(problem.Q), problem.R, problem.F_max,
-                              problem.x_max, problem.theta_max, solver=solver, on_failure="hold_last")
+            survey.append(_nmpc_record(problem, model, X, U_ref40, solver=solver, retry_solver=None))
         except RuntimeError as exc:  # a plugin that cannot handle this NLP
             survey.append({"solver": solver, "error": str(exc).splitlines()[-1][:200]})
-            continue
-        statuses: list[str] = []
-        its: list[int] = []
-
-        def nmove(k, x, nm=nm, statuses=statuses, its=its):
-            s = nm.step(k * dt, x)
-            statuses.append(s.status)
-            its.append(s.extras["iterations"])
-            return s.u[0]
-        time_sequence(nmove, X[:10])
-        nm.reset()
-        statuses.clear()
-        its.clear()
-        t, m = time_sequence(nmove, X)
-        rec = _record("nmpc-casadi", problem.nmpc_horizon, t, m, U_ref40, solver=solver,
-                      max_dev_late_N=float(np.max(np.abs(m[late] - U_ref40[late]))),
-                      failed_steps=int(sum(s != "ok" for s in statuses)),
-                      iterations_median=float(np.median(its)))
-        survey.append(rec)
-        if solver == DEFAULT_SOLVER:
-            records.append(rec)
-
-    mpc = do_mpc_controller(design)
-    mpc.x0 = X[0].reshape(-1, 1)
-    mpc.set_initial_guess()
-    t, m = time_sequence(lambda k, x: float(np.asarray(mpc.make_step(x.reshape(-1, 1))).reshape(-1)[0]), X)
-    records.append(_record("do-mpc", design.horizon, t, m, U_ref, solver="IPOPT (do-mpc defaults)"))
-    return records, survey
+    return records, {"osqp_variants": osqp_variants, "nmpc_solvers": survey}
 
 
 def format_table(records: list[dict]) -> str:
@@ -291,25 +355,32 @@ def format_table(records: list[dict]) -> str:
 
 
 def main(out_dir: str | os.PathLike = "build/bench") -> list[dict]:
-    """Run the benchmark, write ``mpc.json`` and ``nmpc_solvers.json``, print the table."""
+    """Run the benchmark, write ``mpc.json`` and ``mpc_variants.json``, print the tables."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    records, survey = run()
+    records, variants = run()
     meta = {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count(),
-            "python": platform.python_version(), "osqp": osqp.__version__, "casadi": ca.__version__}
+            "load_avg_1min": os.getloadavg()[0], "python": platform.python_version(),
+            "osqp": osqp.__version__, "casadi": ca.__version__, "states": "Clarabel closed loop on the RK4 twin"}
     for r in records:
         r["meta"] = meta
     (out / "mpc.json").write_text(json.dumps(records, indent=2))
-    (out / "nmpc_solvers.json").write_text(json.dumps({"default": DEFAULT_SOLVER, "records": survey, "meta": meta}, indent=2))
+    (out / "mpc_variants.json").write_text(json.dumps(dict(variants, default_nmpc_solver=DEFAULT_SOLVER, meta=meta), indent=2))
     print("MPC per-step wall time on the same 250 states (dt = 0.02 s, |F| <= 5 N, theta0 = 0.2 rad)")
     print(format_table(records))
-    print("\nnmpc-casadi solvers (N = 40); max dev vs linear MPC (Clarabel), late = after the transient")
-    for r in survey:
+    ours = records[0]["median_us"]
+    print("\nmpc-osqp variants and the textbook loop at our tolerance")
+    for r in variants["osqp_variants"]:
+        print(f"  {r['method']:<14} {r['variant']:<26} median {r['median_us']:7.0f} µs  p95 {r['p95_us']:7.0f} µs  "
+              f"× ours {r['median_us'] / ours:5.1f}  dev {r['max_dev_N']:.2e}")
+    print(f"\nnmpc-casadi solvers alone (N = 40, no retry; default {DEFAULT_SOLVER} + retry sqp-osqp);"
+          " dev vs linear MPC (Clarabel), late = after the transient")
+    for r in variants["nmpc_solvers"]:
         if "error" in r:
             print(f"  {r['solver']:<12} not usable here: {r['error']}")
         else:
             print(f"  {r['solver']:<12} median {r['median_us']:8.0f} µs  p95 {r['p95_us']:8.0f} µs  "
                   f"failed {r['failed_steps']:3d}  dev {r['max_dev_N']:.2e}  late {r['max_dev_late_N']:.2e}")
-    print(f"\nwrote {out / 'mpc.json'} in {time.perf_counter() - t0:.0f} s")
+    print(f"\nwrote {out / 'mpc.json'} in {time.perf_counter() - t0:.0f} s (1-min load average {meta['load_avg_1min']:.1f})")
     return records

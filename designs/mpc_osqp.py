@@ -7,6 +7,7 @@ starts from the previous solution shifted by one stage, solves and checks the st
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Callable
 
@@ -167,8 +168,8 @@ class OsqpMPC:
         self._q_ref_sum = qp.q_ref.sum(axis=1)
         ipos = design.position_index
         self._ipos = ipos
-        self._soft_idx = list(design.soft_index)
-        self._soft_bound = design.soft_bound
+        self._soft_idx = np.array(design.soft_index, dtype=int)
+        self._inv_soft_bound = 1.0 / design.soft_bound
         self._xs_block = np.tile(design.x_scale, L.horizon + 1)
         self._x_slice = L.x_all()
         self._s_slice = L.slack_all()
@@ -214,7 +215,7 @@ class OsqpMPC:
         t0 = time.perf_counter()
         y = np.asarray(y, dtype=float)
         x0 = y - self._x_op
-        if not np.all(np.isfinite(x0)):
+        if not math.isfinite(x0.sum()):     # NaN or inf anywhere
             return self._failure(t0, x0, "non-finite state", -1)
         xt0 = x0 * self._inv_xs
         l, u = self._l, self._u
@@ -305,9 +306,9 @@ class OsqpMPC:
         return z, y
 
     def _violation(self, y: np.ndarray) -> float:
-        if not self._soft_idx:
+        if not self._soft_idx.size:
             return 0.0
-        return float(max(0.0, np.max(np.abs(y[self._soft_idx]) / self._soft_bound - 1.0)))
+        return max(0.0, float((np.abs(y[self._soft_idx]) * self._inv_soft_bound).max()) - 1.0)
 
     def _failure(self, t0: float, x0: np.ndarray, solver_status: str, iterations: int) -> ControlStep:
         extras = {

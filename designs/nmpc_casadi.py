@@ -111,6 +111,12 @@ class NonlinearMPC:
     reference : cart-position setpoint [m] as a function of time [s], held over the horizon
     substeps : RK4 steps per control interval
     slack_l1, slack_l2 : ρ₁, ρ₂ of the slack penalty, as in :func:`designs.mpc.mpc_design`
+    hessian : for the SQP and RTI solvers, "exact" (default: Hessian of the Lagrangian) or
+        "gauss-newton" (the constant Hessian of the quadratic cost: always convex QPs, but only
+        linear convergence, so tight tolerances take many iterations)
+    retry_solver : solver tried once more, warm started alike, when ``solver`` fails (None =
+        none). The default "sqp-osqp" is slower than HPIPM but converged on every hard state
+        tried (far outside a soft bound) where HPIPM's line search stalled
     solver_options : extra options merged into the CasADi solver options (e.g. a tiny
         ``max_iter`` to force failures in tests)
 
@@ -123,7 +129,8 @@ class NonlinearMPC:
                  x_max: float | None = None, theta_max: float | None = None,
                  solver: str = DEFAULT_SOLVER, on_failure: str = "fallback_lqr",
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
-                 slack_l1: float = 1.0e3, slack_l2: float = 10.0,
+                 slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
+                 retry_solver: str | None = "sqp-osqp",
                  solver_options: dict | None = None) -> None:
         if not isinstance(model, NonlinearModel):
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
@@ -135,6 +142,12 @@ class NonlinearMPC:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if hessian not in ("gauss-newton", "exact"):
+            raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {hessian!r}")
+        if retry_solver is not None and retry_solver not in SOLVERS:
+            raise ValueError(f"retry_solver must be None or one of {SOLVERS}, got {retry_solver!r}")
+        self.hessian = hessian
+        self.retry_solver = None if retry_solver == solver else retry_solver
         self.on_failure = check_failure_policy(on_failure)
         n_x = model.n_x
         Q = as_matrix("Q", Q)
@@ -193,7 +206,7 @@ class NonlinearMPC:
         # RK4 interval map F(x̃, ũ) in scaled variables
         xt = ca.SX.sym("x", n_x)
         ut = ca.SX.sym("u", 1)
-        x = xt * xs
+        x = xt * ca.DM(xs)
         u_full = [0.0] * n_in
         u_full[j_in] = ut[0] * us
         u_full = ca.vertcat(*u_full)
@@ -205,7 +218,7 @@ class NonlinearMPC:
             k3 = self.model.f(xk + h / 2 * k2, u_full, p_vec)
             k4 = self.model.f(xk + h * k3, u_full, p_vec)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        F = ca.Function("F", [xt, ut], [xk / xs])
+        F = ca.Function("F", [xt, ut], [xk / ca.DM(xs)])
         self._F = F
 
         # ---- decision variables and parameters ----
@@ -213,12 +226,12 @@ class NonlinearMPC:
         p = ca.SX.sym("p", 1)                  # r̃; x̃_0 = x̃(t) is fixed through its bounds
         r_t = p[0]
         ipos = self.model.state_names.index(TRACK_STATE)
-        e = np.zeros(n_x)
+        e = ca.DM.zeros(n_x)
         e[ipos] = 1.0
-        Qt = self.Q * np.outer(xs, xs)
-        St = self.S * np.outer(xs, xs)
-        Rt = self.R[0, 0] * us * us
-        bt = self.soft_bound / xs[list(self.soft_index)] if n_s else np.zeros(0)
+        Qt = ca.DM(self.Q * np.outer(xs, xs))
+        St = ca.DM(self.S * np.outer(xs, xs))
+        Rt = float(self.R[0, 0] * us * us)
+        bt = [float(b / xs[i]) for i, b in zip(self.soft_index, self.soft_bound)]
 
         # ---- cost, dynamics, constraints (stage by stage) ----
         J = 0
@@ -256,8 +269,15 @@ class NonlinearMPC:
                 lbw[L.slack(k + 1)] = 0.0
         self._lbw, self._ubw = lbw, ubw
 
-        nlp = {"x": w, "p": p, "f": J, "g": g}
-        name = self.solver_name
+        self._nlp = {"x": w, "p": p, "f": J, "g": g}
+        self._equality = equality
+        self._solver = self._make_solver(self.solver_name, extra)
+        self._retry = None if self.retry_solver is None else self._make_solver(self.retry_solver, {})
+
+    def _make_solver(self, name: str, extra: dict) -> ca.Function:
+        """The CasADi solver ``name`` (one of :data:`SOLVERS`) on the NLP built by ``_build``."""
+        nlp, equality = self._nlp, self._equality
+        w, p, J, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         if name == "ipopt":
             plugin = "ipopt"
             opts = {"expand": True, "print_time": False,
@@ -280,8 +300,14 @@ class NonlinearMPC:
                     "print_status": False, "qpsol": qp, "qpsol_options": qp_opts,
                     "max_iter": 1 if kind == "rti" else 50, "tol_pr": 1e-8, "tol_du": 1e-8,
                     "error_on_fail": False}
+            if self.hessian == "gauss-newton" and kind in ("sqp", "rti"):
+                lam_f = ca.SX.sym("lam_f")
+                lam_g = ca.SX.sym("lam_g", g.shape[0])
+                H = lam_f * ca.hessian(J, w)[0]
+                opts["hess_lag"] = ca.Function("gn_hess", [w, p, lam_f, lam_g], [H],
+                                               ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
         _merge(opts, extra)
-        self._solver = ca.nlpsol("nmpc", plugin, nlp, opts)
+        return ca.nlpsol(f"nmpc_{name.replace('-', '_')}", plugin, nlp, opts)
 
     # ---- Controller protocol -------------------------------------------------------------
     def reset(self) -> None:
@@ -318,17 +344,18 @@ class NonlinearMPC:
             lam_x0 = self._lam_x
             lam_g0 = self._lam_g
         w0[self.layout.x(0)] = xt0
-        sol = self._solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
-                           lam_x0=lam_x0, lam_g0=lam_g0)
-        stats = self._solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        iterations = int(stats.get("iter_count", -1))
-        w = np.asarray(sol["x"]).reshape(-1)
-        ok = bool(stats.get("success", False)) or (self.solver_name.startswith("rti") and np.all(np.isfinite(w))
-                                                    and status in ("Maximum_Iterations_Exceeded", "Solve_Succeeded"))
-        if not ok or not np.all(np.isfinite(w)):
+        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg, lam_x0=lam_x0, lam_g0=lam_g0)
+        ok, status, iterations, sol = self._solve(self._solver, self.solver_name, args)
+        used = self.solver_name
+        if not ok and self._retry is not None:
+            ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
+            status = f"{self.solver_name}: {status}; {self.retry_solver}: {r_status}"
+            iterations += r_iter
+            used = self.retry_solver
+        if not ok:
             self._have_ws = False
             return self._failure(t0, x, status, iterations)
+        w = np.asarray(sol["x"]).reshape(-1)
         self._w = w
         self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
         self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
@@ -337,12 +364,26 @@ class NonlinearMPC:
         self._u_cmd_last = u
         x_pred = w[self._x_idx].reshape(-1, self.layout.n_x) * self.x_scale
         slack = w[self._s_idx]
-        extras = {"iterations": iterations, "solver_status": status, "x_pred": x_pred,
+        extras = {"iterations": iterations, "solver_status": status, "solver": used, "x_pred": x_pred,
                   "slack_max": float(slack.max()) if slack.size else 0.0,
                   "violation_now": self._violation(x)}
         return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
+    @staticmethod
+    def _solve(solver: ca.Function, name: str, args: dict):
+        """Call ``solver``; (usable, status, iterations, solution). A real-time iteration that
+        stops after its one SQP step is usable; any other solver must report success."""
+        sol = solver(**args)
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", -1))
+        ok = bool(stats.get("success", False))
+        if name.startswith("rti") and status == "Maximum_Iterations_Exceeded":
+            ok = True
+        ok = ok and bool(np.all(np.isfinite(np.asarray(sol["x"]))))
+        return ok, status, iterations, sol
+
     def _shift_dual(self, lam_g: np.ndarray) -> np.ndarray:
         """Constraint multipliers one stage earlier: rows are [stage 0 | … | stage N−1]."""
         per = self.layout.n_x + 2 * self.layout.n_soft
@@ -356,7 +397,7 @@ class NonlinearMPC:
         return float(max(0.0, np.max(np.abs(x[list(self.soft_index)]) / self.soft_bound - 1.0)))
 
     def _failure(self, t0: float, x: np.ndarray, status: str, iterations: int) -> ControlStep:
-        extras = {"iterations": int(iterations), "solver_status": status,
+        extras = {"iterations": int(iterations), "solver_status": status, "solver": "none",
                   "x_pred": np.full((self.horizon + 1, self.layout.n_x), np.nan),
                   "slack_max": float("nan"), "violation_now": float("nan")}
         x0 = x if x.shape == (self.layout.n_x,) else np.full(self.layout.n_x, np.nan)

@@ -1,0 +1,160 @@
+"""Nonlinear MPC on the CasADi twin: agreement with the linear MPC near upright, the nonlinear
+prediction, soft bounds, solver choices, failure policies and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, Controller
+from designs import discretize, linearize
+from designs.mpc import mpc_design
+from designs.mpc_cvxpy import CvxpyMPC
+from designs.mpc_osqp import MPCSolverError
+from designs.nmpc_casadi import NonlinearMPC
+from plants.casadi_model import cartpole_model
+
+DT, N = 0.02, 20
+Q = np.diag([4.0, 0.25, 100.0, 1.0])
+R = 1.0 / 400.0
+F_MAX, X_MAX, THETA_MAX = 5.0, 1.0, 0.5
+
+
+@pytest.fixture(scope="module")
+def model():
+    return cartpole_model()
+
+
+@pytest.fixture(scope="module")
+def nmpc(model):
+    return NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise")
+
+
+@pytest.fixture(scope="module")
+def linear_oracle(model):
+    return CvxpyMPC(mpc_design(discretize(linearize(model), DT), N, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX))
+
+
+def rk4(model, x, F, dt=DT):
+    u = [F, 0.0, 0.0]
+    k1 = model.rhs(x, u)
+    k2 = model.rhs(x + dt / 2 * k1, u)
+    k3 = model.rhs(x + dt / 2 * k2, u)
+    k4 = model.rhs(x + dt * k3, u)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def test_is_a_controller(nmpc):
+    assert isinstance(nmpc, Controller)
+
+
+@pytest.mark.parametrize("scale, tol", [(1e-3, 1e-5), (1e-2, 2e-3)])
+def test_near_upright_equals_linear_mpc(nmpc, linear_oracle, scale, tol):
+    """The two problems share cost, bounds and terminal weight; they differ only in the
+    prediction model. The cart-pole's nonlinear terms (θ − sin θ, 1 − cos θ, θ̇² sin θ) are
+    third order in the deviation ε, and RK4 differs from the exact ZOH discretization by
+    O(dt⁴)·|A|⁴ ≈ 1e-6 relative, so |Δu| ≈ C ε³: measured 2.4e-7 N at ε = 1e-3 and 3.3e-4 N at
+    ε = 1e-2 (cubic growth). The tolerances leave a factor ≥ 6 of margin."""
+    rng = np.random.default_rng(7)
+    nmpc.reset()
+    for _ in range(8):
+        x = scale * rng.standard_normal(4)
+        step = nmpc.step(0.0, x)
+        assert step.status == STATUS_OK
+        assert abs(step.u[0] - linear_oracle.solve(x).u[0]) <= tol
+
+
+def test_prediction_is_the_nonlinear_model_and_bounds_hold(nmpc, model):
+    nmpc.reset()
+    x = np.array([0.0, 0.0, 0.25, 0.0])
+    step = nmpc.step(0.0, x)
+    assert step.u[0] == pytest.approx(F_MAX, abs=1e-6)          # force bound active
+    pred = step.extras["x_pred"]
+    assert pred.shape == (N + 1, 4)
+    assert np.allclose(pred[0], x)
+    assert np.allclose(pred[1], rk4(model, x, step.u[0]), atol=1e-7)
+    assert step.extras["iterations"] >= 1 and step.extras["solver_status"] == "Solve_Succeeded"
+
+
+def test_state_outside_track_is_handled_by_the_slack(nmpc):
+    nmpc.reset()
+    step = nmpc.step(0.0, np.array([1.25, 0.3, 0.02, 0.0]))
+    assert step.status == STATUS_OK
+    assert step.extras["violation_now"] == pytest.approx(0.25)
+    assert step.extras["slack_max"] >= 0.25
+
+
+def test_warm_start_and_reset(nmpc):
+    x = np.array([0.1, 0.0, 0.1, 0.0])
+    nmpc.reset()
+    first = nmpc.step(0.0, x).u[0]
+    again = nmpc.step(DT, x).u[0]              # warm started from the shifted solution
+    nmpc.reset()
+    assert nmpc.step(0.0, x).u[0] == pytest.approx(first, abs=1e-9)
+    assert again == pytest.approx(first, abs=1e-5)
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_other_solvers_agree(model, nmpc, solver):
+    x = np.array([0.2, -0.1, 0.2, 0.3])
+    other = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver=solver, on_failure="raise")
+    nmpc.reset()
+    assert other.step(0.0, x).u[0] == pytest.approx(nmpc.step(0.0, x).u[0], abs=1e-5)
+
+
+def test_real_time_iteration_converges_at_a_fixed_state(model, nmpc):
+    x = np.array([0.0, 0.0, 0.15, 0.0])
+    rti = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver="rti-hpipm", on_failure="raise")
+    for k in range(8):          # one SQP step per call, each warm started from the last
+        u = rti.step(k * DT, x).u[0]
+    nmpc.reset()
+    assert u == pytest.approx(nmpc.step(0.0, x).u[0], abs=1e-6)
+
+
+def test_forced_failure_triggers_each_policy(model):
+    x = np.array([0.3, 0.5, 0.3, -0.5])
+    few = {"max_iter": 1}
+    make = lambda policy: NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX,
+                                       on_failure=policy, solver_options=few, retry_solver=None)
+    rescued = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise",
+                           solver_options=few).step(0.0, x)       # the retry solver takes over
+    assert rescued.status == STATUS_OK and rescued.extras["solver"] == "sqp-osqp"
+    fb = make("fallback_lqr")
+    st = fb.step(0.0, x)
+    assert st.status == STATUS_FALLBACK_LQR
+    assert st.extras["solver_status"] == "Maximum_Iterations_Exceeded"
+    assert st.u[0] == pytest.approx(np.clip(-(fb.lqr.K @ x)[0], -F_MAX, F_MAX))
+    hold = make("hold_last")
+    hold.observe_applied(0.0, np.array([-0.75]))
+    st = hold.step(0.0, x)
+    assert st.status == STATUS_HOLD_LAST and st.u[0] == -0.75
+    with pytest.raises(MPCSolverError):
+        make("raise").step(0.0, x)
+
+
+def test_nan_state_holds_the_last_input(nmpc):
+    nmpc.reset()
+    nmpc.observe_applied(0.0, np.array([0.5]))
+    ctrl = NonlinearMPC(cartpole_model(), DT, 5, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="fallback_lqr")
+    ctrl.observe_applied(0.0, np.array([0.5]))
+    st = ctrl.step(0.0, np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert st.status == STATUS_HOLD_LAST and st.u[0] == 0.5
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(horizon=0), "horizon"),
+    (dict(dt=-0.02), "dt"),
+    (dict(Q=np.eye(2)), "Q"),
+    (dict(R=np.eye(2)), "R"),
+    (dict(F_max=-5.0), "F_max"),
+    (dict(x_max=-1.0), "x_max"),
+    (dict(theta_max=0.0), "theta_max"),
+    (dict(solver="snopt"), "solver"),
+    (dict(on_failure="ignore"), "on_failure"),
+    (dict(substeps=0), "substeps"),
+])
+def test_bad_parameters_raise_value_error_naming_them(model, kwargs, name):
+    args = dict(model=model, dt=DT, horizon=5, Q=Q, R=R, F_max=F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=name):
+        NonlinearMPC(**args)
