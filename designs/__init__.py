@@ -17,3 +17,11 @@ __all__ += [
     "CascadePIDTuning", "PIDGains", "default_cascade_tuning",
     "LQGController", "LQIController", "PIDController", "StateFeedbackController",
 ]
+
+from designs.mpc import MPCDesign, QPLayout, mpc_design
+from designs.mpc_osqp import MPCSolverError, OsqpMPC
+from designs.mpc_cvxpy import CvxpyMPC, cvxpy_first_move
+from designs.nmpc_casadi import NonlinearMPC
+
+__all__ += ["MPCDesign", "QPLayout", "mpc_design", "MPCSolverError", "OsqpMPC", "CvxpyMPC", "cvxpy_first_move",
+            "NonlinearMPC"]
