@@ -158,3 +158,9 @@ def test_bad_parameters_raise_value_error_naming_them(model, kwargs, name):
     args.update(kwargs)
     with pytest.raises(ValueError, match=name):
         NonlinearMPC(**args)
+
+
+def test_reference_moves_the_cart_like_the_linear_mpc(model, linear_oracle):
+    ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, reference=lambda t: 0.3, on_failure="raise")
+    x = np.array([0.299, 0.0, 0.001, 0.0])        # near the new set point: linear regime
+    assert ctrl.step(0.0, x).u[0] == pytest.approx(linear_oracle.solve(x, reference=0.3).u[0], abs=1e-5)
