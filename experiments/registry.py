@@ -9,6 +9,7 @@ so reading and validating experiment files stays light.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
@@ -185,17 +186,27 @@ def _poles(p) -> list[list[float]]:
     return [[float(z.real), float(z.imag)] for z in np.atleast_1d(np.asarray(p, dtype=complex))]
 
 
+#: Margins already computed in this process, by (A, B, K, period): every run of a controller
+#: shares its design, and the frequency sweep is the costliest part of setting a run up.
+_MARGINS: dict[bytes, dict] = {}
+
+
 def _margins(ctx: DesignContext, K) -> dict:
     """Margins of u = −K x (state part) broken at the plant input: sampled and continuous."""
     from designs.analysis import margins
 
-    out = {}
-    for label, dt in (("sampled", ctx.control_period), ("continuous", None)):
-        try:
-            out[label] = margins(ctx.linear, np.asarray(K, dtype=float), dt=dt).as_dict()
-        except Exception as exc:  # margins of an unstable loop etc.: recorded, not fatal
-            out[label] = {"error": str(exc)}
-    return out
+    K = np.asarray(K, dtype=float)
+    key = b"|".join([ctx.linear.A.tobytes(), ctx.linear.B.tobytes(), K.tobytes(),
+                     np.float64(ctx.control_period).tobytes()])
+    if key not in _MARGINS:
+        out = {}
+        for label, dt in (("sampled", ctx.control_period), ("continuous", None)):
+            try:
+                out[label] = margins(ctx.linear, K, dt=dt).as_dict()
+            except Exception as exc:  # margins of an unstable loop etc.: recorded, not fatal
+                out[label] = {"error": str(exc)}
+        _MARGINS[key] = out
+    return copy.deepcopy(_MARGINS[key])
 
 
 def _gain_dict(**gains) -> dict:
