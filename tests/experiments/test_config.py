@@ -13,7 +13,7 @@ from experiments.registry import KINDS
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 BAD = HERE / "bad"
-SHIPPED = sorted((REPO / "experiments").glob("*.toml"))
+SHIPPED = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "experiments" / "large").glob("*.toml"))
 
 #: file -> (key path, message after "<file>: <key path>: ")
 EXPECTED = {
