@@ -40,7 +40,7 @@ from designs.linearize import linearize
 from designs.mpc import MPCDesign, mpc_design
 from designs.mpc_cvxpy import CvxpyMPC, cvxpy_solve
 from designs.mpc_osqp import OsqpMPC
-from designs.nmpc_casadi import DEFAULT_SOLVER, SOLVERS, NonlinearMPC
+from designs.nmpc_casadi import DEFAULT_SOLVER, NonlinearMPC
 from plants.casadi_model import NonlinearModel, cartpole_model
 
 

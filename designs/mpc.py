@@ -396,7 +396,7 @@ class ScaledQP:
 
 
 def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
-    """Assemble the scaled sparse QP of ``design`` once (P upper triangle + lower, CSC).
+    """Assemble the scaled sparse QP of ``design`` once (P symmetric, A and P in CSC).
 
     With ``normalize_cost`` the cost is divided by ``cost_scale`` = max diagonal of the scaled
     P (same minimizer). The default keeps the Bryson-scaled cost (Q̃ = 2I, R̃ = 2) as it is: the

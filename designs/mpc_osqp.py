@@ -2,7 +2,10 @@
 
 Each step writes the measured state into the initial-state rows' bounds (and the last applied
 force into the first rate row), updates the linear cost only when the reference changes, warm
-starts from the previous solution shifted by one stage, solves and checks the status.
+starts from the previous solution shifted by one stage (the freed last stage filled by one LQR
+move, the gap between measured and predicted state corrected along the LQR rollout), solves
+and checks the status. If OSQP does not report "solved", the same QP goes once to Clarabel;
+only then does the failure policy apply. See designs/MPC.md for the measured choices.
 """
 
 from __future__ import annotations
@@ -133,9 +136,12 @@ class OsqpMPC:
         solver produced the move
 
     ``step(t, y)`` takes y = the full state in design order (x, v, θ, ω) and returns a
-    ControlStep whose extras hold ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x)
-    [absolute state units], ``slack_max`` (largest predicted soft-bound violation, as a
-    fraction of its bound) and ``violation_now`` (same measure for the measured state).
+    ControlStep whose extras hold ``iterations`` (OSQP's), ``solver_status``, ``solver``
+    ("osqp", "clarabel" or "none"), ``x_pred`` (N+1, n_x) [absolute state units],
+    ``slack_max`` (largest predicted soft-bound violation, as a fraction of its bound) and
+    ``violation_now`` (same measure for the measured state).
+    normalize_cost : divide the cost by its largest diagonal entry (see :func:`build_qp`;
+        off by default, kept for the comparison in the benchmark notes)
     """
 
     def __init__(self, design: MPCDesign, reference: Callable[[float], float] | None = None,

@@ -132,10 +132,8 @@ def test_forced_failure_triggers_each_policy(model):
         make("raise").step(0.0, x)
 
 
-def test_nan_state_holds_the_last_input(nmpc):
-    nmpc.reset()
-    nmpc.observe_applied(0.0, np.array([0.5]))
-    ctrl = NonlinearMPC(cartpole_model(), DT, 5, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="fallback_lqr")
+def test_nan_state_holds_the_last_input(model):
+    ctrl = NonlinearMPC(model, DT, 5, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="fallback_lqr")
     ctrl.observe_applied(0.0, np.array([0.5]))
     st = ctrl.step(0.0, np.array([np.nan, 0.0, 0.0, 0.0]))
     assert st.status == STATUS_HOLD_LAST and st.u[0] == 0.5
