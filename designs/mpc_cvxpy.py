@@ -85,14 +85,15 @@ class CvxpyMPC:
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         self._X, self._U, self._S = X, U, Sg
 
-    def solve(self, x, reference: float = 0.0, u_prev=None, solver: str = "CLARABEL",
+    def solve(self, x, reference: float | None = None, u_prev=None, solver: str = "CLARABEL",
               solver_opts: dict | None = None) -> CvxpySolution:
-        """Solve at absolute state ``x`` (n_x,), cart setpoint ``reference`` [m] and last applied
-        force ``u_prev`` [N] (None = no rate window on the first move). ``solver_opts`` None
-        means :data:`CLARABEL_TIGHT` for Clarabel and the solver's defaults otherwise."""
+        """Solve at absolute state ``x`` (n_x,), absolute cart setpoint ``reference`` [m] (None
+        = the operating point, as in :class:`~designs.mpc_osqp.OsqpMPC`) and last applied force
+        ``u_prev`` [N] (None = no rate window on the first move). ``solver_opts`` None means
+        :data:`CLARABEL_TIGHT` for Clarabel and the solver's defaults otherwise."""
         d = self.design
         self.x0.value = np.asarray(x, float) - d.model.x_op
-        self.r.value = float(reference) - d.model.x_op[d.position_index]
+        self.r.value = 0.0 if reference is None else float(reference) - d.model.x_op[d.position_index]
         if u_prev is None:
             self.u_lo.value, self.u_hi.value = np.full(d.n_u, -_BIG), np.full(d.n_u, _BIG)
         else:
@@ -112,13 +113,13 @@ class CvxpyMPC:
                              slack=slack, status=status)
 
 
-def cvxpy_solve(design: MPCDesign, x0, reference: float = 0.0, u_prev=None, solver: str = "CLARABEL",
+def cvxpy_solve(design: MPCDesign, x0, reference: float | None = None, u_prev=None, solver: str = "CLARABEL",
                 solver_opts: dict | None = None) -> CvxpySolution:
     """Build the cvxpy problem of ``design`` and solve it once at absolute state ``x0``."""
     return CvxpyMPC(design).solve(x0, reference=reference, u_prev=u_prev, solver=solver, solver_opts=solver_opts)
 
 
-def cvxpy_first_move(design: MPCDesign, x0, reference: float = 0.0, u_prev=None, solver: str = "CLARABEL",
+def cvxpy_first_move(design: MPCDesign, x0, reference: float | None = None, u_prev=None, solver: str = "CLARABEL",
                      solver_opts: dict | None = None) -> np.ndarray:
     """The first move (absolute force (n_u,) [N]) of the MPC at ``x0``, solved by cvxpy
     (Clarabel at tight tolerance by default): the independent check of :class:`OsqpMPC`."""

@@ -228,3 +228,18 @@ def test_continuous_model_and_bad_policy_are_rejected(model_d, design):
         mpc_design(linearize(cartpole_model()), 10, Q, R, F_MAX)
     with pytest.raises(ValueError, match="on_failure"):
         OsqpMPC(design, on_failure="ignore")
+
+
+def test_operating_point_off_centre_equals_clarabel():
+    """Deviation variables around x_op = 0.3 m: bounds stay absolute (|x| ≤ x_max) in both
+    formulations, so the track end is 0.7 m away on one side and 1.3 m on the other."""
+    model_off = discretize(linearize(cartpole_model(), x_op=[0.3, 0.0, 0.0, 0.0]), DT)
+    d = mpc_design(model_off, 30, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    oracle = CvxpyMPC(d)
+    ctrl = OsqpMPC(d, on_failure="raise")
+    for k, x in enumerate([np.array([0.8, 0.4, 0.0, 0.0]), np.array([-0.2, -0.4, 0.1, 0.0]),
+                           np.array([0.3, 0.0, 0.0, 0.0])]):
+        step = ctrl.step(k * DT, x)
+        ref = oracle.solve(x)
+        assert abs(step.u[0] - ref.u[0]) <= 1e-4
+    assert abs(step.u[0]) <= 1e-5                      # at the operating point: no force
