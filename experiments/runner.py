@@ -443,6 +443,10 @@ def _execute(pending, jobs: int | None, scheduler: str | None):
         for p, task in tasks:
             yield p, execute_run(task)
         return
+    # One process per core: keep BLAS/OpenMP in the workers single-threaded (they inherit the
+    # environment; an explicit setting by the user wins).
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     ctx = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
     with cf.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool:
         futures = {pool.submit(execute_run, task): p for p, task in tasks}
