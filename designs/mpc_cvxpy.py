@@ -18,7 +18,6 @@ from designs.mpc import MPCDesign
 #: Clarabel at tight tolerance, the reference solution of the tests and the benchmark.
 CLARABEL_TIGHT: dict = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, tol_ktratio=1e-8, max_iter=200)
 
-_BIG = 1e6  # [N] half-width of the first rate window when no previous input is known
 
 
 @dataclass(frozen=True)
@@ -94,8 +93,9 @@ class CvxpyMPC:
         d = self.design
         self.x0.value = np.asarray(x, float) - d.model.x_op
         self.r.value = 0.0 if reference is None else float(reference) - d.model.x_op[d.position_index]
-        if u_prev is None:
-            self.u_lo.value, self.u_hi.value = np.full(d.n_u, -_BIG), np.full(d.n_u, _BIG)
+        if u_prev is None:   # a window the force bounds already imply: inactive, well scaled
+            span = d.F_max - d.F_min
+            self.u_lo.value, self.u_hi.value = np.full(d.n_u, -span), np.full(d.n_u, span)
         else:
             c = np.asarray(u_prev, float).reshape(-1) - d.model.u_op
             self.u_lo.value, self.u_hi.value = c - d.dF_max, c + d.dF_max

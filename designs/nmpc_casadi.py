@@ -6,6 +6,7 @@ the nonlinear plant ẋ = f(x, u, p)::
     minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + u_kᵀ R u_k + (x_N − r)ᵀ S (x_N − r)
              + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
     subject to x_0 = x(t),  x_{k+1} = F(x_k, u_k),  F_min ≤ u_k ≤ F_max,
+               |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied force   (optional)
                |x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0         (soft: cart track, pole angle)
 
 S is the DARE solution of the model linearized upright and discretized (ZOH) with dt, so near
@@ -117,6 +118,9 @@ class NonlinearMPC:
     retry_solver : solver tried once more, warm started alike, when ``solver`` fails (None =
         none). The default "sqp-osqp" is slower than HPIPM but converged on every hard state
         tried (far outside a soft bound) where HPIPM's line search stalled
+    dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = none), F_{−1} the last
+        applied force. The previous force is carried as an extra state, u_{k−1} = z_k,
+        z_{k+1} = u_k, so the bound stays within one stage
     solver_options : extra options merged into the CasADi solver options (e.g. a tiny
         ``max_iter`` to force failures in tests)
 
@@ -130,7 +134,7 @@ class NonlinearMPC:
                  solver: str = DEFAULT_SOLVER, on_failure: str = "fallback_lqr",
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
                  slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
-                 retry_solver: str | None = "sqp-osqp",
+                 retry_solver: str | None = "sqp-osqp", dF_max: float | None = None,
                  solver_options: dict | None = None) -> None:
         if not isinstance(model, NonlinearModel):
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
@@ -161,6 +165,7 @@ class NonlinearMPC:
         F_max_v = _positive_or_none("F_max", F_max)
         if F_max_v is None:
             raise ValueError("F_max must be a positive finite number [N], got None")
+        self.dF_max = _positive_or_none("dF_max", dF_max)
         soft_index, soft_bound = [], []
         for name, state, value in (("x_max", TRACK_STATE, x_max), ("theta_max", ANGLE_STATE, theta_max)):
             v = _positive_or_none(name, value)
@@ -185,7 +190,9 @@ class NonlinearMPC:
             xs[i] = b
         self.x_scale = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), xs)
         self.u_scale = float(1.0 / np.sqrt(R[0, 0]))
-        self.layout = StageLayout(self.horizon, n_x, 1, len(soft_index))
+        self._n_plant = n_x
+        n_xa = n_x + (1 if self.dF_max is not None else 0)   # + previous force, scaled
+        self.layout = StageLayout(self.horizon, n_xa, 1, len(soft_index))
         self._build(float(slack_l1), float(slack_l2), solver_options or {})
         self._shift = self.layout.shift()
         self._x_idx = self.layout.all_x()
@@ -197,7 +204,10 @@ class NonlinearMPC:
     # ---- NLP, built once -------------------------------------------------------------------
     def _build(self, rho1: float, rho2: float, extra: dict) -> None:
         L = self.layout
-        N, n_x, n_s = L.horizon, L.n_x, L.n_soft
+        N, n_s = L.horizon, L.n_soft
+        n_x, n_xa = self._n_plant, L.n_x
+        rate = self.dF_max is not None
+        dFt = self.dF_max / self.u_scale if rate else 0.0
         xs, us = self.x_scale, self.u_scale
         p_vec = self.model.params.as_vector()
         n_in = self.model.n_u
@@ -237,14 +247,17 @@ class NonlinearMPC:
         J = 0
         g, lbg, ubg, equality = [], [], [], []
         for k in range(N):
-            xk_, uk_ = w[L.x(k)], w[L.u(k)]
+            xa_k, uk_ = w[L.x(k)], w[L.u(k)]
+            xk_ = xa_k[:n_x]
             dev = xk_ - e * r_t
             J += ca.bilin(Qt, dev, dev) + Rt * uk_[0] ** 2
             xnext = F(xk_, uk_)
-            g.append(w[L.x(k + 1)] - xnext)
-            lbg += [0.0] * n_x
-            ubg += [0.0] * n_x
-            equality += [True] * n_x
+            g.append(w[L.x(k + 1)][:n_x] - xnext)
+            if rate:
+                g.append(w[L.x(k + 1)][n_x] - uk_[0])      # carry u_k as the next "previous force"
+            lbg += [0.0] * n_xa
+            ubg += [0.0] * n_xa
+            equality += [True] * n_xa
             if n_s:
                 sk = w[L.slack(k + 1)]
                 J += rho1 * ca.sum1(sk) + rho2 * ca.sumsqr(sk)
@@ -256,10 +269,18 @@ class NonlinearMPC:
                     lbg.append(-bt[r_])
                     ubg.append(np.inf)
                     equality += [False, False]
-        devN = w[L.x(N)] - e * r_t
+            if rate:
+                g.append(uk_[0] - xa_k[n_x])
+                lbg.append(-dFt)
+                ubg.append(dFt)
+                equality.append(False)
+        devN = w[L.x(N)][:n_x] - e * r_t
         J += ca.bilin(St, devN, devN)
         g = ca.vertcat(*g)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        self._per_stage = len(lbg) // N
+        self._row_rate0 = self._per_stage - 1 if rate else None
+        self._dFt = dFt
         lbw = np.full(L.n_w, -np.inf)
         ubw = np.full(L.n_w, np.inf)
         for k in range(N):
@@ -325,9 +346,18 @@ class NonlinearMPC:
     def step(self, t: float, y) -> ControlStep:
         t0 = time.perf_counter()
         x = np.asarray(y, dtype=float).reshape(-1)
-        if x.shape != (self.layout.n_x,) or not np.all(np.isfinite(x)):
+        if x.shape != (self._n_plant,) or not np.all(np.isfinite(x)):
             return self._failure(t0, x, "non-finite state", -1)
         xt0 = x / self.x_scale
+        lbg, ubg = self._lbg, self._ubg
+        if self._row_rate0 is not None:
+            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+            known = last is not None
+            xt0 = np.append(xt0, last[0] / self.u_scale if known else 0.0)
+            # no previous force yet: a window the force bounds already imply (finite, inactive)
+            window = self._dFt if known else 2.0 * self.F_max / self.u_scale
+            lbg[self._row_rate0] = -window
+            ubg[self._row_rate0] = window
         r = 0.0 if self.reference is None else float(self.reference(t))
         p = r / self.x_scale[self.model.state_names.index(TRACK_STATE)]
         lbw, ubw = self._lbw, self._ubw
@@ -344,7 +374,7 @@ class NonlinearMPC:
             lam_x0 = self._lam_x
             lam_g0 = self._lam_g
         w0[self.layout.x(0)] = xt0
-        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg, lam_x0=lam_x0, lam_g0=lam_g0)
+        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
         ok, status, iterations, sol = self._solve(self._solver, self.solver_name, args)
         used = self.solver_name
         if not ok and self._retry is not None:
@@ -362,7 +392,7 @@ class NonlinearMPC:
         self._have_ws = True
         u = np.array([w[self._u0][0] * self.u_scale])
         self._u_cmd_last = u
-        x_pred = w[self._x_idx].reshape(-1, self.layout.n_x) * self.x_scale
+        x_pred = w[self._x_idx].reshape(-1, self.layout.n_x)[:, : self._n_plant] * self.x_scale
         slack = w[self._s_idx]
         extras = {"iterations": iterations, "solver_status": status, "solver": used, "x_pred": x_pred,
                   "slack_max": float(slack.max()) if slack.size else 0.0,
@@ -386,7 +416,7 @@ class NonlinearMPC:
 
     def _shift_dual(self, lam_g: np.ndarray) -> np.ndarray:
         """Constraint multipliers one stage earlier: rows are [stage 0 | … | stage N−1]."""
-        per = self.layout.n_x + 2 * self.layout.n_soft
+        per = self._per_stage
         out = lam_g.copy()
         out.reshape(self.horizon, per)[:-1] = lam_g.reshape(self.horizon, per)[1:]
         return out
@@ -398,9 +428,9 @@ class NonlinearMPC:
 
     def _failure(self, t0: float, x: np.ndarray, status: str, iterations: int) -> ControlStep:
         extras = {"iterations": int(iterations), "solver_status": status, "solver": "none",
-                  "x_pred": np.full((self.horizon + 1, self.layout.n_x), np.nan),
+                  "x_pred": np.full((self.horizon + 1, self._n_plant), np.nan),
                   "slack_max": float("nan"), "violation_now": float("nan")}
-        x0 = x if x.shape == (self.layout.n_x,) else np.full(self.layout.n_x, np.nan)
+        x0 = x if x.shape == (self._n_plant,) else np.full(self._n_plant, np.nan)
         return apply_failure_policy(
             self.on_failure, status, x0, self.lqr.K, np.zeros(1), -self.F_max, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)

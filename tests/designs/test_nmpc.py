@@ -150,6 +150,9 @@ def test_nan_state_holds_the_last_input(model):
     (dict(solver="snopt"), "solver"),
     (dict(on_failure="ignore"), "on_failure"),
     (dict(substeps=0), "substeps"),
+    (dict(dF_max=-0.5), "dF_max"),
+    (dict(retry_solver="snopt"), "retry_solver"),
+    (dict(hessian="bfgs"), "hessian"),
 ])
 def test_bad_parameters_raise_value_error_naming_them(model, kwargs, name):
     args = dict(model=model, dt=DT, horizon=5, Q=Q, R=R, F_max=F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
@@ -162,3 +165,25 @@ def test_reference_moves_the_cart_like_the_linear_mpc(model, linear_oracle):
     ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, reference=lambda t: 0.3, on_failure="raise")
     x = np.array([0.299, 0.0, 0.001, 0.0])        # near the new set point: linear regime
     assert ctrl.step(0.0, x).u[0] == pytest.approx(linear_oracle.solve(x, reference=0.3).u[0], abs=1e-5)
+
+
+@pytest.mark.parametrize("solver, tol", [("sqp-osqp", 1e-4), ("sqp-hpipm", 1e-3)])
+def test_rate_bound_matches_the_linear_mpc(model, solver, tol):
+    """With |ΔF| ≤ 0.5 N per sample both controllers ramp the force the same way near upright.
+    With the rate bound active, HPIPM's default QP tolerance leaves the SQP ~3e-4 N short of
+    the optimum (measured; tighter HPIPM tolerances cost 10× the time), OSQP-based SQP not."""
+    lin = CvxpyMPC(mpc_design(discretize(linearize(model), DT), N, Q, R, F_MAX, x_max=X_MAX,
+                              theta_max=THETA_MAX, dF_max=0.5))
+    ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, dF_max=0.5, on_failure="raise",
+                        solver=solver)
+    x = np.array([0.0, 0.0, 0.004, 0.0])          # LQR would ask for ~0.7 N at once
+    u_prev = None
+    for k in range(6):
+        step = ctrl.step(k * DT, x)
+        ref = lin.solve(x, u_prev=u_prev)
+        assert abs(step.u[0] - ref.u[0]) <= tol
+        if u_prev is not None:
+            assert abs(step.u[0] - u_prev[0]) <= 0.5 + 1e-7
+        ctrl.observe_applied(k * DT, step.u)
+        u_prev = step.u
+        x = rk4(model, x, step.u[0])
