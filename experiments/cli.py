@@ -57,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from experiments.runner import load_all, run_batch
 
+    if args.jobs is not None and args.jobs < 1:
+        print(f"invalid: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+
     try:
         configs = load_all(args.files)
     except ConfigError as exc:
