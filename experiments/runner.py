@@ -181,7 +181,9 @@ def _row(p: Planned, result: dict) -> dict:
     row = {
         "experiment": run["experiment"], "controller": run["controller"]["name"],
         "scenario": run["scenario"]["name"], "seed": run["seed"],
-        "success": bool(result["success"]), "failure_reason": result["failure_reason"],
+        "success": bool(result["success"]),
+        # one line in the table (the trajectory keeps the full text)
+        "failure_reason": " ".join(str(result["failure_reason"]).split()),
     }
     row.update({k: result["metrics"][k] for k in METRIC_COLUMNS})
     row.update({"kind": run["controller"]["kind"], "sweep_index": run["sweep"]["index"], "key": p.key})
