@@ -53,6 +53,8 @@ CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 #: Design-order roles of the four states: cart position, cart velocity, pole angle, angular rate.
 N_STATES = 4
 POSITION, ANGLE = 0, 2
+#: Sweep paths below this prefix apply only to the controllers that have the parameter.
+CONTROLLER_PARAMS = "controller.params."
 
 
 class ConfigError(ValueError):
@@ -837,11 +839,16 @@ def _check_sweep_paths(top: _Table, config: ExperimentConfig) -> None:
             top.fail(where, f"{parts[2]!r} is not one of plant.states", ", ".join(config.plant.states))
         if parts[0] in ("experiment", "seed", "sweep"):
             top.fail(where, f"{parts[0]!r} cannot be swept", "a numeric key path of the resolved run")
-        trial = copy.deepcopy(probe)
-        try:
-            apply_path(trial, path, 1.0)
-        except (KeyError, TypeError) as exc:
-            top.fail(where, f"is not a numeric key path of a run ({exc})",
+        problems = []
+        probes = ([base_run(config, c, config.scenarios[0], config.seeds[0]) for c in config.controllers]
+                  if path.startswith(CONTROLLER_PARAMS) else [probe])
+        for trial in probes:
+            try:
+                apply_path(copy.deepcopy(trial), path, 1.0)
+            except (KeyError, TypeError) as exc:
+                problems.append(exc)
+        if len(problems) == len(probes):
+            top.fail(where, f"is not a numeric key path of a run ({problems[0]})",
                      "e.g. plant.parameters.m, design.parameters.l, scenario.x0.theta, "
                      "constraints.force, controller.params.horizon, duration")
 
@@ -857,6 +864,8 @@ def expand_runs(config: ExperimentConfig) -> list[dict]:
                 for seed in config.seeds:
                     run = base_run(config, c, s, seed)
                     for path, value in point.items():
+                        if path.startswith(CONTROLLER_PARAMS) and path[len(CONTROLLER_PARAMS):] not in run["controller"]["params"]:
+                            continue  # a parameter of other kinds: this controller runs unchanged
                         apply_path(run, path, value)
                     run["sweep"] = {"index": index, "values": dict(point)}
                     runs.append(run)

@@ -137,15 +137,24 @@ def test_monte_carlo_sweep_is_reproducible_and_applied():
 
 
 def test_grid_sweep_over_controller_parameter(tmp_path):
-    text = (HERE / "good_minimal.toml").read_text().replace('kind = "lqr"', 'kind = "mpc-osqp"')
+    text = (HERE / "good_minimal.toml").read_text().replace(
+        'kind = "lqr"', 'kind = "mpc-osqp"\n\n[[controllers]]\nname = "plain LQR"\nkind = "lqr"')
     text += '\n[sweep]\nkind = "grid"\n\n[sweep.parameters]\n"controller.params.horizon" = [5, 10]\n"constraints.force" = [10.0, 20.0]\n'
     f = tmp_path / "grid.toml"
     f.write_text(text)
     cfg = load_experiment(f, root=REPO)
     runs = expand_runs(cfg)
-    assert [(r["controller"]["params"]["horizon"], r["constraints"]["force"]) for r in runs] == [
+    mpc = [r for r in runs if r["controller"]["kind"] == "mpc-osqp"]
+    assert [(r["controller"]["params"]["horizon"], r["constraints"]["force"]) for r in mpc] == [
         (5, 10.0), (5, 20.0), (10, 10.0), (10, 20.0)]
-    assert isinstance(runs[0]["controller"]["params"]["horizon"], int)
+    assert isinstance(mpc[0]["controller"]["params"]["horizon"], int)
+    lqr = [r for r in runs if r["controller"]["kind"] == "lqr"]   # no horizon: runs unchanged
+    assert [r["constraints"]["force"] for r in lqr] == [10.0, 20.0, 10.0, 20.0]
+    assert all("horizon" not in r["controller"]["params"] for r in lqr)
+    bad = tmp_path / "bad_grid.toml"
+    bad.write_text(text.replace("controller.params.horizon", "controller.params.horizn"))
+    with pytest.raises(ConfigError, match=r"sweep\.parameters\.'controller\.params\.horizn': is not a numeric key path"):
+        load_experiment(bad, root=REPO)
 
 
 def test_rod_fmu_with_other_names(rod_fmu, tmp_path):
