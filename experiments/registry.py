@@ -289,6 +289,8 @@ def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
     Q, R = _weights(ctx, params)
     lim = _mpc_limits(ctx)
     kwargs = {} if params["solver"] is None else {"solver": params["solver"]}
+    if lim["dF_max"] is not None:
+        kwargs["dF_max"] = lim["dF_max"]
     ctrl = NonlinearMPC(ctx.nonlinear, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
                         lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
                         reference=ctx.reference, **kwargs)
