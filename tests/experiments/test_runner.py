@@ -222,3 +222,21 @@ x0 = {{ theta = 0.4 }}
     manifest = json.loads((tmp_path / "failing" / "manifest.json").read_text())
     assert {r["key"]: r["trajectory"] for r in manifest["runs"]}[bad["key"]] is None
     assert Trajectory.load(tmp_path / "failing" / "runs" / fell["key"] / "trajectory").success is False
+
+
+def test_csv_is_deterministic_text():
+    from experiments.metrics import METRIC_COLUMNS
+    from experiments.runner import format_value, metrics_csv
+
+    assert [format_value(v) for v in (0.1, 1 / 3, float("nan"), True, 3, "a")] == [
+        "0.1", "0.3333333333333333", "nan", "true", "3", "a"]
+    assert float(format_value(1 / 3)) == 1 / 3          # repr round-trips exactly
+    base = {c: 0.5 for c in METRIC_COLUMNS}
+    rows = [dict(base, experiment="e", controller=c, scenario=s, seed=k, success=True,
+                 failure_reason="", kind="lqr", sweep_index=0, key=f"{c}{s}{k}")
+            for c in ("b", "a") for s in ("y", "x") for k in (1, 0)]
+    text = metrics_csv(rows)
+    assert text == metrics_csv(list(reversed(rows)))
+    lines = text.splitlines()
+    assert lines[0].startswith("experiment,controller,scenario,seed,success,failure_reason,effort_u2,")
+    assert [ln.split(",")[1:4] for ln in lines[1:3]] == [["a", "x", "0"], ["a", "x", "1"]]
