@@ -8,7 +8,6 @@ becomes a failed run with its reason, so one bad run cannot lose the others' res
 
 from __future__ import annotations
 
-import math
 import time
 import traceback
 from typing import Any
@@ -116,8 +115,8 @@ def _signals(run: dict, outputs: tuple[str, ...]):
 def execute_run(task: dict) -> dict:
     """Run one task ``{"key", "run", "fmu_path", "fmu_sha256"}``; never raises.
 
-    Returns ``{"key", "row": {metric columns}, "success", "failure_reason", "design": {...},
-    "trajectory": Trajectory | None, "wall_time_s"}``.
+    Returns ``{"key", "metrics": {metric column: value}, "success", "failure_reason",
+    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s"}``.
     """
     from cosim import Schedule, run_closed_loop
 
@@ -154,7 +153,3 @@ def execute_run(task: dict) -> dict:
     return {"key": task["key"], "metrics": metrics, "success": success, "failure_reason": reason,
             "design": design_info, "trajectory": traj, "wall_time_s": time.perf_counter() - wall}
 
-
-def nan_safe(value: float) -> float | None:
-    """JSON has no NaN in strict mode; None stands for it in result files."""
-    return None if isinstance(value, float) and math.isnan(value) else value

@@ -68,11 +68,17 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 
 def code_version(root: Path = REPO_ROOT) -> str:
-    """sha256 over the relative paths and contents of the result-defining sources."""
+    """sha256 over the relative paths and contents of the result-defining sources.
+
+    Python and C sources (and the plants' TOML variable tables) of :data:`CODE_PACKAGES`; the
+    experiment files are not code: each run's description already holds its configuration,
+    so editing one experiment keeps the cache of the others.
+    """
     h = hashlib.sha256()
     for pkg in CODE_PACKAGES:
         base = root / pkg
-        files = sorted(p for p in base.rglob("*") if p.is_file() and p.suffix in (".py", ".c", ".h", ".toml")
+        suffixes = (".py", ".c", ".h") + ((".toml",) if pkg == "plants" else ())
+        files = sorted(p for p in base.rglob("*") if p.is_file() and p.suffix in suffixes
                        and "__pycache__" not in p.parts)
         for p in files:
             h.update(str(p.relative_to(root)).encode())
