@@ -147,7 +147,7 @@ def test_cache_key_covers_run_fmu_and_code(small_file):
 
 
 def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu):
-    f = write(tmp_path, cartpole_fmu, name="killme", duration=1.0, seeds="[0, 1, 2, 3]")
+    f = write(tmp_path, cartpole_fmu, name="killme", duration=2.0, seeds="[0, 1, 2, 3, 4, 5]")
     out = tmp_path / "out"
     script = ("import sys; from experiments.config import load_experiment; from experiments.runner import run_batch; "
               "run_batch([load_experiment(sys.argv[1])], sys.argv[2], jobs=2, progress=False, code=sys.argv[3])")
@@ -159,20 +159,20 @@ def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu):
         while time.monotonic() < deadline and proc.poll() is None:
             if len(list(runs_dir.glob("*/result.json"))) >= 3:
                 break
-            time.sleep(0.02)
+            time.sleep(0.01)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)   # the runner and its workers, no cleanup
         proc.wait()
     done_before = len(list(runs_dir.glob("*/result.json")))
-    assert 3 <= done_before < 24, "the batch was not interrupted mid-way"
+    assert 3 <= done_before < 36, "the batch was not interrupted mid-way"
     assert not (out / "killme" / "metrics.csv").exists()
     report = run_batch([load_experiment(f)], out, jobs=2, progress=False, code=CODE)
-    assert report.total == 24 and report.cached == done_before and report.executed == 24 - done_before
+    assert report.total == 36 and report.cached == done_before and report.executed == 36 - done_before
     rows = read_rows(out / "killme" / "metrics.csv", drop=())
-    assert len(rows) == 24 and len({r["key"] for r in rows}) == 24
+    assert len(rows) == 36 and len({r["key"] for r in rows}) == 36
     assert all(r["success"] == "true" for r in rows)
     for r in rows:
-        assert Trajectory.load(runs_dir / r["key"] / "trajectory").t.size == 101
+        assert Trajectory.load(runs_dir / r["key"] / "trajectory").t.size == 201
 
 
 def test_dask_local_cluster(serial_out, small_file, tmp_path):
