@@ -240,3 +240,43 @@ def test_csv_is_deterministic_text():
     lines = text.splitlines()
     assert lines[0].startswith("experiment,controller,scenario,seed,success,failure_reason,effort_u2,")
     assert [ln.split(",")[1:4] for ln in lines[1:3]] == [["a", "x", "0"], ["a", "x", "1"]]
+
+
+def test_foreign_fmu_end_to_end(tmp_path, rod_fmu):
+    """The rod-on-cart FMU (other names, no CasADi twin): designs come from linearize_fmu."""
+    f = tmp_path / "rod.toml"
+    f.write_text(f'''name = "rod"
+duration = 1.5
+control_period = 0.02
+comm_step = 0.01
+[plant]
+fmu = "{rod_fmu}"
+states = ["s", "s_dot", "phi", "phi_dot"]
+input = "u"
+[constraints]
+force = 20.0
+[[controllers]]
+name = "LQR"
+kind = "lqr"
+[[controllers]]
+name = "LQG"
+kind = "lqg"
+measured = ["s", "phi"]
+[[scenarios]]
+name = "tilt"
+x0 = {{ phi = 0.1 }}
+noise = {{ s = 0.001, phi = 0.001 }}
+disturbances = [{{ input = "u_dist", kind = "pulse", start = 0.5, duration = 0.1, amplitude = 3.0 }}]
+''')
+    cfg = load_experiment(f)
+    assert cfg.design.model == "fmu"
+    run_batch([cfg], tmp_path / "out", jobs=1, progress=False, code=CODE)
+    rows = {r["controller"]: r for r in read_rows(tmp_path / "out" / "rod" / "metrics.csv", drop=())}
+    assert all(r["success"] == "true" for r in rows.values()), rows
+    manifest = json.loads((tmp_path / "out" / "rod" / "manifest.json").read_text())
+    run = next(r for r in manifest["runs"] if r["controller"] == "LQG")
+    traj = Trajectory.load(tmp_path / "out" / "rod" / run["trajectory"])
+    assert traj.names["state_names"] == ("s", "s_dot", "phi", "phi_dot")
+    assert traj.names["output_names"] == ("s", "phi")          # LQG measures two of four states
+    assert abs(traj.state("phi")[-1]) < 0.05 < 0.1              # back towards upright
+    assert len(manifest["designs"]["LQR"]["poles"]) == 4
