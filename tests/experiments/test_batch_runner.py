@@ -278,5 +278,5 @@ disturbances = [{{ input = "u_dist", kind = "pulse", start = 0.5, duration = 0.1
     traj = Trajectory.load(tmp_path / "out" / "rod" / run["trajectory"])
     assert traj.names["state_names"] == ("s", "s_dot", "phi", "phi_dot")
     assert traj.names["output_names"] == ("s", "phi")          # LQG measures two of four states
-    assert abs(traj.state("phi")[-1]) < 0.05 < 0.1              # back towards upright
+    assert abs(traj.state("phi")[-1]) < 0.05                    # from 0.1 rad back towards upright
     assert len(manifest["designs"]["LQR"]["poles"]) == 4
