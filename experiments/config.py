@@ -27,7 +27,7 @@ from experiments.registry import KINDS, ParamSpec
 
 #: Keys allowed at each level of an experiment file.
 TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "delay_periods",
-            "seeds", "plant", "design", "constraints", "cost", "settling", "controllers",
+            "on_controller_error", "seeds", "plant", "design", "constraints", "cost", "settling", "controllers",
             "scenarios", "sweep")
 PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set")
 DESIGN_KEYS = ("model", "parameters")
@@ -47,6 +47,8 @@ DISTURBANCE_KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 SWEEP_KEYS = ("kind", "draws", "seed", "parameters")
 SWEEP_KINDS = ("grid", "monte-carlo")
 DESIGN_MODELS = ("casadi", "fmu")
+#: What the master loop does when a controller raises (cosim.master.CONTROLLER_ERROR_POLICIES).
+CONTROLLER_ERROR_POLICIES = ("fail", "hold_last")
 #: The CartPole FMU's parameters and the CasADi twin's: only these can feed design.model = "casadi".
 CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 
@@ -212,6 +214,7 @@ class ExperimentConfig:
     control_period: float
     comm_step: float
     delay_periods: int
+    on_controller_error: str
     seeds: tuple[int, ...]
     plant: PlantConfig
     design: DesignConfig
@@ -232,6 +235,7 @@ class ExperimentConfig:
             "control_period": self.control_period,
             "comm_step": self.comm_step,
             "delay_periods": self.delay_periods,
+            "on_controller_error": self.on_controller_error,
             "seeds": list(self.seeds),
             "plant": _plant_dict(self.plant),
             "design": {"model": self.design.model, "parameters": thaw(self.design.parameters)},
@@ -478,6 +482,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
         top.fail("duration", f"{duration!r} s is not an integer multiple of comm_step {comm!r} s",
                  "k * comm_step for an integer k")
     delay = top.integer("delay_periods", 0, minimum=0)
+    on_error = top.string("on_controller_error", "fail", choices=CONTROLLER_ERROR_POLICIES)
     seeds = top.raw("seeds", [0])
     if (not isinstance(seeds, list) or not seeds
             or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
@@ -497,7 +502,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
 
     config = ExperimentConfig(
         name=name, question=question, source=file, duration=duration, control_period=period,
-        comm_step=comm, delay_periods=delay, seeds=tuple(seeds), plant=plant, design=design,
+        comm_step=comm, delay_periods=delay, on_controller_error=on_error, seeds=tuple(seeds), plant=plant, design=design,
         constraints=constraints, cost=cost, settling=settling, controllers=controllers,
         scenarios=scenarios, sweep=sweep,
     )
@@ -793,6 +798,7 @@ def base_run(config: ExperimentConfig, controller: ControllerConfig, scenario: S
         "control_period": config.control_period,
         "comm_step": config.comm_step,
         "delay_periods": config.delay_periods,
+        "on_controller_error": config.on_controller_error,
         "plant": plant,
         "design": {"model": config.design.model, "parameters": thaw(config.design.parameters)},
         "constraints": _constraints_dict(config.constraints),

@@ -18,7 +18,7 @@ SHIPPED = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "experi
 #: file -> (key path, message after "<file>: <key path>: ")
 EXPECTED = {
     "unknown_top_key": ("durration", "unknown key; allowed: name, question, duration, control_period, "
-                        "comm_step, delay_periods, seeds, plant, design, constraints, cost, settling, "
+                        "comm_step, delay_periods, on_controller_error, seeds, plant, design, constraints, cost, settling, "
                         "controllers, scenarios, sweep"),
     "unknown_kind": ("controllers[0].kind", "unknown value 'lqr2'; allowed: lqr, pole-placement, lqi, "
                      "lqg, mpc-osqp, nmpc-casadi, pid"),
@@ -196,3 +196,12 @@ def test_cli_validate_and_list(capsys):
     assert main(["list"]) == 0
     listed = capsys.readouterr().out
     assert all(p.name in listed for p in SHIPPED) and "monte_carlo_large" in listed
+
+
+def test_policy_names_match_the_master_loop():
+    from cosim.master import CONTROLLER_ERROR_POLICIES
+    from designs.mpc_osqp import FAILURE_POLICIES
+    from experiments import config, registry
+
+    assert config.CONTROLLER_ERROR_POLICIES == CONTROLLER_ERROR_POLICIES
+    assert set(registry.FAILURE_POLICIES) == set(FAILURE_POLICIES)
