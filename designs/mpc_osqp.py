@@ -259,14 +259,20 @@ class OsqpMPC:
             solver.warm_start(z_ws, y_ws)
         else:
             solver.warm_start(self._Phi @ xt0, self._Psi @ xt0 + self._y_c)
-        status_val, status, iterations, z, y_dual = solver.solve()
+        try:
+            status_val, status, iterations, z, y_dual = solver.solve()
+        except Exception as exc:   # noqa: BLE001 -- a solver fault is a failed solve, not a crash
+            status_val, status, iterations = -1, f"exception: {exc}", -1
         used = "osqp"
         if status_val != _SOLVED:
             if self._retry is None:
                 self._z_prev = None
                 return self._failure(t0, x0, status, iterations)
             q_now = self._q if self.reference is not None else self.qp.q0
-            solved, r_status, r_iter, z, y_dual = self._retry.solve(q_now, l, u)
+            try:
+                solved, r_status, r_iter, z, y_dual = self._retry.solve(q_now, l, u)
+            except Exception as exc:   # noqa: BLE001 -- as above
+                solved, r_status = False, f"exception: {exc}"
             status = f"osqp: {status}; clarabel: {r_status}"
             if not solved:
                 self._z_prev = None

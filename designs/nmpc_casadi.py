@@ -380,7 +380,7 @@ class NonlinearMPC:
         if not ok and self._retry is not None:
             ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
             status = f"{self.solver_name}: {status}; {self.retry_solver}: {r_status}"
-            iterations += r_iter
+            iterations = max(iterations, 0) + max(r_iter, 0)
             used = self.retry_solver
         if not ok:
             self._have_ws = False
@@ -403,8 +403,15 @@ class NonlinearMPC:
     @staticmethod
     def _solve(solver: ca.Function, name: str, args: dict):
         """Call ``solver``; (usable, status, iterations, solution). A real-time iteration that
-        stops after its one SQP step is usable; any other solver must report success."""
-        sol = solver(**args)
+        stops after its one SQP step is usable; any other solver must report success.
+
+        A fault inside the solver (CasADi raises RuntimeError, e.g. OSQP failing to factorize
+        the KKT matrix of an indefinite QP far from upright) is a failed solve, not an
+        exception of ``step``: its status is "exception: <last line of the message>"."""
+        try:
+            sol = solver(**args)
+        except Exception as exc:   # noqa: BLE001 -- any solver fault is data, see docstring
+            return False, f"exception: {_last_line(exc)}", _iter_count(solver), None
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", -1))
@@ -434,6 +441,20 @@ class NonlinearMPC:
         return apply_failure_policy(
             self.on_failure, status, x0, self.lqr.K, np.zeros(1), -self.F_max, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
+
+
+def _last_line(exc: BaseException) -> str:
+    """The last non-empty line of an exception message (CasADi puts the cause there)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
+
+
+def _iter_count(solver: ca.Function) -> int:
+    """Iterations of the last call, or -1 when the solver kept no statistics."""
+    try:
+        return int(solver.stats().get("iter_count", -1))
+    except Exception:   # noqa: BLE001 -- stats of an aborted call may be missing
+        return -1
 
 
 def _merge(base: dict, extra: dict) -> None:

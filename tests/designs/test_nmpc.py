@@ -132,6 +132,21 @@ def test_forced_failure_triggers_each_policy(model):
         make("raise").step(0.0, x)
 
 
+def test_solver_exception_is_a_failure_not_a_crash(model):
+    """Monte Carlo sweep point 9 (plant M = 1.50, l = 0.78, m = 0.21, θ0 = −0.295; nominal
+    design, N = 15, |F| ≤ 20 N, |x| ≤ 1 m): at t = 1.5 s the pole had swung to 0.64 rad, HPIPM's
+    line search stalled and the OSQP retry raised (KKT update of an indefinite exact-Hessian
+    QP). Cold-started at that recorded state, the same two solver calls fault; ``step`` must
+    apply the policy and record both statuses."""
+    x = np.array([-0.88542271, -2.11522544, 0.64496017, 2.43439927])
+    c = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, on_failure="fallback_lqr")
+    st = c.step(1.5, x)
+    status = st.extras["solver_status"]
+    assert st.status == STATUS_FALLBACK_LQR, status
+    assert "sqp-hpipm:" in status and "sqp-osqp: exception:" in status
+    assert st.u[0] == pytest.approx(np.clip(-(c.lqr.K @ x)[0], -20.0, 20.0))
+
+
 def test_nan_state_holds_the_last_input(model):
     ctrl = NonlinearMPC(model, DT, 5, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="fallback_lqr")
     ctrl.observe_applied(0.0, np.array([0.5]))
