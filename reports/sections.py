@@ -48,6 +48,10 @@ class FigureBag:
         return fid
 
 
+#: spellings of "no unit" in the metric definitions
+DIMENSIONLESS = ("1", "-", "")
+
+
 @dataclass(frozen=True)
 class Context:
     """What every section needs: the results, metric definitions, names and colors."""
@@ -59,7 +63,10 @@ class Context:
     cells: dict[str, dict[tuple[str, str], CellSummary]]
 
     def unit(self, metric: str) -> str:
-        return self.defs.get(metric, {}).get("unit", "")
+        """Unit of ``metric`` as shown next to numbers and on axes; "" for a dimensionless one
+        (the definitions spell it "1", which would read as a digit after a value)."""
+        unit = self.defs.get(metric, {}).get("unit", "")
+        return "" if unit in DIMENSIONLESS else unit
 
 
 def make_context(results: ExperimentResults, defs: dict[str, dict[str, str]]) -> Context:

@@ -278,3 +278,16 @@ def test_setpoint_drawn_from_the_scenario(built_reports, real_results):
 
     y = np.frombuffer(base64.b64decode(ref[0]["y"]["bdata"]), dtype="<f4")
     assert y[0] == 0.0 and y[-1] == np.float32(0.02)
+
+
+def test_units_in_headers_and_no_dimensionless_one(built_reports, synthetic_results):
+    """Units come from the metric definitions; a dimensionless metric ("1") shows no unit rather
+    than a stray "1" after its value or as an axis title."""
+    rows = _csv_rows(synthetic_results)
+    _, doc = _page(built_reports, rows[0]["experiment"])
+    heads = {th.get("data-metric"): th.xpath('string(./span[@class="unit"])')
+             for th in doc.xpath('//table[@id="metrics-table"]/thead//th[@data-metric]')}
+    assert heads["effort_u2"] == "[N²·s]"
+    assert heads["cost_J"] == "" and heads["saturation_frac"] == ""
+    blobs = " ".join(s.text for s in doc.xpath("//script[@data-figure]"))
+    assert '"text":"cost_J [1]"' not in blobs and '"text":"1"' not in blobs
