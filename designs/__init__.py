@@ -6,7 +6,8 @@ from designs.linearize import linearize, linearize_fmu
 from designs.lqi import IntegralLQRDesign, lqi
 from designs.kalman import KalmanDesign, KalmanFilter, kalman
 from designs.pole_placement import PolePlacementDesign, place
-from designs.analysis import Margins, closed_loop_poles, integral_margins, loop_margins, margins
+from designs.analysis import (Margins, closed_loop_poles, integral_margins, loop_margins, margins, pid_loop,
+                              pid_margins)
 from designs.pid import CascadePIDTuning, PIDGains, default_cascade_tuning
 from designs.controllers import LQGController, LQIController, PIDController, StateFeedbackController
 
@@ -14,6 +15,7 @@ __all__ = ["LinearModel", "discretize", "LQRDesign", "bryson", "dlqr", "lqr"]
 __all__ += [
     "linearize", "linearize_fmu", "IntegralLQRDesign", "lqi", "KalmanDesign", "KalmanFilter", "kalman",
     "PolePlacementDesign", "place", "Margins", "closed_loop_poles", "integral_margins", "loop_margins", "margins",
+    "pid_loop", "pid_margins",
     "CascadePIDTuning", "PIDGains", "default_cascade_tuning",
     "LQGController", "LQIController", "PIDController", "StateFeedbackController",
 ]

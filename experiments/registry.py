@@ -3,7 +3,10 @@
 A factory turns a :class:`DesignContext` (the design model, discretized at the control period,
 the common weights and the constraints) plus the kind's parameters into a :class:`Built`: the
 cosim ``Controller``, the design-order states it measures, and a JSON summary of the design
-(gains, poles, margins) for the manifest. ``designs`` is imported inside the factories only,
+for the manifest: ``gains``, ``poles`` (closed loop at the control period, z-plane, [[re, im], ...]),
+``poles_continuous`` (s-plane poles of the continuous design with the same weights or poles, where
+one exists), ``margins`` ({"sampled": ..., "continuous": ...} of the loop broken at the plant
+input, integrators and PID filters included). ``designs`` is imported inside the factories only,
 so reading and validating experiment files stays light.
 """
 
@@ -186,27 +189,81 @@ def _poles(p) -> list[list[float]]:
     return [[float(z.real), float(z.imag)] for z in np.atleast_1d(np.asarray(p, dtype=complex))]
 
 
-#: Margins already computed in this process, by (A, B, K, period): every run of a controller
-#: shares its design, and the frequency sweep is the costliest part of setting a run up.
+#: Margins already computed in this process, by loop matrices and sample time: every run of a
+#: controller shares its design, and the frequency sweep is the costliest part of setting a run up.
 _MARGINS: dict[bytes, dict] = {}
 
 
+def _cached_margins(arrays, compute: Callable[[], dict]) -> dict:
+    """``compute()`` once per distinct tuple of ``arrays`` (bytes of each, shapes included)."""
+    parts = []
+    for a in arrays:
+        a = np.asarray(a, dtype=float)
+        parts += [np.asarray(a.shape, dtype=np.int64).tobytes(), a.tobytes()]
+    key = b"|".join(parts)
+    if key not in _MARGINS:
+        _MARGINS[key] = compute()
+    return copy.deepcopy(_MARGINS[key])
+
+
+def _variants(**loops: Callable[[], Any]) -> dict:
+    """{label: Margins.as_dict()} per loop; a loop whose margins are undefined records its error."""
+    out = {}
+    for label, make in loops.items():
+        try:
+            out[label] = make().as_dict()
+        except Exception as exc:  # margins of an unstable loop etc.: recorded, not fatal
+            out[label] = {"error": str(exc)}
+    return out
+
+
 def _margins(ctx: DesignContext, K) -> dict:
-    """Margins of u = −K x (state part) broken at the plant input: sampled and continuous."""
+    """Margins of u = −K x broken at the plant input: sampled at the control period, and the same
+    gain on the continuous plant."""
     from designs.analysis import margins
 
     K = np.asarray(K, dtype=float)
-    key = b"|".join([ctx.linear.A.tobytes(), ctx.linear.B.tobytes(), K.tobytes(),
-                     np.float64(ctx.control_period).tobytes()])
-    if key not in _MARGINS:
-        out = {}
-        for label, dt in (("sampled", ctx.control_period), ("continuous", None)):
-            try:
-                out[label] = margins(ctx.linear, K, dt=dt).as_dict()
-            except Exception as exc:  # margins of an unstable loop etc.: recorded, not fatal
-                out[label] = {"error": str(exc)}
-        _MARGINS[key] = out
-    return copy.deepcopy(_MARGINS[key])
+    return _cached_margins(
+        (ctx.linear.A, ctx.linear.B, K, ctx.control_period),
+        lambda: _variants(sampled=lambda: margins(ctx.linear, K, dt=ctx.control_period),
+                          continuous=lambda: margins(ctx.linear, K)))
+
+
+def _continuous_augmented(ctx: DesignContext, C_track) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the continuous plant with error integrators q̇ = C_t x (the analogue of the
+    sampled q[k+1] = q[k] + dt C_t x[k] that :func:`designs.lqi.lqi` designs on)."""
+    n_x, n_t = ctx.linear.n_x, C_track.shape[0]
+    A = np.block([[ctx.linear.A, np.zeros((n_x, n_t))], [C_track, np.zeros((n_t, n_t))]])
+    B = np.vstack([ctx.linear.B, np.zeros((n_t, ctx.linear.n_u))])
+    return A, B
+
+
+def _lqi_margins(ctx: DesignContext, d) -> dict:
+    """Margins of the integral LQR loop with its integrators (``designs.integral_margins``),
+    and of the same gain [Kx Ki] on the continuous plant with continuous integrators."""
+    from designs import integral_margins, loop_margins
+
+    A_c, B_c = _continuous_augmented(ctx, d.C_track)
+    return _cached_margins(
+        (d.model_d.A, d.model_d.B, d.C_track, d.K, d.dt, A_c, B_c),
+        lambda: _variants(sampled=lambda: integral_margins(d), continuous=lambda: loop_margins(A_c, B_c, d.K)))
+
+
+def _continuous_lqr_poles(A, B, Q, R) -> list[list[float]] | None:
+    """s-plane poles of the continuous LQR with the same weights (None if it does not exist)."""
+    from designs import lqr
+
+    try:
+        return _poles(lqr(A, B, Q, R).poles)
+    except ValueError:
+        return None
+
+
+def _with_continuous(summary: dict, poles_continuous: list[list[float]] | None) -> dict:
+    """Add ``poles_continuous`` (s-plane, [[re, im], ...]) next to the sampled ``poles`` if known."""
+    if poles_continuous is not None:
+        summary["poles_continuous"] = poles_continuous
+    return summary
 
 
 def _gain_dict(**gains) -> dict:
@@ -227,8 +284,8 @@ def build_lqr(ctx: DesignContext, params) -> Built:
     Q, R = _weights(ctx, params)
     d = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
     ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference)
-    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles),
-                                       "margins": _margins(ctx, d.K)})
+    summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K)}
+    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
 def build_pole_placement(ctx: DesignContext, params) -> Built:
@@ -238,8 +295,9 @@ def build_pole_placement(ctx: DesignContext, params) -> Built:
     s = np.array([complex(*p) for p in params["poles"]])
     d = place(ctx.linear_d.A, ctx.linear_d.B, np.exp(s * ctx.control_period), dt=ctx.control_period)
     ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference)
-    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles),
-                                       "margins": _margins(ctx, d.K)})
+    summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K),
+               "poles_continuous": _poles(place(ctx.linear.A, ctx.linear.B, s).poles)}
+    return Built(ctrl, DESIGN_STATES, summary)
 
 
 def build_lqi(ctx: DesignContext, params) -> Built:
@@ -249,8 +307,12 @@ def build_lqi(ctx: DesignContext, params) -> Built:
     Q, R = _weights(ctx, params)
     d = lqi(ctx.linear, Q, R, params["q_int"], dt=ctx.control_period, tracked=("x",))
     ctrl = LQIController(d, u_max=ctx.force, reference=ctx.reference, anti_windup=params["anti_windup"])
-    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K=d.K, Kx=d.Kx, Ki=d.Ki),
-                                       "poles": _poles(d.poles), "margins": _margins(ctx, d.Kx)})
+    summary = {"gains": _gain_dict(K=d.K, Kx=d.Kx, Ki=d.Ki), "poles": _poles(d.poles),
+               "margins": _lqi_margins(ctx, d)}
+    A_c, B_c = _continuous_augmented(ctx, d.C_track)
+    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(
+        A_c, B_c, np.block([[d.Q, np.zeros((d.Q.shape[0], d.Q_int.shape[0]))],
+                            [np.zeros((d.Q_int.shape[0], d.Q.shape[0])), d.Q_int]]), d.R)))
 
 
 def build_lqg(ctx: DesignContext, params) -> Built:
@@ -265,8 +327,9 @@ def build_lqg(ctx: DesignContext, params) -> Built:
     reg = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
     kf = kalman(ctx.linear_d, V, force_noise_var=params["force_noise_std"] ** 2, measured=measured)
     ctrl = LQGController(reg, kf, u_max=ctx.force, reference=ctx.reference, form=params["form"])
-    return Built(ctrl, measured, {"gains": _gain_dict(K=reg.K, M=kf.M), "poles": _poles(reg.poles),
-                                  "estimator_poles": _poles(kf.poles), "margins": _margins(ctx, reg.K)})
+    summary = {"gains": _gain_dict(K=reg.K, M=kf.M), "poles": _poles(reg.poles),
+               "estimator_poles": _poles(kf.poles), "margins": _margins(ctx, reg.K)}
+    return Built(ctrl, measured, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
 def build_mpc_osqp(ctx: DesignContext, params) -> Built:
@@ -277,9 +340,9 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
     Q, R = _weights(ctx, params)
     d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
     ctrl = OsqpMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
-    return Built(ctrl, DESIGN_STATES, {"gains": _gain_dict(K_unconstrained=d.lqr.K),
-                                       "poles": _poles(d.lqr.poles), "horizon": d.horizon,
-                                       "margins": _margins(ctx, d.lqr.K)})
+    summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
+               "margins": _margins(ctx, d.lqr.K)}
+    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
@@ -320,8 +383,26 @@ def build_pid(ctx: DesignContext, params) -> Built:
                          y_names=measured)
     gains = {f"{k}_{loop_}": getattr(getattr(tuning, g), k) for g, loop_ in (("angle", "theta"), ("position", "x"))
              for k in ("kp", "ki", "kd", "tf")}
-    return Built(ctrl, measured, {"gains": gains, "poles": [], "theta_ref_max": tuning.theta_ref_max,
-                                  "margins": {}})
+    return Built(ctrl, measured, {"gains": gains, "poles": _pid_poles(ctx, tuning),
+                                  "theta_ref_max": tuning.theta_ref_max, "margins": _pid_margins(ctx, tuning)})
+
+
+def _pid_poles(ctx: DesignContext, tuning) -> list[list[float]]:
+    """z-plane poles of the unsaturated cascade PID loop with the ZOH plant (plant + controller states)."""
+    from designs import pid_loop
+
+    A_ol, B_ol, K_ol = pid_loop(tuning, ctx.linear_d)
+    p = np.linalg.eigvals(A_ol - B_ol @ K_ol)
+    return _poles(p[np.lexsort((p.imag, p.real))])
+
+
+def _pid_margins(ctx: DesignContext, tuning) -> dict:
+    """Margins of the sampled cascade PID loop broken at the plant input (filters and integrators
+    in the loop, ``designs.pid_margins``); the cascade is a sampled design, so no continuous variant."""
+    from designs import pid_loop, pid_margins
+
+    return _cached_margins(pid_loop(tuning, ctx.linear_d) + (ctx.control_period,),
+                           lambda: _variants(sampled=lambda: pid_margins(tuning, ctx.linear_d)))
 
 
 _QR = {"Q": ParamSpec("Q", None, "state weight (default [cost] Q)"),
