@@ -4,7 +4,9 @@ Every controller is sampled by the master loop at its design's sample time: ``re
 run, ``step(t, y)`` at every control instant, ``observe_applied(t, u)`` with what the plant
 really received (after saturation, rate limit and delay). ``u_max`` [N] saturates the command
 inside the controller (None = unlimited); tracking controllers take ``reference(t)`` = the
-cart-position setpoint [m] at time t [s] (None = the operating point).
+cart-position setpoint [m] at time t [s] (None = the operating point) and, when given one,
+return the setpoint they used in ``ControlStep.extras["reference"]`` (shape (1,), [m]), which the
+master loop records as ``Trajectory.reference``.
 
 * :class:`StateFeedbackController` — u = u_op − K (x − x_ref) (LQR, DLQR, pole placement)
 * :class:`LQIController` — u = u_op − Kx (x − x_ref) − Ki q with anti-windup
@@ -90,10 +92,13 @@ class StateFeedbackController(StatelessObserveMixin):
     def step(self, t: float, y) -> ControlStep:
         t0 = time.perf_counter()
         x = _measurement(y, self.model.n_x, type(self).__name__)
-        u_unsat = self.model.u_op - self.K @ (x - self.x_ref(t))
+        x_ref = self.x_ref(t)
+        u_unsat = self.model.u_op - self.K @ (x - x_ref)
         u = saturate(u_unsat, self.u_max)
-        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0,
-                           extras={"u_unsat": u_unsat})
+        extras = {"u_unsat": u_unsat}
+        if self._ref_idx is not None:
+            extras["reference"] = x_ref[[self._ref_idx]]
+        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
 
 
 class LQIController:
@@ -184,8 +189,10 @@ class LQIController:
         u_unsat = md.u_op - self.design.Kx @ (x - x_ref) - self.design.Ki @ self.q
         u = saturate(u_unsat, self.u_max)
         self._pending = (e, u_unsat, u)
-        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0,
-                           extras={"q": self.q.copy(), "e": e, "u_unsat": u_unsat})
+        extras = {"q": self.q.copy(), "e": e, "u_unsat": u_unsat}
+        if self.reference is not None:
+            extras["reference"] = r[:1].copy()  # setpoint of the first tracked output
+        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
 
     def observe_applied(self, t: float, u_applied) -> None:
         self._u_applied = np.asarray(u_applied, dtype=float).reshape(self.design.model_d.n_u)
@@ -242,8 +249,10 @@ class LQGController:
         u = saturate(u_unsat, self.u_max)
         self._u_last = u
         self._u_applied = None
-        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0,
-                           extras={"x_hat": x_hat, "u_unsat": u_unsat})
+        extras = {"x_hat": x_hat, "u_unsat": u_unsat}
+        if self._ref_idx is not None:
+            extras["reference"] = x_ref[[self._ref_idx]]
+        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
 
     def observe_applied(self, t: float, u_applied) -> None:
         self._u_applied = np.asarray(u_applied, dtype=float).reshape(self.kalman_design.model_d.n_u)

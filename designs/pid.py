@@ -170,7 +170,8 @@ class PIDController:
     ----------
     tuning : CascadePIDTuning
     dt : sample time [s] (the master loop's control period)
-    u_max : force limit [N] (None = unlimited); reference : t [s] -> cart setpoint [m]
+    u_max : force limit [N] (None = unlimited); reference : t [s] -> cart setpoint [m], returned
+        in ``ControlStep.extras["reference"]`` (shape (1,)) when given
     y_names : names of the entries of y (default all states x, v, theta, omega); only
         ``position`` and ``angle`` are read
     u_op : force at the operating point [N]
@@ -239,6 +240,8 @@ class PIDController:
             if excess_f != 0 and np.sign(ang.ki * inc_ang) == np.sign(excess_f):
                 inc_ang = 0.0
         extras = {"theta_ref": th_ref, "i_pos": self.i_pos, "i_ang": self.i_ang, "u_unsat": np.array([f_unsat])}
+        if self.reference is not None:
+            extras["reference"] = np.array([r])
         self.i_pos += inc_pos
         self.i_ang += inc_ang
         return ControlStep(u=np.array([force]), status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)

@@ -114,3 +114,12 @@ def test_continuous_poles_next_to_sampled(manifest):
     assert np.allclose(slow, np.sort_complex(z[np.abs(z) > 0.9]), atol=2e-3)
     assert len(manifest["designs"]["LQI"]["poles_continuous"]) == 5
     assert "poles_continuous" not in manifest["designs"]["PID"]
+
+
+def test_trajectories_carry_the_setpoint(out, manifest):
+    from cosim.trajectory import Trajectory
+
+    for run in manifest["runs"]:
+        traj = Trajectory.load(out / run["trajectory"])
+        r = traj.reference[:, 0]
+        assert r[traj.t < 0.1 - 1e-9].max() == 0.0 and np.all(r[traj.t >= 0.1 - 1e-9] == 0.2), run["controller"]
