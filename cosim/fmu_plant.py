@@ -17,9 +17,9 @@ import collections
 import ctypes
 import hashlib
 import math
+import multiprocessing.util
 import os
 import shutil
-import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -276,7 +276,11 @@ class FmuPlant:
     def _instantiate(self) -> None:
         if self._unzipdir is None:
             self._unzipdir = extract(str(self.fmu_path))
-            self._finalizer = weakref.finalize(self, shutil.rmtree, self._unzipdir, True)
+            # multiprocessing's Finalize, not weakref.finalize: worker processes of a pool leave
+            # through os._exit and skip atexit, but they do run multiprocessing's exit finalizers
+            # (as does the main process), so the extracted files never outlive the process.
+            self._finalizer = multiprocessing.util.Finalize(
+                self, shutil.rmtree, args=(self._unzipdir, True), exitpriority=0)
         md = self.model_description
         kwargs = dict(
             guid=md.guid,

@@ -154,3 +154,22 @@ def test_fmi3_fmu_is_driven_through_fmi3(cartpole_fmi3_fmu):
         plant.do_step(0.0, 0.01)
         assert plant.get("F") == 1.0
         assert plant.states()[2] != 0.1
+
+
+def _extract_in_worker(fmu_path: str) -> str:
+    """In a pool worker: keep an FmuPlant alive until the worker exits, as a batch runner does."""
+    global _KEPT
+    _KEPT = FmuPlant(fmu_path)
+    _KEPT.reset()
+    return _KEPT._unzipdir
+
+
+def test_extracted_files_are_removed_when_a_pool_worker_exits(cartpole_fmu):
+    """Pool workers end with os._exit (no atexit); the extraction must still be deleted."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    with cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("forkserver")) as pool:
+        unzipdir = pool.submit(_extract_in_worker, str(cartpole_fmu)).result()
+        assert os.path.isdir(unzipdir)
+    assert not os.path.exists(unzipdir)
