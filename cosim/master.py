@@ -335,10 +335,12 @@ def run_closed_loop(
                     failure = f"fmu_error: {plant.status_message('getReal(states, outputs)', 3, tk + h)}"
                     break
                 rows[k + 1] = vals
-                s = sum(vals)
-                if not isfinite(s):
-                    failure = _check_sample(vals, (), tk + h, plant)
-                    break
+                # one sum tests all values at once; only when it is not finite (a non-finite
+                # value, or finite values whose sum overflows) are they looked at one by one
+                if not isfinite(sum(vals)):
+                    failure = _check_sample(vals, (), start + (k + 1) * h, plant)
+                    if failure:
+                        break
                 for i, lo, hi, name in safe_checks:
                     v = vals[i]
                     if v < lo or v > hi:

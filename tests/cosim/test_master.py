@@ -265,3 +265,12 @@ def test_state_order_is_the_callers(cartpole_fmu):
     np.testing.assert_array_equal(tb.x, ta.x[:, [2, 3, 0, 1]])
     assert tb.names["state_names"] == order
     np.testing.assert_array_equal(tb.state("theta"), ta.state("theta"))
+
+
+def test_finite_values_whose_sum_overflows_are_not_a_failure(plant):
+    """x and v near the largest double: each value is finite, their sum is not; the run goes on."""
+    schedule = Schedule(duration=0.05, control_period=0.01, comm_step=0.001)
+    traj = run_closed_loop(plant, FeedForward(np.zeros((5, 1))), schedule, x0=[1.79e308, 1e306, 0.0, 0.0])
+    assert traj.success, traj.failure_reason
+    assert traj.t.size == schedule.n_steps + 1
+    assert np.all(np.isfinite(traj.x)) and traj.state("x")[-1] > 1.79e308
