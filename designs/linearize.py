@@ -3,9 +3,11 @@
 Two sources give the same :class:`~designs.linear_model.LinearModel`:
 
 * :func:`linearize` — the CasADi twin, exact Jacobians by algorithmic differentiation;
-* :func:`linearize_fmu` — any FMI 2.0 FMU with Model Exchange, through ``fmi2GetDirectionalDerivative``
-  when the FMU declares ``providesDirectionalDerivative``, else central finite differences of
-  ``fmi2GetDerivatives`` (and of ``fmi2GetReal`` on the outputs). The caller names the FMU's
+* :func:`linearize_fmu` — any FMI 2.0 or 3.0 FMU with Model Exchange, through
+  ``fmi2GetDirectionalDerivative`` / ``fmi3GetDirectionalDerivative`` when the FMU declares
+  ``providesDirectionalDerivative`` (FMI 2.0) / ``providesDirectionalDerivatives`` (FMI 3.0),
+  else central finite differences of ``fmi2GetDerivatives`` / ``fmi3GetContinuousStateDerivatives``
+  (and of ``fmi2GetReal`` / ``fmi3GetFloat64`` on the outputs). The caller names the FMU's
   states, inputs and outputs, so the function knows nothing about the cart-pole.
 
 Both return a continuous model (``dt = 0``) in deviation variables around ``(x_op, u_op)``.
@@ -91,44 +93,43 @@ def linearize(model, x_op=None, u_op=None, inputs=("F",), outputs=None) -> Linea
 
 
 # ---------------------------------------------------------------------------------------------
-# FMU (FMI 2.0 Model Exchange)
+# FMU (FMI 2.0 or 3.0 Model Exchange)
 # ---------------------------------------------------------------------------------------------
 
+def _fmi3_provides_directional(fmu_path: Path) -> bool:
+    """``providesDirectionalDerivatives`` of the FMI 3.0 ``<ModelExchange>`` element.
+
+    Read from modelDescription.xml here because fmpy 0.3 parses only the FMI 2.0 spelling
+    (``providesDirectionalDerivative``) and reports False for every FMI 3.0 FMU.
+    """
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    with zipfile.ZipFile(fmu_path) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    me = root.find("ModelExchange")
+    return me is not None and me.get("providesDirectionalDerivatives", "false").strip().lower() in ("true", "1")
+
+
 class _MeSession:
-    """One Model Exchange instance in continuous-time mode, addressed by variable names."""
+    """One Model Exchange instance in continuous-time mode, addressed by value references.
 
-    def __init__(self, fmu_path: Path, parameters: Mapping[str, float], workdir: str):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Model
+    Subclasses wrap the FMI 2.0 and 3.0 calls behind the same few methods: ``set_reals``,
+    ``get_reals``, ``set_states``, ``derivatives``, ``directional``, ``close``.
+    """
 
-        self.md = read_model_description(str(fmu_path))
-        if self.md.fmiVersion != "2.0":
-            raise ValueError(f"fmu_path {fmu_path}: FMI version {self.md.fmiVersion}, expected 2.0")
-        if self.md.modelExchange is None:
+    #: name of the 64-bit real type in the model description
+    real_type = ""
+
+    def __init__(self, md, fmu_path: Path):
+        if md.modelExchange is None:
             raise ValueError(f"fmu_path {fmu_path}: the FMU does not support Model Exchange")
-        self.vars = {v.name: v for v in self.md.modelVariables}
-        self.state_order = [d.variable.derivative.name for d in self.md.derivatives]
-        self.derivative_vrs = [d.variable.valueReference for d in self.md.derivatives]
+        self.md = md
+        self.vars = {v.name: v for v in md.modelVariables}
+        self.state_order = [d.variable.derivative.name for d in md.derivatives]
+        self.derivative_vrs = [d.variable.valueReference for d in md.derivatives]
         self.nx = len(self.state_order)
-        unzip = extract(str(fmu_path), unzipdir=workdir)
-        self.fmu = FMU2Model(
-            guid=self.md.guid, unzipDirectory=unzip,
-            modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName="linearize",
-        )
-        param_vrs = [self.vr(n, "parameters") for n in parameters]
-        self.fmu.instantiate()
-        try:
-            self.fmu.setupExperiment(startTime=0.0)
-            if parameters:
-                self.fmu.setReal(param_vrs, [float(v) for v in parameters.values()])
-            self.fmu.enterInitializationMode()
-            self.fmu.exitInitializationMode()
-            while self.fmu.newDiscreteStates()[0]:
-                pass
-            self.fmu.enterContinuousTimeMode()
-        except Exception:
-            self.fmu.freeInstance()
-            raise
+        self.provides_directional = False
         self._x = (ctypes.c_double * self.nx)()
         self._dx = (ctypes.c_double * self.nx)()
 
@@ -137,19 +138,109 @@ class _MeSession:
             raise ValueError(f"{what}: the FMU has no variable {name!r}")
         return self.vars[name].valueReference
 
+    def is_real(self, name: str) -> bool:
+        return name in self.vars and self.vars[name].type == self.real_type
+
+    def _start(self, parameters: Mapping[str, float]) -> None:
+        """Instantiate, set parameters, initialize and enter continuous-time mode."""
+        param_vrs = [self.vr(n, "parameters") for n in parameters]
+        self.fmu.instantiate()
+        try:
+            self._initialize(param_vrs, [float(v) for v in parameters.values()])
+        except Exception:
+            self.fmu.freeInstance()
+            raise
+
     def set_states(self, x_fmu_order: np.ndarray) -> None:
         self._x[:] = [float(v) for v in x_fmu_order]
         self.fmu.setContinuousStates(self._x, self.nx)
 
-    def derivatives(self) -> np.ndarray:
-        self.fmu.getDerivatives(self._dx, self.nx)
-        return np.array(self._dx[:], dtype=float)
+    def directional(self, unknowns: list[int], known: int) -> np.ndarray:
+        """∂(unknowns)/∂(known) at the current point (same fmpy signature in FMI 2.0 and 3.0)."""
+        return np.array(self.fmu.getDirectionalDerivative(unknowns, [known], [1.0]), dtype=float)
 
     def close(self) -> None:
         try:
             self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
+
+
+class _Fmi2Session(_MeSession):
+    real_type = "Real"
+
+    def __init__(self, md, fmu_path: Path, parameters: Mapping[str, float], workdir: str):
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Model
+
+        super().__init__(md, fmu_path)
+        self.provides_directional = bool(md.modelExchange.providesDirectionalDerivative)
+        self.fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(fmu_path), unzipdir=workdir),
+                             modelIdentifier=md.modelExchange.modelIdentifier, instanceName="linearize")
+        self._start(parameters)
+
+    def _initialize(self, param_vrs: list[int], values: list[float]) -> None:
+        self.fmu.setupExperiment(startTime=0.0)
+        if param_vrs:
+            self.fmu.setReal(param_vrs, values)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        while self.fmu.newDiscreteStates()[0]:
+            pass
+        self.fmu.enterContinuousTimeMode()
+
+    def set_reals(self, vrs: list[int], values) -> None:
+        self.fmu.setReal(vrs, [float(v) for v in values])
+
+    def get_reals(self, vrs: list[int]) -> np.ndarray:
+        return np.array(self.fmu.getReal(vrs), dtype=float)
+
+    def derivatives(self) -> np.ndarray:
+        self.fmu.getDerivatives(self._dx, self.nx)
+        return np.array(self._dx[:], dtype=float)
+
+
+class _Fmi3Session(_MeSession):
+    real_type = "Float64"
+
+    def __init__(self, md, fmu_path: Path, parameters: Mapping[str, float], workdir: str):
+        from fmpy import extract
+        from fmpy.fmi3 import FMU3Model
+
+        super().__init__(md, fmu_path)
+        self.provides_directional = _fmi3_provides_directional(fmu_path)
+        self.fmu = FMU3Model(guid=md.guid, unzipDirectory=extract(str(fmu_path), unzipdir=workdir),
+                             modelIdentifier=md.modelExchange.modelIdentifier, instanceName="linearize")
+        self._start(parameters)
+
+    def _initialize(self, param_vrs: list[int], values: list[float]) -> None:
+        if param_vrs:
+            self.fmu.setFloat64(param_vrs, values)
+        self.fmu.enterInitializationMode(startTime=0.0)
+        self.fmu.exitInitializationMode()  # -> Event Mode
+        while self.fmu.updateDiscreteStates()[0]:
+            pass
+        self.fmu.enterContinuousTimeMode()
+
+    def set_reals(self, vrs: list[int], values) -> None:
+        self.fmu.setFloat64(vrs, [float(v) for v in values])
+
+    def get_reals(self, vrs: list[int]) -> np.ndarray:
+        return np.array(self.fmu.getFloat64(vrs), dtype=float)
+
+    def derivatives(self) -> np.ndarray:
+        self.fmu.getContinuousStateDerivatives(self._dx, self.nx)
+        return np.array(self._dx[:], dtype=float)
+
+
+def _open_session(fmu_path: Path, parameters: Mapping[str, float], workdir: str) -> _MeSession:
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu_path))
+    sessions = {"2.0": _Fmi2Session, "3.0": _Fmi3Session}
+    if md.fmiVersion not in sessions:
+        raise ValueError(f"fmu_path {fmu_path}: FMI version {md.fmiVersion}, expected one of {list(sessions)}")
+    return sessions[md.fmiVersion](md, fmu_path, parameters, workdir)
 
 
 def linearize_fmu(
@@ -162,7 +253,7 @@ def linearize_fmu(
     u_op=None,
     method: str = "auto",
 ) -> LinearModel:
-    """Linearize an FMI 2.0 Model Exchange FMU at an operating point.
+    """Linearize an FMI 2.0 or 3.0 Model Exchange FMU at an operating point.
 
     Parameters
     ----------
@@ -174,8 +265,9 @@ def linearize_fmu(
     parameters : values to set before initialization, by name
     x_op : operating state in ``states`` order (default zeros)
     u_op : operating input in ``inputs`` order (default zeros); other inputs keep their start values
-    method : ``"auto"`` (directional derivatives when the FMU declares
-        ``providesDirectionalDerivative``, else finite differences), ``"directional"`` or
+    method : ``"auto"`` (directional derivatives when the FMU declares them —
+        ``providesDirectionalDerivative`` in FMI 2.0, ``providesDirectionalDerivatives`` in
+        FMI 3.0 — else finite differences), ``"directional"`` or
         ``"finite-difference"`` (central differences, step 1e-6·max(1, |value|))
 
     Returns
@@ -196,24 +288,24 @@ def linearize_fmu(
     workdir = tempfile.mkdtemp(prefix="linearize_fmu_")
     session = None
     try:
-        session = _MeSession(fmu_path, dict(parameters or {}), workdir)
+        session = _open_session(fmu_path, dict(parameters or {}), workdir)
         if sorted(states) != sorted(session.state_order):
             raise ValueError(
                 f"states {list(states)} must be the FMU's continuous states {session.state_order} (any order)"
             )
         for n in inputs:
             v = session.vars.get(n)
-            if v is None or v.causality != "input" or v.type != "Real":
+            if v is None or v.causality != "input" or v.type != session.real_type:
                 raise ValueError(f"inputs: {n!r} is not a real input of the FMU")
         for n in outputs:
-            if n not in session.vars or session.vars[n].type != "Real":
+            if not session.is_real(n):
                 raise ValueError(f"outputs: {n!r} is not a real variable of the FMU")
         perm = [session.state_order.index(n) for n in states]  # FMU index of model state i
         in_vrs = [session.vr(n, "inputs") for n in inputs]
         out_vrs = [session.vr(n, "outputs") for n in outputs]
         state_vrs = [session.vr(n, "states") for n in states]
         der_vrs = [session.derivative_vrs[j] for j in perm]
-        provides = bool(session.md.modelExchange.providesDirectionalDerivative)
+        provides = session.provides_directional
         if method == "directional" and not provides:
             raise ValueError(f"method='directional' but {fmu_path.name} does not provide directional derivatives")
         use_dd = method == "directional" or (method == "auto" and provides)
@@ -222,12 +314,12 @@ def linearize_fmu(
             x_fmu = np.empty(session.nx)
             x_fmu[perm] = x
             session.set_states(x_fmu)
-            session.fmu.setReal(in_vrs, [float(v) for v in u])
+            session.set_reals(in_vrs, u)
 
         def evaluate(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             set_point(x, u)
             xdot_fmu = session.derivatives()
-            y = np.array(session.fmu.getReal(out_vrs), dtype=float)
+            y = session.get_reals(out_vrs)
             return xdot_fmu[perm], y
 
         n_x, n_u, n_y = len(states), len(inputs), len(outputs)
@@ -242,7 +334,7 @@ def linearize_fmu(
                     jac[n_x + i, states.index(n)] = 1.0
             rows = list(range(n_x)) + [n_x + i for i in asked]
             for j, known in enumerate(state_vrs + in_vrs):
-                jac[rows, j] = session.fmu.getDirectionalDerivative(unknowns, [known], [1.0])
+                jac[rows, j] = session.directional(unknowns, known)
         else:
             z0 = np.concatenate([x0, u0])
             jac = np.zeros((n_x + n_y, n_x + n_u))

@@ -72,3 +72,36 @@ def test_fmu_bad_arguments(cartpole_fmu, tmp_path):
         linearize_fmu(cartpole_fmu, states=STATES, inputs=("F",), parameters={"mass": 1.0})
     with pytest.raises(ValueError, match="x_op has non-finite"):
         linearize_fmu(cartpole_fmu, states=STATES, inputs=("F",), x_op=[0, 0, np.nan, 0])
+
+
+def test_fmi3_fmu_equals_fmi2_and_the_twin(cartpole_fmu, cartpole_fmi3_fmu):
+    """FMI 3.0 Model Exchange, both methods; 'auto' uses the FMU's directional derivatives, read
+    from modelDescription.xml (fmpy 0.3 reports providesDirectionalDerivatives as False)."""
+    assert read_model_description(str(cartpole_fmi3_fmu)).fmiVersion == "3.0"
+    assert not read_model_description(str(cartpole_fmi3_fmu)).modelExchange.providesDirectionalDerivative
+    params = CartPoleParams(M=1.3, m=0.2, l=0.4, J=0.003, b_cart=0.2, b_pole=0.01)
+    x_op = np.array([0.3, -0.4, 0.25, 0.7])
+    u_op = np.array([1.5, -0.5])
+    inputs = ("F", "tau_dist")
+    outputs = ("theta", "der(v)", "x")  # a non-state output: C and D from the FMU too
+    ref = linearize(cartpole_model(params), x_op=x_op, u_op=u_op, inputs=inputs)
+    order = [2, 0, 3, 1]
+    names = tuple(STATES[i] for i in order)
+    kw = dict(states=names, inputs=inputs, outputs=outputs, parameters=params.as_dict(), x_op=x_op[order], u_op=u_op)
+    fmi2 = linearize_fmu(cartpole_fmu, method="directional", **kw)
+    auto = linearize_fmu(cartpole_fmi3_fmu, method="auto", **kw)
+    for method, tol in (("directional", 1e-10), ("finite-difference", 1e-6)):
+        lm = linearize_fmu(cartpole_fmi3_fmu, method=method, **kw)
+        for m in "ABCD":
+            np.testing.assert_allclose(getattr(lm, m), getattr(fmi2, m), atol=tol, err_msg=f"{method} {m}")
+        np.testing.assert_allclose(lm.A, ref.A[np.ix_(order, order)], atol=tol)
+        np.testing.assert_allclose(lm.B, ref.B[order], atol=tol)
+        # the der(v) row of C, D is the v row of A, B
+        np.testing.assert_allclose(lm.C[1], ref.A[1, order], atol=tol)
+        np.testing.assert_allclose(lm.D[1], ref.B[1], atol=tol)
+        if method == "directional":
+            assert all(np.array_equal(getattr(auto, m), getattr(lm, m)) for m in "ABCD")
+    with pytest.raises(ValueError, match="parameters: the FMU has no variable 'mass'"):
+        linearize_fmu(cartpole_fmi3_fmu, states=STATES, inputs=("F",), parameters={"mass": 1.0})
+    with pytest.raises(ValueError, match="inputs: 'M' is not a real input"):
+        linearize_fmu(cartpole_fmi3_fmu, states=STATES, inputs=("M",))
