@@ -21,14 +21,20 @@ class Trajectory:
     Communication grid (K samples, one per communication step, the first at the start time;
     a run that failed early is truncated at the last good sample):
 
-    t : (K,) time [s]
-    x : (K, n_x) true plant states, in ``state_names`` order
-    y : (K, n_y) measurements as the controller saw them (noise included)
-    u_cmd : (K, n_u) input commanded by the controller (held between controller samples)
+    t : (K,) time [s], ``t_k = start + k h``
+    x : (K, n_x) true plant states at ``t_k``, in ``state_names`` order
+    y : (K, n_y) measurements at ``t_k``, noise included; the controller reads them at ``t_ctrl``
+    u_cmd : (K, n_u) input commanded by the controller at its last sample ``<= t_k``
     u : (K, n_u) input applied to the plant after delay, rate limit and saturation
     d : (K, n_d) disturbance inputs applied to the plant
-    x_hat : (K, n_x) controller's state estimate, NaN where the controller has none
+    x_hat : (K, n_x) controller's state estimate from its last sample ``<= t_k``, NaN where the
+        controller has none
     reference : (K, n_r) reference of the tracked outputs (``reference_names``), e.g. cart x [m]
+
+    Inputs are zero-order held: ``u[k]``, ``u_cmd[k]`` and ``d[k]`` act over ``[t_k, t_{k+1})``,
+    so ``∫ g(u) dt = Σ_{k=0}^{K-2} g(u[k]) (t_{k+1} − t_k)`` exactly (left rectangles). Their last
+    row, at the stop time, acts over no interval (``u``, ``u_cmd``: the last held value; ``d``:
+    the profile's value at that time).
 
     Controller grid (J samples, one per controller period):
 
@@ -64,6 +70,7 @@ class Trajectory:
         return self.x[:, self._index("state_names", name)]
 
     def output(self, name: str) -> np.ndarray:
+        """Column of ``y`` for the output called ``name``, shape (K,)."""
         return self.y[:, self._index("output_names", name)]
 
     def _index(self, group: str, name: str) -> int:
