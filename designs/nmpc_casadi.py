@@ -46,6 +46,14 @@ SOLVERS = ("ipopt", "fatrop", "sqp-qrqp", "sqp-osqp", "sqp-hpipm", "sqp-qpoases"
 #: The default, chosen by ``python -m benchmarks`` (see designs/MPC.md).
 DEFAULT_SOLVER = "sqp-hpipm"
 
+#: Dual (stationarity) tolerance of the SQP solvers, in the scaled variables (ũ = u / u_scale,
+#: u_scale = 1/√R = 20 N for R = 1/400). From θ = 0.3 rad with the track bound active
+#: (large_tilt) HPIPM's QP multipliers leave a stationarity residual of ~1e-7 against a cost
+#: gradient of ~3e2 (1e-3 per unit σ on the slacks), so at 1e-8 the SQP kept taking steps of
+#: ‖d‖ ~ 1e-14 and ended in "Search_Direction_Becomes_Too_Small", then the OSQP retry ran
+#: into max_iter for ~1 s. With R̃ = 1 a residual of 1e-6 moves ũ by ≲ 1e-6 (≲ 2e-5 N).
+SQP_TOL_DU = 1e-6
+
 
 @dataclass(frozen=True)
 class StageLayout:
@@ -319,7 +327,7 @@ class NonlinearMPC:
                        "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True}}[qp]
             opts = {"expand": True, "print_time": False, "print_header": False, "print_iteration": False,
                     "print_status": False, "qpsol": qp, "qpsol_options": qp_opts,
-                    "max_iter": 1 if kind == "rti" else 50, "tol_pr": 1e-8, "tol_du": 1e-8,
+                    "max_iter": 1 if kind == "rti" else 50, "tol_pr": 1e-8, "tol_du": SQP_TOL_DU,
                     "error_on_fail": False}
             if self.hessian == "gauss-newton" and kind in ("sqp", "rti"):
                 lam_f = ca.SX.sym("lam_f")

@@ -147,6 +147,21 @@ def test_solver_exception_is_a_failure_not_a_crash(model):
     assert st.u[0] == pytest.approx(np.clip(-(c.lqr.K @ x)[0], -20.0, 20.0))
 
 
+def test_default_solver_converges_from_the_large_tilt_start(model, nmpc):
+    """large_tilt's start (θ0 = 0.3 rad, |F| ≤ 15 N, |x| ≤ 0.3 m soft, N = 25): HPIPM's
+    multipliers leave a stationarity residual of ~1e-7, so a dual tolerance of 1e-8 made the
+    SQP stall ("Search_Direction_Becomes_Too_Small") there; with SQP_TOL_DU it converges
+    without the retry, to the interior-point (IPOPT) move within the ~2e-5 N that tolerance
+    allows."""
+    args = (model, DT, 25, Q, R, 15.0, 0.3, 0.5)
+    x = np.array([-0.001, 0.0, 0.3, 0.0])
+    st = NonlinearMPC(*args, retry_solver=None, on_failure="raise").step(0.0, x)
+    assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
+    ref = NonlinearMPC(*args, solver="ipopt", retry_solver=None, on_failure="raise",
+                       solver_options={"ipopt": {"tol": 1e-10}}).step(0.0, x)
+    assert st.u[0] == pytest.approx(ref.u[0], abs=2e-5)
+
+
 def test_nan_state_holds_the_last_input(model):
     ctrl = NonlinearMPC(model, DT, 5, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="fallback_lqr")
     ctrl.observe_applied(0.0, np.array([0.5]))
