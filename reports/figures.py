@@ -257,7 +257,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
     Bounds are dashed grey lines; stretches outside them are overdrawn in translucent red; a
     failed run ends with a black cross. A run's recorded MPC predictions (``meta["predictions"]``: list of
     ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thin dotted
-    lines on the position and angle rows. Non-zero disturbance inputs and a non-zero cart
+    lines on the position and angle rows, up to the end of the run. Non-zero disturbance inputs and a non-zero cart
     reference of the first run are drawn in black (dash-dot and dashed); when no trajectory
     recorded a reference, the scenario's ``setpoints`` ((time [s], cart position [m]) steps,
     0 before the first) are drawn instead.
@@ -361,6 +361,7 @@ def _prediction_traces(traj: Trajectory, color: str, group: str) -> list[dict]:
         return []
     out = []
     names = tuple(traj.names.get("state_names", ("x", "v", "theta", "omega")))
+    t_end = float(traj.t[-1])
     for k, pred in enumerate(preds[:8]):
         try:
             t0 = float(pred["t"])
@@ -371,6 +372,10 @@ def _prediction_traces(traj: Trajectory, color: str, group: str) -> list[dict]:
         if xp.ndim != 2 or xp.shape[1] != len(names):
             continue
         tp = t0 + dt * np.arange(xp.shape[0])
+        inside = tp <= t_end + 1e-9 * max(1.0, abs(t_end))  # a horizon past the run would stretch the time axis
+        tp, xp = tp[inside], xp[inside]
+        if tp.size < 2:
+            continue
         for row, idx in (("", 0), ("2", 2)):
             out.append({
                 "type": "scatter", "mode": "lines", "name": f"{group} predicted at t={t0:.2f} s",

@@ -100,3 +100,24 @@ def test_envelopes_are_percentiles_over_runs(synthetic_results):
     mixed = _envelopes([runs[0], failed[0]])["angle"]
     n_failed = len(failed[0].load_trajectory().t)
     assert mixed.median[n_failed + 5] == pytest.approx(thetas[0, n_failed + 5])
+
+
+def test_predicted_horizons_stop_at_the_end_of_the_run():
+    """A horizon predicted near the end would run past the run and stretch the time axis."""
+    from cosim import Trajectory
+
+    t = np.linspace(0.0, 1.0, 101)
+    n = t.size
+    horizon = np.zeros((51, 4))                      # 50 periods of 0.02 s = 1 s ahead
+    preds = [{"t": 0.0, "dt": 0.02, "x": horizon.tolist()}, {"t": 0.9, "dt": 0.02, "x": horizon.tolist()}]
+    traj = Trajectory(t=t, x=np.zeros((n, 4)), y=np.zeros((n, 4)), u_cmd=np.zeros((n, 1)), u=np.zeros((n, 1)),
+                      d=np.zeros((n, 0)), x_hat=np.full((n, 4), np.nan), reference=np.zeros((n, 0)),
+                      t_ctrl=t[::2], status=np.array(["ok"] * 51), solve_time=np.zeros(51),
+                      names={"state_names": ("x", "v", "theta", "omega"), "input_names": ("F",)},
+                      meta={"predictions": preds})
+    figure = fig.trajectory_figure("s", [fig.ShownRun("MPC", "0", traj)], {"MPC": "#000"}, fig.Bounds())
+    horizons = [tr for tr in figure["data"] if "predicted at" in tr.get("name", "")]
+    assert len(horizons) == 4                        # two predictions, position and angle rows
+    ends = sorted(float(_decode(tr["x"])[-1]) for tr in horizons)
+    assert ends == pytest.approx([1.0] * 4)          # both clipped to t_end = 1 s
+    assert len(_decode(horizons[-1]["x"])) == 6      # 0.9, 0.92, ..., 1.0
