@@ -208,8 +208,9 @@ class LQGController:
 
     Parameters
     ----------
-    design : object with ``K`` (n_u, n_x): a discrete LQR at the filter's sample time (or a
-        continuous gain, dt = 0, applied at the samples)
+    design : object with ``K`` (n_u, n_x): a discrete LQR at the filter's sample time (its
+        ``dt`` must equal the filter's; None = unknown, not checked), or a continuous gain
+        (dt = 0) applied at the samples
     kalman_design : KalmanDesign
     form : ``"current"`` (control from x̂[k|k]) or ``"predictor"`` (from x̂[k|k−1])
     x0_hat : initial estimate (absolute), default the operating point
@@ -220,8 +221,8 @@ class LQGController:
                  x0_hat=None, reference_state: str = "x"):
         md = kalman_design.model_d
         self.K = _gain(design, md.n_u, md.n_x)
-        dt_design = float(getattr(design, "dt", 0.0))
-        if dt_design > 0 and not np.isclose(dt_design, kalman_design.dt):
+        dt_design = getattr(design, "dt", None)  # None: a bare K or a discrete gain of unknown sample time
+        if dt_design and not np.isclose(dt_design, kalman_design.dt):
             raise ValueError(f"the gain's dt={dt_design} differs from the filter's dt={kalman_design.dt}")
         self.kalman_design = kalman_design
         self.filter = KalmanFilter(kalman_design, form=form, x0_hat=x0_hat)

@@ -27,7 +27,8 @@ class LQRDesign:
     S : stabilizing solution of the (continuous or discrete) algebraic Riccati equation, (n_x, n_x)
     poles : closed-loop eigenvalues of A − B K, shape (n_x,), sorted by real part
     Q, R, N : the weights, (n_x, n_x), (n_u, n_u), (n_x, n_u)
-    dt : 0 for a continuous design, else the sample time [s]
+    dt : 0 for a continuous design, the sample time [s] of a discrete one, or None for a
+        discrete design whose sample time was not given (``dlqr`` without ``dt``)
     """
 
     K: np.ndarray
@@ -36,7 +37,7 @@ class LQRDesign:
     Q: np.ndarray
     R: np.ndarray
     N: np.ndarray
-    dt: float
+    dt: float | None
 
 
 def _sorted(poles: np.ndarray) -> np.ndarray:
@@ -70,18 +71,23 @@ def lqr(A, B, Q, R, N=None) -> LQRDesign:
     return LQRDesign(K=K, S=S, poles=poles, Q=Q, R=R, N=N, dt=0.0)
 
 
-def dlqr(Ad, Bd, Q, R, N=None, dt: float = 1.0) -> LQRDesign:
+def dlqr(Ad, Bd, Q, R, N=None, *, dt: float | None = None) -> LQRDesign:
     """Discrete LQR: u[k] = −K x[k] minimizing J = Σ x[k]ᵀQx[k] + u[k]ᵀRu[k] + 2x[k]ᵀNu[k]
     subject to x[k+1] = Ad x[k] + Bd u[k].
 
-    K = (R + BᵀSB)⁻¹(BᵀSA + Nᵀ), S the stabilizing DARE solution. ``dt`` [s] is recorded only.
+    K = (R + BᵀSB)⁻¹(BᵀSA + Nᵀ), S the stabilizing DARE solution. ``dt`` [s] (keyword only),
+    the sample time of Ad, Bd, is recorded only, so that users of the design (e.g.
+    ``LQGController``) can check it against their own; None = not known.
     """
+    if dt is not None and (isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating))
+                           or not np.isfinite(dt) or dt <= 0):
+        raise ValueError(f"dt must be a positive sample time [s] or None (unknown), got {dt!r}")
     Ad, Bd, Q, R, N = check_weights(Ad, Bd, Q, R, N, discrete=True)
     S = scipy.linalg.solve_discrete_are(Ad, Bd, Q, R, s=N)
     K = np.linalg.solve(R + Bd.T @ S @ Bd, Bd.T @ S @ Ad + N.T)
     poles = _sorted(np.linalg.eigvals(Ad - Bd @ K))
     _check_stabilizing(poles, discrete=True)
-    return LQRDesign(K=K, S=S, poles=poles, Q=Q, R=R, N=N, dt=float(dt))
+    return LQRDesign(K=K, S=S, poles=poles, Q=Q, R=R, N=N, dt=None if dt is None else float(dt))
 
 
 def bryson(max_states, max_inputs) -> tuple[np.ndarray, np.ndarray]:

@@ -149,3 +149,4 @@ def test_bad_arguments(lin):
     kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25)
     with pytest.raises(ValueError, match="differs from the filter's dt"):
         LQGController(dlqr(ld.A, ld.B, *_q_r(), dt=0.01), kd)
+    LQGController(dlqr(ld.A, ld.B, *_q_r()), kd)  # a gain of unknown sample time is not checked

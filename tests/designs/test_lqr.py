@@ -168,3 +168,15 @@ def test_unweighted_boundary_mode_is_refused(lin):
     ld = discretize(lin, 0.02)
     with pytest.raises(ValueError, match="Q leaves closed-loop pole"):
         dlqr(ld.A, ld.B, np.diag([0.0, 0.0, 1.0, 0.0]), 1.0)
+
+
+def test_dlqr_sample_time_is_keyword_only_and_unknown_by_default(lin):
+    ld = discretize(lin, 0.02)
+    Q, R = bryson([0.5, 2.0, 0.1, 1.0], [20.0])
+    assert dlqr(ld.A, ld.B, Q, R).dt is None
+    assert dlqr(ld.A, ld.B, Q, R, dt=0.02).dt == 0.02
+    with pytest.raises(TypeError):
+        dlqr(ld.A, ld.B, Q, R, None, 0.02)
+    for bad in (0.0, -0.02, np.nan, np.inf, "0.02", True):
+        with pytest.raises(ValueError, match="dt must be a positive sample time"):
+            dlqr(ld.A, ld.B, Q, R, dt=bad)
