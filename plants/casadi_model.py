@@ -78,26 +78,22 @@ class NonlinearModel:
     def jacobians(self, x, u, p=None) -> tuple[np.ndarray, np.ndarray]:
         """Exact Jacobians (∂f/∂x [n_x×n_x], ∂f/∂u [n_x×n_u]) at (x, u, p)."""
         pv = self.params.as_vector() if p is None else p
-        jac = _jacobian_function(self)
-        A, B = jac(x, u, pv)
+        A, B = self._jacobian_function()(x, u, pv)
         return np.asarray(A, dtype=float), np.asarray(B, dtype=float)
 
-
-_JAC_CACHE: dict[int, ca.Function] = {}
-
-
-def _jacobian_function(model: NonlinearModel) -> ca.Function:
-    key = id(model.f)
-    if key not in _JAC_CACHE:
-        xs = ca.SX.sym("x", model.n_x)
-        us = ca.SX.sym("u", model.n_u)
-        ps = ca.SX.sym("p", len(model.param_names))
-        rhs = model.f(xs, us, ps)
-        _JAC_CACHE[key] = ca.Function(
-            "cartpole_jac", [xs, us, ps], [ca.jacobian(rhs, xs), ca.jacobian(rhs, us)],
-            ["x", "u", "p"], ["A", "B"],
-        )
-    return _JAC_CACHE[key]
+    def _jacobian_function(self) -> ca.Function:
+        """CasADi Function (x, u, p) -> (A, B) of this model's ``f``, built on first use and kept
+        with the model (a cache keyed by ``id(f)`` would hand a new model a dead one's Jacobian)."""
+        jac = self.__dict__.get("_jac")
+        if jac is None:
+            xs = ca.SX.sym("x", self.n_x)
+            us = ca.SX.sym("u", self.n_u)
+            ps = ca.SX.sym("p", len(self.param_names))
+            rhs = self.f(xs, us, ps)
+            jac = ca.Function(f"{self.f.name()}_jac", [xs, us, ps], [ca.jacobian(rhs, xs), ca.jacobian(rhs, us)],
+                              ["x", "u", "p"], ["A", "B"])
+            object.__setattr__(self, "_jac", jac)  # frozen dataclass: a cache, not a field
+        return jac
 
 
 def cartpole_model(params: CartPoleParams | None = None) -> NonlinearModel:

@@ -102,3 +102,23 @@ def test_linearization_at_upright_is_the_textbook_one(me2, J):
     np.testing.assert_allclose(A[3, 2], (M + m) * m * g * l / D, rtol=1e-12)
     np.testing.assert_allclose(B[1, 0], (m * l**2 + J) / D, rtol=1e-12)
     np.testing.assert_allclose(B[3, 0], -m * l / D, rtol=1e-12)
+
+
+def test_jacobians_belong_to_the_model_that_is_asked():
+    """Many short-lived models with other right-hand sides (a sweep builds such models): each
+    gets the Jacobian of its own f, never a dead model's whose memory address it reuses."""
+    import dataclasses
+    import gc
+
+    import casadi as ca
+
+    base = cartpole_model()
+    xs, us, ps = ca.SX.sym("x", 4), ca.SX.sym("u", 3), ca.SX.sym("p", 7)
+    x, u = np.zeros(4), np.zeros(3)
+    for k in range(1, 101):
+        model = dataclasses.replace(base, f=ca.Function("scaled", [xs, us, ps], [float(k) * xs]))
+        A, B = model.jacobians(x, u)
+        np.testing.assert_array_equal(A, k * np.eye(4))
+        np.testing.assert_array_equal(B, np.zeros((4, 3)))
+        del model
+        gc.collect()
