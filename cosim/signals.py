@@ -35,21 +35,21 @@ DEFAULT_SAFE_SET: dict[str, tuple[float, float]] = {"theta": (-math.pi / 2, math
 _RATIO_TOL = 1e-9
 
 
-def _positive_finite(owner: str, name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{owner}.{name} must be finite and > 0, got {value!r}")
-    return value
-
-
 def _finite(owner: str, name: str, value: float) -> float:
+    """``value`` as a float; ValueError naming ``owner.name`` unless it is a finite number."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+    return value
+
+
+def _positive_finite(owner: str, name: str, value: float) -> float:
+    """As :func:`_finite`, and > 0."""
+    value = _finite(owner, name, value)
+    if not value > 0:
+        raise ValueError(f"{owner}.{name} must be finite and > 0, got {value!r}")
     return value
 
 
