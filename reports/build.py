@@ -71,6 +71,7 @@ def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js
         kinds={c: results.kind_of(c) for c in results.controllers}, colors=ctx.colors,
         headline=sections.headline(ctx),
         metric_heads=table["heads"], table_rows=table["rows"], failures=table["failures"],
+        failures_have_sweep=table["failures_have_sweep"],
         all_runs=table["all_runs"], metrics=ctx.metrics,
         scenario_views=scenario_views, bounds=bounds,
         charts=charts["ids"], quiet=charts["quiet"], distributions=charts["distributions"], envelopes=charts["envelopes"],

@@ -180,15 +180,25 @@ def metrics_table(ctx: Context) -> dict[str, Any]:
                          "failed": n_ok < len(runs),
                          "cells": [_table_cell(ctx.cells[m][(c, s)], best.get((m, s)) == c) for m in ctx.metrics]})
     heads = [{"name": m, "unit": ctx.unit(m), "doc": ctx.defs.get(m, {}).get("doc", "")} for m in ctx.metrics]
-    failures = sorted((r for r in res.runs if not r.success), key=lambda r: (r.scenario, r.controller, r.order))
+    failures = [{"scenario": r.scenario, "controller": r.controller, "seed": r.seed,
+                 "sweep": _sweep_text(r), "reason": r.failure_reason or "no reason recorded"}
+                for r in sorted((r for r in res.runs if not r.success), key=lambda r: (r.scenario, r.controller, r.order))]
     all_runs = []
     for r in sorted(res.runs, key=lambda r: (r.scenario, r.controller, r.order)):
-        sweep = ", ".join(f"{k} = {fmt(v) if isinstance(v, (int, float)) else v}" for k, v in r.sweep.items())
         all_runs.append({"scenario": r.scenario, "controller": r.controller, "seed": r.seed, "success": r.success,
-                         "sweep": sweep, "reason": r.failure_reason,
+                         "sweep": _sweep_text(r), "reason": r.failure_reason,
                          "metric_cells": [(fmt(r.metrics.get(m, math.nan), 6), r.metrics.get(m, math.nan))
                                           for m in ctx.metrics]})
-    return {"heads": heads, "rows": rows, "failures": failures, "all_runs": all_runs}
+    return {"heads": heads, "rows": rows, "failures": failures, "all_runs": all_runs,
+            "failures_have_sweep": any(f["sweep"] for f in failures)}
+
+
+def _sweep_text(run) -> str:
+    """The sweep draw of a run and its drawn values, "" outside a sweep."""
+    if not run.sweep:
+        return ""
+    values = ", ".join(f"{k} = {fmt(v) if isinstance(v, (int, float)) else v}" for k, v in run.sweep.items())
+    return f"draw {run.sweep_index}: {values}"
 
 
 # ----------------------------------------------------------------------------- 3 trajectories

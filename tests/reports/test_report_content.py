@@ -291,3 +291,20 @@ def test_units_in_headers_and_no_dimensionless_one(built_reports, synthetic_resu
     assert heads["cost_J"] == "" and heads["saturation_frac"] == ""
     blobs = " ".join(s.text for s in doc.xpath("//script[@data-figure]"))
     assert '"text":"cost_J [1]"' not in blobs and '"text":"1"' not in blobs
+
+
+def test_failed_sweep_runs_name_their_draw(tmp_path):
+    """In a Monte Carlo experiment the seed alone does not say which plant failed: the failed-runs
+    table shows the draw and its values."""
+    exp = tmp_path / "results" / "mc"
+    exp.mkdir(parents=True)
+    (exp / "metrics.csv").write_text(
+        "experiment,controller,scenario,seed,success,failure_reason,effort_u2,sweep_index,sweep.plant.parameters.m\n"
+        "mc,A,s1,0,false,pole fell,,3,0.25\nmc,A,s1,0,true,,1.0,4,0.125\n")
+    build_reports([tmp_path / "results"], tmp_path / "out")
+    doc = lxml.html.fromstring((tmp_path / "out" / "mc.html").read_text(encoding="utf-8"))
+    heads = [th.text_content() for th in doc.xpath('//table[@id="failures-table"]/thead//th')]
+    assert heads == ["scenario", "controller", "seed", "sweep", "reason"]
+    (row,) = doc.xpath('//table[@id="failures-table"]/tbody/tr')
+    assert [td.text_content() for td in row.xpath("./td")] == [
+        "s1", "A", "0", "draw 3: plant.parameters.m = 0.25", "pole fell"]
