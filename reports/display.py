@@ -105,15 +105,27 @@ def flatten(d: Any, prefix: str = "") -> list[tuple[str, str]]:
 def margin_table(margins: dict) -> dict[str, Any]:
     """Margins as ``{"columns": [...], "rows": [(quantity, [text per column]), ...]}``: one
     column per variant (e.g. continuous, sampled) when ``margins`` is {variant: {quantity:
-    value}}, else a single "value" column."""
+    value}}, else a single "value" column.
+
+    A variant's sample time ``dt`` [s] is not a margin: it goes into the column's name
+    ("sampled, dt = 0.02 s"; nothing for dt = 0, the continuous loop)."""
     variants = [k for k, v in margins.items() if isinstance(v, dict) and special_float(v) is None]
     if variants and len(variants) == len(margins):
         quantities: list[str] = []
         for v in variants:
-            quantities += [q for q in margins[v] if q not in quantities]
+            quantities += [q for q in margins[v] if q not in quantities and q != "dt"]
         cells = {v: dict(flatten(margins[v])) for v in variants}
-        return {"columns": variants, "rows": [(q, [cells[v].get(q, "n/a") for v in variants]) for q in quantities]}
+        columns = [_with_dt(v, margins[v].get("dt")) for v in variants]
+        return {"columns": columns, "rows": [(q, [cells[v].get(q, "n/a") for v in variants]) for q in quantities]}
     return {"columns": ["value"], "rows": [(k, [v]) for k, v in flatten(margins)]}
+
+
+def _with_dt(variant: str, dt: Any) -> str:
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        return variant
+    return f"{variant}, dt = {fmt(dt)} s" if math.isfinite(dt) and dt > 0 else variant
 
 
 def finite_json(obj: Any) -> Any:

@@ -121,3 +121,12 @@ def test_predicted_horizons_stop_at_the_end_of_the_run():
     ends = sorted(float(_decode(tr["x"])[-1]) for tr in horizons)
     assert ends == pytest.approx([1.0] * 4)          # both clipped to t_end = 1 s
     assert len(_decode(horizons[-1]["x"])) == 6      # 0.9, 0.92, ..., 1.0
+
+
+def test_margin_table_puts_the_sample_time_in_the_column_name():
+    from reports.display import margin_table
+
+    table = margin_table({"continuous": {"dt": 0.0, "pm_deg": 74.92, "gm_high": {"float": "inf"}},
+                          "sampled": {"dt": 0.02, "pm_deg": 55.04, "gm_high": 2.826}})
+    assert table["columns"] == ["continuous", "sampled, dt = 0.02 s"]
+    assert table["rows"] == [("pm_deg", ["74.92", "55.04"]), ("gm_high", ["∞", "2.826"])]
