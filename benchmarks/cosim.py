@@ -119,30 +119,34 @@ def _master(plant: FmuPlant, n_steps: int, h: float, period: float, signals: Sig
 def measure(fmu_path: str | os.PathLike = DEFAULT_FMU, n_steps: int = N_STEPS) -> dict:
     """Run all loops on ``fmu_path`` and return the timings [µs per communication step]."""
     fmu_path = Path(fmu_path)
+    if not fmu_path.is_file():
+        raise ValueError(f"fmu_path: no FMU at {str(fmu_path)!r}; build it with `make fmu`")
     md = read_model_description(str(fmu_path))
     if not md.fmiVersion.startswith("2."):
         raise ValueError(f"{fmu_path}: the bare-loop baseline uses FMI 2.0, this FMU is FMI {md.fmiVersion}")
     h = COMM_STEP
     per_step = 1e6 / n_steps
     with FmuPlant(fmu_path) as plant:
-        unzipdir = extract(str(fmu_path))
-        bare_loop = _BareLoop(unzipdir, md, plant.state_names, plant.input_names[0])
         noisy = Signals(noise_std={n: 1e-3 for n in plant.output_names}, seed=1,
                         disturbances={plant.disturbance_names[0]: Pulse(1.0, 0.1, 0.0)} if plant.n_d else {})
-        loops = {
-            "bare": lambda: bare_loop.run(n_steps, h),
-            "raw": lambda: _raw_floor(plant, n_steps, h),
-            "master": lambda: _master(plant, n_steps, h, CONTROL_PERIOD, Signals()),
-            "master_every": lambda: _master(plant, n_steps, h, h, Signals()),
-            "master_noisy": lambda: _master(plant, n_steps, h, CONTROL_PERIOD, noisy),
-        }
-        best = {name: float("inf") for name in loops}
+        unzipdir = extract(str(fmu_path))
+        bare_loop = None
         try:
+            bare_loop = _BareLoop(unzipdir, md, plant.state_names, plant.input_names[0])
+            loops = {
+                "bare": lambda: bare_loop.run(n_steps, h),
+                "raw": lambda: _raw_floor(plant, n_steps, h),
+                "master": lambda: _master(plant, n_steps, h, CONTROL_PERIOD, Signals()),
+                "master_every": lambda: _master(plant, n_steps, h, h, Signals()),
+                "master_noisy": lambda: _master(plant, n_steps, h, CONTROL_PERIOD, noisy),
+            }
+            best = {name: float("inf") for name in loops}
             for _ in range(REPEATS):  # interleaved, so that load changes hit every loop alike
                 for name, loop in loops.items():
                     best[name] = min(best[name], loop())
         finally:
-            bare_loop.close()
+            if bare_loop is not None:
+                bare_loop.close()
             shutil.rmtree(unzipdir, ignore_errors=True)
         sha = plant.sha256
     bare, raw, master, master_every, master_noisy = (best[n] * per_step for n in loops)
