@@ -36,7 +36,7 @@ FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
 #: sparse factorization, ~110 µs, per step).
 DEFAULT_OSQP_SETTINGS: dict = dict(
     eps_abs=1e-7, eps_rel=1e-7, rho=0.1, scaling=0, polishing=False, check_termination=5,
-    adaptive_rho=True, warm_starting=True, max_iter=1000, verbose=False,
+    adaptive_rho=True, warm_starting=True, max_iter=250, verbose=False,
 )
 
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
@@ -80,25 +80,39 @@ class ClarabelRetry:
     """The same scaled QP solved by Clarabel (interior point): slower, but it converges where
     ADMM stalls — typically when the state is far outside a soft bound and many slacks are
     active, an LP-like corner where OSQP may run out of iterations or report a false
-    infeasibility. l ≤ Az ≤ u becomes Az + s = b with s in {0} (equality rows) or s ≥ 0."""
+    infeasibility, or when the cart rides the track bound (OSQP needed 1e4–1e5 iterations
+    there). l ≤ Az ≤ u becomes Az + s = b with s in {0} (equality rows) or s ≥ 0.
+
+    The Clarabel solver is set up once per pattern of equality / finite-bound rows (the
+    pattern changes only when a rate row gets its first bounds) and then only ``q`` and ``b``
+    are updated, which skips the symbolic factorization on every retry."""
 
     def __init__(self, P, A, settings: dict | None = None) -> None:
         self.P = sp.triu(P, format="csc")
         self.A = A.tocsr()
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
+        self.settings.presolve_enable = False     # keeps every row, so b can be updated
         for k, v in (settings or {}).items():
             setattr(self.settings, k, v)
+        self._pattern: bytes | None = None
+        self._solver = None
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray):
         """Returns (solved, status, iterations, z, y) with y in OSQP's sign convention."""
         eq = l == u
         up = ~eq & (u < _INFTY)
         lo = ~eq & (l > -_INFTY)
-        A = sp.vstack([self.A[eq], self.A[up], -self.A[lo]], format="csc")
         b = np.concatenate([u[eq], u[up], -l[lo]])
-        cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
-        sol = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings).solve()
+        pattern = np.packbits(np.concatenate([eq, up, lo])).tobytes()
+        if pattern != self._pattern:
+            A = sp.vstack([self.A[eq], self.A[up], -self.A[lo]], format="csc")
+            cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
+            self._solver = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings)
+            self._pattern = pattern
+        else:
+            self._solver.update(q=q, b=b)
+        sol = self._solver.solve()
         status = str(sol.status)
         solved = status == "Solved"
         zd = np.asarray(sol.z)

@@ -143,6 +143,23 @@ def test_state_outside_the_bounds_is_handled_by_the_slack(design, oracle, x, vio
     assert np.max(ref.slack) == pytest.approx(step.extras["slack_max"], rel=1e-4)
 
 
+def test_cart_riding_the_track_bound_is_solved_in_every_step(model_d):
+    """large_tilt's setting (N = 40, |F| ≤ 15 N, |x| ≤ 0.3 m, |θ| ≤ 0.5 rad soft): with the cart
+    on the track end ADMM needs 1e4–1e5 iterations, so OSQP stops at max_iter and the step is
+    solved by the Clarabel retry, whose solver is set up once and then only updated. Every step
+    of a walk along the bound must return the Clarabel/cvxpy move, never a fallback."""
+    d = mpc_design(model_d, 40, Q, R, 15.0, x_max=0.3, theta_max=0.5)
+    ctrl = OsqpMPC(d, on_failure="raise")
+    solvers = set()
+    for xp in (0.2996, 0.3, 0.3003, 0.301, 0.305):
+        x = np.array([xp, 0.01, -0.074, 0.247])
+        step = ctrl.step(0.0, x)
+        solvers.add(step.extras["solver"])
+        assert step.status == STATUS_OK
+        assert abs(step.u[0] - cvxpy_solve(d, x).u[0]) <= 1e-4, xp
+    assert "clarabel" in solvers
+
+
 def test_l1_penalty_is_exact(model_d):
     """A state whose prediction touches the track bound: the soft bound holds exactly (σ = 0)
     and a 100× larger penalty changes nothing, as the exact-penalty argument says."""

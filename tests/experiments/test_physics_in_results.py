@@ -108,7 +108,4 @@ def test_mpc_violates_the_track_less_than_clipped_lqr(results, mpc):
     assert r["success"] == "true", (mpc, r["failure_reason"])
     assert float(r["viol_force_max"]) == 0.0               # hard force bound in the MPC itself
     better = float(r["viol_track_integral"]) < float(lqr["viol_track_integral"])
-    if not better and float(r["solver_failures"]) > 0:
-        pytest.xfail(f"{mpc}: the solver failed at {r['solver_failures']} samples and fell back "
-                     "to the LQR gain (see solver_failures); not a win the MPC can claim")
     assert better, (mpc, r["viol_track_integral"], lqr["viol_track_integral"])
