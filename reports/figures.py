@@ -256,7 +256,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
 
     Bounds are dashed grey lines; stretches outside them are overdrawn in translucent red; a
     failed run ends with a black cross. A run's recorded MPC predictions (``meta["predictions"]``: list of
-    ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thin dotted
+    ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thick dotted
     lines on the position and angle rows, up to the end of the run. Non-zero disturbance inputs and a non-zero cart
     reference of the first run are drawn in black (dash-dot and dashed); when no trajectory
     recorded a reference, the scenario's ``setpoints`` ((time [s], cart position [m]) steps,
