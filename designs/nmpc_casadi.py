@@ -299,6 +299,7 @@ class NonlinearMPC:
         self._lbw, self._ubw = lbw, ubw
 
         self._nlp = {"x": w, "p": p, "f": J, "g": g}
+        self._grad_f = ca.Function("nmpc_grad_f", [w, p], [ca.gradient(J, w)])
         self._equality = equality
         self._solver = self._make_solver(self.solver_name, extra)
         self._retry = None if self.retry_solver is None else self._make_solver(self.retry_solver, {})
@@ -379,7 +380,7 @@ class NonlinearMPC:
             w0 = np.zeros(self.layout.n_w)
             for k in range(self.horizon + 1):
                 w0[self.layout.x(k)] = xt0
-            lam_x0 = self._lam_x
+            lam_x0 = self._cold_bound_multipliers(w0, p)
             lam_g0 = self._lam_g
         w0[self.layout.x(0)] = xt0
         args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
@@ -405,6 +406,8 @@ class NonlinearMPC:
         extras = {"iterations": iterations, "solver_status": status, "solver": used, "x_pred": x_pred,
                   "slack_max": float(slack.max()) if slack.size else 0.0,
                   "violation_now": self._violation(x)}
+        if self.reference is not None:
+            extras["reference"] = np.array([r])
         return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
@@ -428,6 +431,18 @@ class NonlinearMPC:
             ok = True
         ok = ok and bool(np.all(np.isfinite(np.asarray(sol["x"]))))
         return ok, status, iterations, sol
+
+    def _cold_bound_multipliers(self, w0: np.ndarray, p: float) -> np.ndarray:
+        """Bound multipliers consistent with a cold start whose slacks sit at 0: λ_s = −∂J/∂s.
+
+        With zero multipliers the exact L1 penalty's gradient looks like a dual residual, so a
+        cold start that is already optimal (at rest at the setpoint) makes a zero SQP step and
+        stops as "Search_Direction_Becomes_Too_Small" instead of converging."""
+        lam = np.zeros_like(self._lam_x)
+        if self._s_idx.size:
+            grad = np.asarray(self._grad_f(w0, p)).reshape(-1)
+            lam[self._s_idx] = -grad[self._s_idx]
+        return lam
 
     def _shift_dual(self, lam_g: np.ndarray) -> np.ndarray:
         """Constraint multipliers one stage earlier: rows are [stage 0 | … | stage N−1]."""

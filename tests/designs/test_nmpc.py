@@ -217,3 +217,14 @@ def test_rate_bound_matches_the_linear_mpc(model, solver, tol):
         ctrl.observe_applied(k * DT, step.u)
         u_prev = step.u
         x = rk4(model, x, step.u[0])
+
+
+def test_cold_start_at_rest_is_a_solution_not_a_failure(model):
+    """At rest at the setpoint the cold start is already optimal. With zero bound multipliers
+    the L1 slack penalty's gradient looked like a dual residual, the SQP made a zero step and
+    reported "Search_Direction_Becomes_Too_Small" (then LQR fallback); consistent multipliers
+    let it converge at iteration 0."""
+    c = NonlinearMPC(model, DT, 10, Q, R, 20.0, 1.0, 0.5, retry_solver=None, on_failure="raise")
+    st = c.step(0.0, np.zeros(4))
+    assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
+    assert st.u[0] == 0.0
