@@ -251,7 +251,8 @@ class OsqpMPC:
         solver = self._solver
         q = None
         if self.reference is not None:
-            r = float(self.reference(t)) - self._x_op[self._ipos]
+            r_abs = float(self.reference(t))
+            r = r_abs - self._x_op[self._ipos]
             if r != self._r_last:
                 np.multiply(self._q_ref_sum, r, out=self._q)
                 self._q += self.qp.q0
@@ -306,6 +307,8 @@ class OsqpMPC:
             "slack_max": float(slack.max()) * self.design.slack_scale if slack.size else 0.0,
             "violation_now": self._violation(y),
         }
+        if self.reference is not None:
+            extras["reference"] = np.array([r_abs])
         return ControlStep(u=u_cmd, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from cosim import FmuPlant, Schedule, run_closed_loop
-from designs import (LQGController, LQIController, PIDController, StateFeedbackController, default_cascade_tuning,
-                     discretize, dlqr, kalman, lqi)
+from designs import (LQGController, LQIController, NonlinearMPC, OsqpMPC, PIDController, StateFeedbackController,
+                     default_cascade_tuning, discretize, dlqr, kalman, lqi, mpc_design)
+from plants import cartpole_model
 
 DT = 0.02
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
@@ -29,6 +30,9 @@ def _controllers(lin, reference):
         "lqg": (LQGController(reg, kf, u_max=20.0, reference=reference), ("x", "theta")),
         "pid": (PIDController(default_cascade_tuning(), DT, u_max=20.0, reference=reference,
                               y_names=("x", "theta")), ("x", "theta")),
+        "mpc-osqp": (OsqpMPC(mpc_design(md, 20, Q, R, F_max=20.0, x_max=1.0), reference=reference), None),
+        "nmpc-casadi": (NonlinearMPC(cartpole_model(), DT, 10, Q, R, F_max=20.0, x_max=1.0,
+                                     reference=reference), None),
     }
 
 
@@ -38,7 +42,7 @@ def plants(cartpole_fmu):
         yield {None: full, ("x", "theta"): partial}
 
 
-@pytest.mark.parametrize("name", ["state-feedback", "lqi", "lqg", "pid"])
+@pytest.mark.parametrize("name", ["state-feedback", "lqi", "lqg", "pid", "mpc-osqp", "nmpc-casadi"])
 def test_setpoint_step_is_recorded(plants, lin, name):
     ctrl, outputs = _controllers(lin, setpoint)[name]
     traj = run_closed_loop(plants[outputs], ctrl, Schedule(duration=1.0, control_period=DT, comm_step=0.01))
