@@ -15,6 +15,7 @@ import numpy as np
 
 #: Status strings shared by all controllers. Solvers may add their own detail in ``extras``.
 STATUS_OK = "ok"                  # the control law was evaluated normally
+STATUS_OK_RETRY = "ok_retry"      # the primary solver failed; the retry solver's solution was applied
 STATUS_SOLVER_FAILED = "solver_failed"  # an optimiser did not return a usable solution
 STATUS_HOLD_LAST = "hold_last"    # solver failed; previous command held
 STATUS_FALLBACK_LQR = "fallback_lqr"  # solver failed; LQR gain applied instead

@@ -20,7 +20,7 @@ import osqp
 import scipy.sparse as sp
 
 from cosim.protocol import (
-    STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, ControlStep,
+    STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, STATUS_OK_RETRY, ControlStep,
 )
 from designs.mpc import MPCDesign, build_qp
 
@@ -146,7 +146,8 @@ class OsqpMPC:
         "fallback_lqr" (u = u_op − K x, clipped to the force bounds); recorded as the status
     settings : OSQP settings overriding :data:`DEFAULT_OSQP_SETTINGS`
     retry : when OSQP does not return "solved", solve the same QP once more with Clarabel
-        (:class:`ClarabelRetry`) before ``on_failure`` applies; extras["solver"] says which
+        (:class:`ClarabelRetry`) before ``on_failure`` applies; such a step has status
+        ``ok_retry`` (:data:`cosim.protocol.STATUS_OK_RETRY`) and extras["solver"] says which
         solver produced the move
 
     ``step(t, y)`` takes y = the full state in design order (x, v, θ, ω) and returns a
@@ -309,7 +310,8 @@ class OsqpMPC:
         }
         if self.reference is not None:
             extras["reference"] = np.array([r_abs])
-        return ControlStep(u=u_cmd, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
+        status_step = STATUS_OK if used == "osqp" else STATUS_OK_RETRY
+        return ControlStep(u=u_cmd, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
     def _lqr_warm_start(self, xt0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

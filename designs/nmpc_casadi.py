@@ -29,7 +29,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from cosim.protocol import STATUS_OK, ControlStep
+from cosim.protocol import STATUS_OK, STATUS_OK_RETRY, ControlStep
 from designs.linear_model import discretize
 from designs.linearize import linearize
 from designs.lqr import dlqr
@@ -124,8 +124,9 @@ class NonlinearMPC:
         "gauss-newton" (the constant Hessian of the quadratic cost: always convex QPs, but only
         linear convergence, so tight tolerances take many iterations)
     retry_solver : solver tried once more, warm started alike, when ``solver`` fails (None =
-        none). The default "sqp-osqp" is slower than HPIPM but converged on every hard state
-        tried (far outside a soft bound) where HPIPM's line search stalled
+        none); a step it rescues has status ``ok_retry`` (:data:`cosim.protocol.STATUS_OK_RETRY`).
+        The default "sqp-osqp" is slower than HPIPM but converged on every hard state tried
+        (far outside a soft bound) where HPIPM's line search stalled
     dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = none), F_{−1} the last
         applied force. The previous force is carried as an extra state, u_{k−1} = z_k,
         z_{k+1} = u_k, so the bound stays within one stage
@@ -408,7 +409,8 @@ class NonlinearMPC:
                   "violation_now": self._violation(x)}
         if self.reference is not None:
             extras["reference"] = np.array([r])
-        return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
+        status_step = STATUS_OK if used == self.solver_name else STATUS_OK_RETRY
+        return ControlStep(u=u, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
     @staticmethod

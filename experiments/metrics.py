@@ -25,10 +25,13 @@ from typing import Callable
 
 import numpy as np
 
-from cosim.protocol import STATUS_ERROR, STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_SOLVER_FAILED
+from cosim.protocol import (
+    STATUS_ERROR, STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK_RETRY, STATUS_SOLVER_FAILED,
+)
 from cosim.trajectory import Trajectory
 
-#: Controller statuses counted by ``solver_failures``.
+#: Controller statuses counted by ``solver_failures`` (``ok_retry`` is not one: it is counted
+#: by ``solver_retries``).
 FAILURE_STATUSES = (STATUS_SOLVER_FAILED, STATUS_HOLD_LAST, STATUS_FALLBACK_LQR, STATUS_ERROR)
 #: The three constraints with violation metrics, and the unit of their signal.
 CONSTRAINTS = {"force": "N", "track": "m", "angle": "rad"}
@@ -312,6 +315,14 @@ def solver_failures(traj: Trajectory, s: MetricSettings) -> float:
     return float(sum(1 for st in np.asarray(traj.status, dtype=str) if st in FAILURE_STATUSES))
 
 
+def solver_retries(traj: Trajectory, s: MetricSettings) -> float:
+    """Number of controller samples with status ``ok_retry``: the primary solver failed and
+    the retry solver's solution was applied (OSQP → Clarabel for ``mpc-osqp``, the default
+    SQP → ``sqp-osqp`` for ``nmpc-casadi``). Not failures (the optimal move was applied), so
+    not in ``solver_failures``, but each costs a second solve."""
+    return float(np.count_nonzero(np.asarray(traj.status, dtype=str) == STATUS_OK_RETRY))
+
+
 def cost_J(traj: Trajectory, s: MetricSettings) -> float:
     """Common quadratic cost J = ∫ eᵀ Q e + R F² dt with e = (x − r, v, θ, ω) and the
     applied force F, with the experiment's [cost] Q and R for every controller (rectangle
@@ -348,6 +359,7 @@ _TIMING = (
     ("solve_ms_max", "ms", solve_ms_max),
     ("deadline_misses", "1", deadline_misses),
     ("solver_failures", "1", solver_failures),
+    ("solver_retries", "1", solver_retries),
     ("cost_J", "1", cost_J),
 )
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, Controller
+from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, STATUS_OK_RETRY, Controller
 from designs import discretize, linearize
 from designs.mpc import QPLayout, build_qp, mpc_design
 from designs.mpc_cvxpy import CvxpyMPC, cvxpy_solve
@@ -44,6 +44,12 @@ def random_feasible_states(n: int, seed: int, oracle: CvxpyMPC) -> list[np.ndarr
         if np.max(oracle.solve(x).slack) <= 1e-7:
             states.append(x)
     return states
+
+
+def solved_status(step) -> str:
+    """The status a solved step must carry: "ok" from OSQP, "ok_retry" from the Clarabel retry."""
+    assert step.extras["solver"] in ("osqp", "clarabel"), step.extras
+    return STATUS_OK if step.extras["solver"] == "osqp" else STATUS_OK_RETRY
 
 
 def test_layout_blocks_partition_vector_and_rows():
@@ -94,7 +100,7 @@ def test_first_move_equals_clarabel_at_random_states(design, oracle):
         step = ctrl.step(k * DT, x)
         ref = oracle.solve(x)
         assert ref.status == "optimal"
-        assert step.status == STATUS_OK
+        assert step.status == solved_status(step)
         assert abs(step.u[0] - ref.u[0]) <= 1e-4, (k, x, step.u, ref.u)
         assert np.max(np.abs(step.extras["x_pred"] - ref.x_pred)) <= 1e-3
         saturated += abs(ref.u[0]) >= F_MAX - 1e-6
@@ -135,7 +141,7 @@ def test_state_outside_the_bounds_is_handled_by_the_slack(design, oracle, x, vio
     ctrl = OsqpMPC(design, on_failure="raise")
     x = np.array(x)
     step = ctrl.step(0.0, x)
-    assert step.status == STATUS_OK
+    assert step.status == solved_status(step)
     assert step.extras["violation_now"] == pytest.approx(violation)
     assert step.extras["slack_max"] >= violation - 1e-6      # predicted violation reported
     ref = oracle.solve(x)
@@ -155,7 +161,7 @@ def test_cart_riding_the_track_bound_is_solved_in_every_step(model_d):
         x = np.array([xp, 0.01, -0.074, 0.247])
         step = ctrl.step(0.0, x)
         solvers.add(step.extras["solver"])
-        assert step.status == STATUS_OK
+        assert step.status == solved_status(step)
         assert abs(step.u[0] - cvxpy_solve(d, x).u[0]) <= 1e-4, xp
     assert "clarabel" in solvers
 
@@ -192,7 +198,8 @@ def test_forced_failure_triggers_each_policy(design):
     x = np.array([0.2, 0.0, 0.25, 0.5])
     few = {"max_iter": 1}
     rescued = OsqpMPC(design, on_failure="raise", settings=few).step(0.0, x)   # Clarabel retry
-    assert rescued.status == STATUS_OK and rescued.extras["solver"] == "clarabel"
+    assert rescued.status == STATUS_OK_RETRY and rescued.extras["solver"] == "clarabel"
+    assert rescued.extras["solver_status"].startswith("osqp: maximum iterations reached; clarabel: Solved")
     assert abs(rescued.u[0] - CvxpyMPC(design).solve(x).u[0]) <= 1e-4
     fb = OsqpMPC(design, on_failure="fallback_lqr", settings=few, retry=False).step(0.0, x)
     assert fb.status == STATUS_FALLBACK_LQR

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, Controller
+from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK, STATUS_OK_RETRY, Controller
 from designs import discretize, linearize
 from designs.mpc import mpc_design
 from designs.mpc_cvxpy import CvxpyMPC
@@ -79,7 +79,8 @@ def test_prediction_is_the_nonlinear_model_and_bounds_hold(nmpc, model):
 def test_state_outside_track_is_handled_by_the_slack(nmpc):
     nmpc.reset()
     step = nmpc.step(0.0, np.array([1.25, 0.3, 0.02, 0.0]))
-    assert step.status == STATUS_OK
+    # HPIPM's line search may stall this far outside the bound; the retry then solves it
+    assert step.status == (STATUS_OK if step.extras["solver"] == nmpc.solver_name else STATUS_OK_RETRY)
     assert step.extras["violation_now"] == pytest.approx(0.25)
     assert step.extras["slack_max"] >= 0.25
 
@@ -118,7 +119,11 @@ def test_forced_failure_triggers_each_policy(model):
                                        on_failure=policy, solver_options=few, retry_solver=None)
     rescued = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise",
                            solver_options=few).step(0.0, x)       # the retry solver takes over
-    assert rescued.status == STATUS_OK and rescued.extras["solver"] == "sqp-osqp"
+    assert rescued.status == STATUS_OK_RETRY and rescued.extras["solver"] == "sqp-osqp"
+    ref = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver="ipopt", retry_solver=None,
+                       on_failure="raise").step(0.0, x)           # independent: interior point
+    assert ref.status == STATUS_OK
+    assert rescued.u[0] == pytest.approx(ref.u[0], abs=1e-4)
     fb = make("fallback_lqr")
     st = fb.step(0.0, x)
     assert st.status == STATUS_FALLBACK_LQR

@@ -18,7 +18,8 @@ REQUIRED = [
     "effort_u2", "effort_abs", "u_peak", "saturation_frac", "u_variation", "settling_time_x",
     "settling_time_theta", "overshoot_x", "ss_error_x",
     *[f"viol_{c}_{s}" for c in ("force", "track", "angle") for s in ("count", "time", "max", "integral")],
-    "solve_ms_median", "solve_ms_p95", "solve_ms_max", "deadline_misses", "solver_failures", "cost_J",
+    "solve_ms_median", "solve_ms_p95", "solve_ms_max", "deadline_misses", "solver_failures", "solver_retries",
+    "cost_J",
 ]
 
 
@@ -143,15 +144,16 @@ def test_never_settling_offset():
 
 
 def test_solver_timing_and_failures():
-    t = np.linspace(0.0, 0.06, 4)
-    m = compute_metrics(make_traj(t, solve_ms=[1.0, 2.0, 3.0, 4.0],
-                                  status=["ok", "fallback_lqr", "hold_last", "ok"]),
+    t = np.linspace(0.0, 0.08, 5)
+    m = compute_metrics(make_traj(t, solve_ms=[1.0, 2.0, 3.0, 4.0, 1.5],
+                                  status=["ok", "fallback_lqr", "hold_last", "ok_retry", "ok"]),
                         MetricSettings(control_period=0.0025))
-    assert m["solve_ms_median"] == pytest.approx(2.5)
-    assert m["solve_ms_p95"] == pytest.approx(3.85)     # linear interpolation at 0.95·3 = 2.85
+    assert m["solve_ms_median"] == pytest.approx(2.0)
+    assert m["solve_ms_p95"] == pytest.approx(3.8)      # linear interpolation at 0.95·4 = 3.8: 3 + 0.8·1
     assert m["solve_ms_max"] == pytest.approx(4.0)
     assert m["deadline_misses"] == 2.0                  # 3 ms and 4 ms > 2.5 ms
-    assert m["solver_failures"] == 2.0
+    assert m["solver_failures"] == 2.0                  # fallback_lqr, hold_last; not ok_retry
+    assert m["solver_retries"] == 1.0                   # ok_retry
 
 
 def test_cost_J():
