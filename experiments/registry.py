@@ -358,7 +358,8 @@ def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
                         lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
                         reference=ctx.reference, **kwargs)
     return Built(ctrl, DESIGN_STATES, {"gains": {}, "poles": [], "horizon": params["horizon"],
-                                       "solver": params["solver"] or "default", "margins": {}})
+                                       "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
+                                       "margins": {}})
 
 
 def build_pid(ctx: DesignContext, params) -> Built:
