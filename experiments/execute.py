@@ -1,13 +1,15 @@
 """One run, from its resolved description to metrics: what a batch worker executes.
 
 ``execute_run(task)`` builds the design model, the controller, the FMU plant (extracted once per
-worker process and reset between runs), the schedule and the signals, calls
+worker process and reset between runs; freed by :func:`close_plants` at the end of the batch
+or when the process exits), the schedule and the signals, calls
 ``cosim.run_closed_loop`` and computes the metrics. It never raises: a design or set-up error
 becomes a failed run with its reason, so one bad run cannot lose the others' results.
 """
 
 from __future__ import annotations
 
+import multiprocessing.util
 import time
 import traceback
 from typing import Any
@@ -19,6 +21,22 @@ from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignConte
 
 #: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
 _PLANTS: dict[tuple, Any] = {}
+_CLOSE_AT_EXIT: list = []   # the exit finalizer of this process, once registered
+
+
+def close_plants() -> None:
+    """Terminate and free every cached FMU instance of this process and forget it.
+
+    Called by the serial batch when it ends, and registered as an exit finalizer of every
+    process that opens a plant (pool workers leave through ``os._exit`` and skip ``atexit``,
+    but run multiprocessing's exit finalizers; so does the main process). The priority puts
+    it before the FmuPlant's own removal of its extracted files. Idempotent."""
+    while _PLANTS:
+        _, plant = _PLANTS.popitem()
+        try:
+            plant.close()
+        except Exception:  # noqa: BLE001 -- freeing at exit must not mask the batch's result
+            pass
 
 
 def metric_settings(run: dict) -> MetricSettings:
@@ -84,6 +102,8 @@ def _plant(run: dict, fmu_path: str, outputs: tuple[str, ...]):
     p = run["plant"]
     key = (fmu_path, tuple(p["states"]), p["input"], tuple(p["disturbance_inputs"]), outputs)
     if key not in _PLANTS:
+        if not _CLOSE_AT_EXIT:
+            _CLOSE_AT_EXIT.append(multiprocessing.util.Finalize(None, close_plants, exitpriority=10))
         _PLANTS[key] = FmuPlant(fmu_path, states=p["states"], control_input=p["input"],
                                 disturbance_inputs=p["disturbance_inputs"], outputs=outputs)
     return _PLANTS[key]

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from experiments.config import ExperimentConfig, expand_runs, load_experiment
-from experiments.execute import execute_run
+from experiments.execute import close_plants, execute_run
 from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -448,8 +448,11 @@ def _execute(pending, jobs: int | None, scheduler: str | None):
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     if jobs == 1:
-        for p, task in tasks:
-            yield p, execute_run(task)
+        try:
+            for p, task in tasks:
+                yield p, execute_run(task)
+        finally:
+            close_plants()   # the plants were opened in this process: free them with the batch
         return
     # One process per core: keep BLAS/OpenMP in the workers single-threaded (they inherit the
     # environment; an explicit setting by the user wins).

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from cosim.trajectory import Trajectory
+from experiments import execute
 from experiments.config import expand_runs, load_experiment
 from experiments.runner import code_version, run_batch, run_key
 
@@ -87,6 +88,7 @@ def serial_out(small_file, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("serial")
     report = run_batch([load_experiment(small_file)], out, jobs=1, progress=False, code=CODE)
     assert report.total == 12 and report.executed == 12 and report.cached == 0
+    assert execute._PLANTS == {}     # the serial batch freed the FMU instances it opened
     return out / "small"
 
 
@@ -132,6 +134,20 @@ def test_serial_and_parallel_identical_and_rerun_cached(serial_out, small_file, 
     again = run_batch([cfg], tmp_path, jobs=2, progress=False, code=CODE)
     assert (again.cached, again.executed) == (12, 0)
     assert (par / "metrics.csv").read_bytes() == before   # cached timings too: byte for byte
+
+
+def test_close_plants_frees_the_cached_instances(small_file):
+    """A worker reuses one FmuPlant per FMU across runs; close_plants() frees them all."""
+    cfg = load_experiment(small_file)
+    tasks = [{"key": f"k{i}", "run": run, "fmu_path": str(cfg.plant.fmu), "fmu_sha256": ""}
+             for i, run in enumerate(expand_runs(cfg)[:2])]
+    for task in tasks:
+        assert execute.execute_run(task)["success"]
+    plants = list(execute._PLANTS.values())
+    assert len(plants) == 1                        # opened once, reset for the second run
+    execute.close_plants()
+    assert execute._PLANTS == {} and plants[0]._fmu is None
+    execute.close_plants()                         # idempotent
 
 
 def test_cache_key_covers_run_fmu_and_code(small_file):
