@@ -96,8 +96,8 @@ class Trajectory:
         }
         npz_path = base.with_suffix(".npz")
         json_path = base.with_suffix(".json")
-        _atomic_write(npz_path, lambda f: np.savez(f, **arrays))
-        _atomic_write(json_path, lambda f: f.write(json.dumps(header, indent=1, sort_keys=True, default=_json_default).encode()))
+        atomic_write(npz_path, lambda f: np.savez(f, **arrays))
+        atomic_write(json_path, lambda f: f.write(json.dumps(header, indent=1, sort_keys=True, default=json_default).encode()))
         return npz_path
 
     @classmethod
@@ -118,7 +118,9 @@ class Trajectory:
         )
 
 
-def _json_default(obj):
+def json_default(obj):
+    """``default`` for :func:`json.dumps`: numpy arrays and scalars, tuples, sets and paths as
+    plain JSON values; anything else raises TypeError."""
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, (np.floating, np.integer, np.bool_)):
@@ -130,7 +132,10 @@ def _json_default(obj):
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
-def _atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write) -> None:
+    """Write a file atomically: ``write(f)`` fills a temporary file (binary) in the same folder,
+    which is flushed, fsynced and moved over ``path`` with :func:`os.replace`; on any error the
+    temporary file is removed and ``path`` is untouched."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -142,3 +147,8 @@ def _atomic_write(path: Path, write) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """:func:`atomic_write` of ``data``."""
+    atomic_write(path, lambda f: f.write(data))

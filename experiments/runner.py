@@ -35,13 +35,14 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+from cosim.fmu_plant import file_sha256
+from cosim.trajectory import atomic_write_bytes as _atomic_write_file, json_default
 from experiments.config import ExperimentConfig, expand_runs, load_experiment
 from experiments.execute import close_plants, execute_run
 from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS
@@ -58,14 +59,6 @@ _KIND_COST = {"nmpc-casadi": 20.0, "mpc-osqp": 3.0}
 
 
 # --------------------------------------------------------------------------- hashing
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
 
 def code_version(root: Path = REPO_ROOT) -> str:
     """sha256 over the relative paths and contents of the result-defining sources.
@@ -101,37 +94,15 @@ def run_key(run: dict, fmu_sha256: str, code: str) -> str:
 # --------------------------------------------------------------------------- atomic files
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder + os.replace."""
+    """Create ``path``'s folder if needed, then write ``data`` atomically (temporary file in
+    the same folder + os.replace, :func:`cosim.trajectory.atomic_write_bytes`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _json_default(obj):
-    import numpy as np
-
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, (tuple, set)):
-        return list(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+    _atomic_write_file(path, data)
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, default=_json_default) + "\n").encode())
+    """Indented, key-sorted JSON of ``obj`` written atomically (see :func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, default=json_default) + "\n").encode())
 
 
 # --------------------------------------------------------------------------- planning
