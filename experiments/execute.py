@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.metrics import MetricSettings, compute_metrics, failed_metrics
+from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
 from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignContext
 
 #: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
@@ -53,17 +53,14 @@ def metric_settings(run: dict) -> MetricSettings:
 
 
 def reference_function(setpoints):
-    """t [s] -> cart setpoint [m], piecewise constant, 0 before the first step; None if no steps."""
+    """t [s] -> cart setpoint [m] (:func:`experiments.metrics.setpoint_values`, the same
+    definition the metrics use); None if there are no steps."""
     steps = tuple((float(a), float(b)) for a, b in setpoints)
     if not steps:
         return None
 
     def reference(t: float) -> float:
-        value = 0.0
-        for time_, v in steps:
-            if t >= time_ - 1e-12:
-                value = v
-        return value
+        return float(setpoint_values(steps, t))
 
     return reference
 

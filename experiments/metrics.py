@@ -21,7 +21,7 @@ from __future__ import annotations
 import inspect
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -37,6 +37,8 @@ FAILURE_STATUSES = (STATUS_SOLVER_FAILED, STATUS_HOLD_LAST, STATUS_FALLBACK_LQR,
 CONSTRAINTS = {"force": "N", "track": "m", "angle": "rad"}
 #: Relative tolerance for "the applied force is at its bound" (saturation_frac).
 SATURATION_RTOL = 1e-6
+#: A setpoint step at time T applies from t ≥ T − SETPOINT_TIME_TOL [s].
+SETPOINT_TIME_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -155,13 +157,23 @@ def force_commanded(traj: Trajectory, s: MetricSettings) -> np.ndarray:
     return _column(traj, "input_names", s.control_input, traj.u_cmd)
 
 
+def setpoint_values(setpoints: Sequence[tuple[float, float]], t: np.ndarray) -> np.ndarray:
+    """The piecewise-constant cart setpoint r(t) [m] at times ``t`` [s] (any shape, same shape out).
+
+    ``setpoints`` = ((time [s], value [m]), ...): r = 0 before the first step; from each step's
+    time on (within :data:`SETPOINT_TIME_TOL`, so t = k·h rounding cannot delay a step by a
+    sample) r is its value, a later entry overriding an earlier one. The one definition of the
+    reference: the controllers' reference function and the metrics both use it."""
+    t = np.asarray(t, dtype=float)
+    r = np.zeros(t.shape)
+    for time, value in setpoints:
+        r[t >= float(time) - SETPOINT_TIME_TOL] = float(value)
+    return r
+
+
 def cart_reference(traj: Trajectory, s: MetricSettings) -> np.ndarray:
     """r(t_k): the scenario's cart setpoint [m] at each sample, shape (K,)."""
-    t = np.asarray(traj.t, dtype=float)
-    r = np.zeros_like(t)
-    for time, value in s.setpoints:
-        r[t >= time - 1e-12] = value
-    return r
+    return setpoint_values(s.setpoints, traj.t)
 
 
 def position_error(traj: Trajectory, s: MetricSettings) -> np.ndarray:

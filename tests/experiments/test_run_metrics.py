@@ -165,3 +165,17 @@ def test_cost_J():
     # with a setpoint the position enters as x − r
     s_ref = MetricSettings(Q=Q, R=0.25, setpoints=((0.0, 0.1),))
     assert compute_metrics(make_traj(t, x=np.full(11, 0.1)), s_ref)["cost_J"] == pytest.approx(0.0)
+
+
+def test_controllers_and_metrics_share_one_setpoint():
+    """The reference a controller tracks equals the r(t) the metrics judge it against, also at
+    the step times on the k·h grid (where rounding could move a step by one sample)."""
+    from experiments.execute import reference_function
+    from experiments.metrics import cart_reference
+
+    steps = ((0.3, 0.5), (0.7, -0.25))
+    t = np.arange(101) * 0.01
+    r = cart_reference(make_traj(t), MetricSettings(setpoints=steps))
+    assert [reference_function(steps)(float(tk)) for tk in t] == list(r)
+    assert r[29] == 0.0 and r[30] == 0.5 and r[69] == 0.5 and r[70] == -0.25
+    assert reference_function(()) is None
