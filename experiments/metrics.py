@@ -96,16 +96,19 @@ def rect_integral(t: np.ndarray, g: np.ndarray) -> float:
     return float(np.sum(g[:-1] * _dt(t)))
 
 
-def settling_time(t: np.ndarray, e: np.ndarray, band: float, band_abs: float) -> float:
+def settling_time(t: np.ndarray, e: np.ndarray, band: float, band_abs: float,
+                  start: float | None = None) -> float:
     """Settling time of the error ``e`` (K,) sampled at ``t`` (K,) [s].
 
     The band is ``max(band · max_k |e_k|, band_abs)``. The settling time is the first sample
-    time after the last sample outside the band, measured from ``t[0]``: 0 if the error never
-    leaves the band, NaN if it is still outside at the last sample (never settles).
+    time after the last sample outside the band, measured from ``start`` [s] (default
+    ``t[0]``): 0 if the error never leaves the band, NaN if it is still outside at the last
+    sample (never settles).
     """
     e = np.abs(np.asarray(e, dtype=float))
     if e.size == 0 or not np.all(np.isfinite(e)):
         return math.nan
+    t0 = float(t[0]) if start is None else float(start)
     width = max(band * float(e.max()), band_abs)
     outside = np.flatnonzero(e > width)
     if outside.size == 0:
@@ -113,7 +116,7 @@ def settling_time(t: np.ndarray, e: np.ndarray, band: float, band_abs: float) ->
     last = int(outside[-1])
     if last == e.size - 1:
         return math.nan
-    return float(t[last + 1] - t[0])
+    return float(t[last + 1] - t0)
 
 
 def violation_stats(t: np.ndarray, s: np.ndarray, limit: float | None) -> tuple[float, float, float, float]:
@@ -176,6 +179,22 @@ def cart_reference(traj: Trajectory, s: MetricSettings) -> np.ndarray:
     return setpoint_values(s.setpoints, traj.t)
 
 
+def last_setpoint_time(traj: Trajectory, s: MetricSettings) -> float:
+    """Time [s] of the last setpoint step at or before the end of the run; ``t[0]`` (0) when
+    there is none (regulation). Settling time and overshoot of x are measured from it."""
+    t = np.asarray(traj.t, dtype=float)
+    t_end = float(t[-1]) if t.size else 0.0
+    times = [float(time) for time, _ in s.setpoints if float(time) <= t_end + SETPOINT_TIME_TOL]
+    start = float(t[0]) if t.size else 0.0
+    return max([start, *times])
+
+
+def _since_last_setpoint(traj: Trajectory, s: MetricSettings) -> tuple[float, np.ndarray]:
+    """(t_s, mask of the samples t_k ≥ t_s) with t_s = :func:`last_setpoint_time`."""
+    t_s = last_setpoint_time(traj, s)
+    return t_s, np.asarray(traj.t, dtype=float) >= t_s - SETPOINT_TIME_TOL
+
+
 def position_error(traj: Trajectory, s: MetricSettings) -> np.ndarray:
     """x_k − r_k [m], shape (K,)."""
     return traj.state(s.position) - cart_reference(traj, s)
@@ -215,9 +234,12 @@ def u_variation(traj: Trajectory, s: MetricSettings) -> float:
 
 
 def settling_time_x(traj: Trajectory, s: MetricSettings) -> float:
-    """Settling time of the cart-position error e = x − r, from the start of the run: the
-    first sample after the last one where |e| exceeds max(band · max|e|, x_abs), band = 2 %
-    by default. NaN if |e| is outside the band at the end (never settles) or the run failed.
+    """Settling time of the cart-position error e = x − r after the last setpoint change:
+    with t_s the time of the last setpoint step at or before the end of the run (the start
+    of the run, 0, when there is none), the time from t_s to the first sample after the last
+    one (at t ≥ t_s) where |e| exceeds max(band · max_{t ≥ t_s} |e|, x_abs), band = 2 % by
+    default. The wait before the step is not counted. NaN if |e| is outside the band at the
+    end (never settles) or the run failed.
     Differs from MATLAB's ``stepinfo`` (band = 2 % of the peak |y − y_final| around the
     final *DC value*, interpolated between samples) and python-control's ``step_info``
     (band = 2 % of |y_final| or of the step size): the latter is a zero-width band when
@@ -225,25 +247,32 @@ def settling_time_x(traj: Trajectory, s: MetricSettings) -> float:
     after a small excursion count as "not settled"."""
     if not traj.success:
         return math.nan
-    return settling_time(traj.t, position_error(traj, s), s.band, s.x_abs)
+    t_s, sel = _since_last_setpoint(traj, s)
+    t = np.asarray(traj.t, dtype=float)
+    return settling_time(t[sel], position_error(traj, s)[sel], s.band, s.x_abs, start=t_s)
 
 
 def settling_time_theta(traj: Trajectory, s: MetricSettings) -> float:
     """Settling time of the pole angle θ (reference 0), from the start of the run: the first
     sample after the last one where |θ| exceeds max(band · max|θ|, theta_abs), band = 2 % by
-    default. NaN if never settles or the run failed (same definition as settling_time_x)."""
+    default. NaN if never settles or the run failed (the band rule of settling_time_x, but
+    always counted from t = 0)."""
     if not traj.success:
         return math.nan
     return settling_time(traj.t, traj.state(s.angle), s.band, s.theta_abs)
 
 
 def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
-    """Largest excursion of the cart past its final reference r_end, in the direction of
-    travel d = sign(r_end − x_0): max(0, max_k d (x_k − r_end)). With no net travel (d = 0,
-    regulation) the peak deviation max_k |x_k − r_end|. NaN if the run failed."""
+    """Largest excursion of the cart past its final reference r_end after the last setpoint
+    change (time t_s as in settling_time_x; the start of the run when there is none), in the
+    direction of travel d = sign(r_end − x_s), x_s the position at the first sample at or
+    after t_s: max(0, max_{t ≥ t_s} d (x − r_end)) [m]. Excursions before t_s do not count.
+    With no travel (d = 0, e.g. regulation from x = r_end) the peak deviation
+    max_{t ≥ t_s} |x − r_end|. NaN if the run failed."""
     if not traj.success:
         return math.nan
-    x = traj.state(s.position)
+    _, sel = _since_last_setpoint(traj, s)
+    x = traj.state(s.position)[sel]
     r_end = float(cart_reference(traj, s)[-1])
     d = np.sign(r_end - x[0])
     if d == 0:

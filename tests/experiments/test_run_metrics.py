@@ -135,6 +135,26 @@ def test_overshoot_and_steady_state_error_with_setpoint():
     assert m2["overshoot_x"] == 0.0                     # never passed 0.5
 
 
+def test_settling_and_overshoot_of_x_count_from_the_last_setpoint_step():
+    """Step 0 → 1 m at t = 3 s (a second step after the end of the run does not count); a
+    1.5 m excursion before the step is not part of the step response."""
+    t = np.arange(11.0)
+    x = np.array([0.0, 1.5, 0.0, 0.0, 0.5, 0.9, 1.1, 1.01, 1.0, 1.0, 1.0])
+    s = MetricSettings(setpoints=((3.0, 1.0), (20.0, 2.0)), x_abs=0.005)
+    m = compute_metrics(make_traj(t, x=x), s)
+    # e from t = 3: [-1, -0.5, -0.1, 0.1, 0.01, 0, 0, 0]; band max(2 % of 1, 0.005) = 0.02;
+    # last sample outside at t = 6, so settled at t = 7, i.e. 4 s after the step
+    assert m["settling_time_x"] == 4.0
+    assert m["overshoot_x"] == pytest.approx(0.1)      # 1.1 − 1, not the 1.5 before the step
+    # two steps: measured from the last one (t = 6, 1 → 0.5 m)
+    s2 = MetricSettings(setpoints=((1.0, 1.0), (6.0, 0.5)), x_abs=0.005)
+    x2 = np.array([0.0, 0.0, 0.6, 1.0, 1.0, 1.0, 1.0, 0.7, 0.45, 0.5, 0.5])
+    m2 = compute_metrics(make_traj(t, x=x2), s2)
+    # e from t = 6: [0.5, 0.2, -0.05, 0, 0]; band 0.01; last outside at t = 8 -> 9 − 6 = 3 s
+    assert m2["settling_time_x"] == 3.0
+    assert m2["overshoot_x"] == pytest.approx(0.05)    # d = sign(0.5 − 1) = −1: 0.45 is 0.05 past
+
+
 def test_never_settling_offset():
     t = np.linspace(0.0, 10.0, 101)
     x = 0.1 * (1 - np.exp(-t))                          # converges to a 0.1 m offset
