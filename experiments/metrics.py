@@ -51,7 +51,8 @@ class MetricSettings:
     control_input : FMU name of the control force
     control_period : controller period [s] (the deadline of one ``step`` call)
     force_limit, track_limit, angle_limit : |F| [N], |x| [m], |θ| [rad] bounds; None = none
-    Q : (4, 4) state weight of ``cost_J`` in design order; R : weight of the force [1/N²]
+    Q : (4, 4) state weight of ``cost_J`` in design order [1/unit² of each state], R : weight
+        of the force [1/N²] (Bryson-scaled, so ``cost_J`` is in seconds)
     setpoints : ((time [s], cart position [m]), ...), piecewise constant, 0 before the first
     band : relative settling band (fraction of the peak error), e.g. 0.02
     x_abs, theta_abs : absolute floors of the settling bands [m], [rad]
@@ -367,7 +368,10 @@ def solver_retries(traj: Trajectory, s: MetricSettings) -> float:
 def cost_J(traj: Trajectory, s: MetricSettings) -> float:
     """Common quadratic cost J = ∫ eᵀ Q e + R F² dt with e = (x − r, v, θ, ω) and the
     applied force F, with the experiment's [cost] Q and R for every controller (rectangle
-    rule). NaN if the run failed."""
+    rule). Unit: s. The weights are Bryson-scaled, Q_ii = 1/e_i,max² and R = 1/F_max² (Q in
+    1/m², s²/m², 1/rad², s²/rad²; R in 1/N²), so the integrand is dimensionless and J is a
+    time: the number of seconds spent at the reference deviations and force of the scaling.
+    NaN if the run failed."""
     if not traj.success:
         return math.nan
     e = np.column_stack([traj.state(n) for n in s.states])
@@ -401,7 +405,7 @@ _TIMING = (
     ("deadline_misses", "1", deadline_misses),
     ("solver_failures", "1", solver_failures),
     ("solver_retries", "1", solver_retries),
-    ("cost_J", "1", cost_J),
+    ("cost_J", "s", cost_J),
 )
 
 

@@ -51,6 +51,7 @@ def test_columns_and_definitions():
     for name, d in defs.items():
         assert d["unit"] and len(d["doc"]) > 20, name
     assert "MATLAB" in defs["settling_time_x"]["doc"] and "python-control" in defs["settling_time_x"]["doc"]
+    assert defs["cost_J"]["unit"] == "s"     # Bryson weights: a dimensionless integrand over time
 
 
 def test_constant_force():
