@@ -18,30 +18,14 @@ import pytest
 from cosim.trajectory import Trajectory
 from experiments import execute
 from experiments.config import expand_runs, load_experiment
-from experiments.runner import code_version, run_batch, run_key
+from experiments.runner import run_key
 
 REPO = Path(__file__).resolve().parents[2]
 #: Wall-clock measurements: the only columns allowed to differ between two executions.
 TIMING = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "deadline_misses")
-#: Pinned for the module: other sources may be edited while the suite runs.
-CODE = code_version()
 
-SMALL = '''name = "{name}"
-duration = {duration}
-control_period = 0.02
-comm_step = 0.01
-seeds = {seeds}
-
-[plant]
-fmu = "{fmu}"
-states = ["x", "v", "theta", "omega"]
-input = "F"
-
-[constraints]
-force = 20.0
-track = 0.5
-
-[[controllers]]
+SMALL_LIMITS = "force = 20.0\ntrack = 0.5"
+SMALL = '''[[controllers]]
 name = "LQR"
 kind = "lqr"
 
@@ -56,21 +40,15 @@ horizon = 10
 
 [[scenarios]]
 name = "tilt"
-x0 = {{ theta = 0.05 }}
-noise = {{ x = 0.001, theta = 0.001 }}
+x0 = { theta = 0.05 }
+noise = { x = 0.001, theta = 0.001 }
 
 [[scenarios]]
 name = "push"
-x0 = {{}}
-noise = {{ x = 0.001, theta = 0.001 }}
-disturbances = [{{ input = "F_dist", kind = "pulse", start = 0.2, duration = 0.1, amplitude = 5.0 }}]
+x0 = {}
+noise = { x = 0.001, theta = 0.001 }
+disturbances = [{ input = "F_dist", kind = "pulse", start = 0.2, duration = 0.1, amplitude = 5.0 }]
 '''
-
-
-def write(tmp_path: Path, fmu: Path, name="small", duration=1.0, seeds="[0, 1]", extra="") -> Path:
-    f = tmp_path / f"{name}.toml"
-    f.write_text(SMALL.format(name=name, duration=duration, seeds=seeds, fmu=fmu) + extra)
-    return f
 
 
 def read_rows(path: Path, drop=TIMING) -> list[dict]:
@@ -79,14 +57,15 @@ def read_rows(path: Path, drop=TIMING) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def small_file(tmp_path_factory, cartpole_fmu) -> Path:
-    return write(tmp_path_factory.mktemp("exp"), cartpole_fmu)
+def small_file(tmp_path_factory, cartpole_fmu, experiment_file) -> Path:
+    return experiment_file(tmp_path_factory.mktemp("exp"), "small", cartpole_fmu, SMALL, seeds=(0, 1),
+                           constraints=SMALL_LIMITS)
 
 
 @pytest.fixture(scope="module")
-def serial_out(small_file, tmp_path_factory) -> Path:
+def serial_out(small_file, tmp_path_factory, run_files) -> Path:
     out = tmp_path_factory.mktemp("serial")
-    report = run_batch([load_experiment(small_file)], out, jobs=1, progress=False, code=CODE)
+    report = run_files([small_file], out, jobs=1)
     assert report.total == 12 and report.executed == 12 and report.cached == 0
     assert execute._PLANTS == {}     # the serial batch freed the FMU instances it opened
     return out / "small"
@@ -119,9 +98,8 @@ def test_results_layout(serial_out, small_file):
     assert a["effort_u2"] != b["effort_u2"]
 
 
-def test_serial_and_parallel_identical_and_rerun_cached(serial_out, small_file, tmp_path):
-    cfg = load_experiment(small_file)
-    report = run_batch([cfg], tmp_path, jobs=2, progress=False, code=CODE)
+def test_serial_and_parallel_identical_and_rerun_cached(serial_out, small_file, tmp_path, run_files):
+    report = run_files([small_file], tmp_path, jobs=2)
     assert report.executed == 12
     par = tmp_path / "small"
     # every deterministic column is bit-identical (floats are written with repr)
@@ -131,7 +109,7 @@ def test_serial_and_parallel_identical_and_rerun_cached(serial_out, small_file, 
         t2 = Trajectory.load(serial_out / r["trajectory"])
         assert np.array_equal(t1.x, t2.x) and np.array_equal(t1.u, t2.u) and np.array_equal(t1.y, t2.y)
     before = (par / "metrics.csv").read_bytes()
-    again = run_batch([cfg], tmp_path, jobs=2, progress=False, code=CODE)
+    again = run_files([small_file], tmp_path, jobs=2)
     assert (again.cached, again.executed) == (12, 0)
     assert (par / "metrics.csv").read_bytes() == before   # cached timings too: byte for byte
 
@@ -150,9 +128,8 @@ def test_close_plants_frees_the_cached_instances(small_file):
     execute.close_plants()                         # idempotent
 
 
-def test_cache_key_covers_run_fmu_and_code(small_file):
+def test_cache_key_covers_run_fmu_and_code(small_file, code):
     run = expand_runs(load_experiment(small_file))[0]
-    code = code_version()
     k = run_key(run, "a" * 64, code)
     assert k == run_key(json.loads(json.dumps(run)), "a" * 64, code)
     assert k != run_key(run, "b" * 64, code)
@@ -162,12 +139,13 @@ def test_cache_key_covers_run_fmu_and_code(small_file):
     assert k != run_key(changed, "a" * 64, code)
 
 
-def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu):
-    f = write(tmp_path, cartpole_fmu, name="killme", duration=2.0, seeds="[0, 1, 2, 3, 4, 5]")
+def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu, experiment_file, run_files, code):
+    f = experiment_file(tmp_path, "killme", cartpole_fmu, SMALL, duration=2.0, seeds=range(6),
+                        constraints=SMALL_LIMITS)
     out = tmp_path / "out"
     script = ("import sys; from experiments.config import load_experiment; from experiments.runner import run_batch; "
               "run_batch([load_experiment(sys.argv[1])], sys.argv[2], jobs=2, progress=False, code=sys.argv[3])")
-    cmd = [sys.executable, "-c", script, str(f), str(out), CODE]
+    cmd = [sys.executable, "-c", script, str(f), str(out), code]
     proc = subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     runs_dir = out / "killme" / "runs"
     deadline = time.monotonic() + 60
@@ -182,7 +160,7 @@ def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu):
     done_before = len(list(runs_dir.glob("*/result.json")))
     assert 3 <= done_before < 36, "the batch was not interrupted mid-way"
     assert not (out / "killme" / "metrics.csv").exists()
-    report = run_batch([load_experiment(f)], out, jobs=2, progress=False, code=CODE)
+    report = run_files([f], out, jobs=2)
     assert report.total == 36 and report.cached == done_before and report.executed == 36 - done_before
     rows = read_rows(out / "killme" / "metrics.csv", drop=())
     assert len(rows) == 36 and len({r["key"] for r in rows}) == 36
@@ -191,27 +169,17 @@ def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu):
         assert Trajectory.load(runs_dir / r["key"] / "trajectory").t.size == 201
 
 
-def test_dask_local_cluster(serial_out, small_file, tmp_path):
+def test_dask_local_cluster(serial_out, small_file, tmp_path, run_files):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
-        report = run_batch([load_experiment(small_file)], tmp_path, scheduler=cluster.scheduler_address,
-                           progress=False, code=CODE)
+        report = run_files([small_file], tmp_path, jobs=None, scheduler=cluster.scheduler_address)
     assert report.executed == 12 and report.failed == 0
     assert read_rows(tmp_path / "small" / "metrics.csv") == read_rows(serial_out / "metrics.csv")
 
 
-def test_failed_runs_are_recorded_and_others_kept(tmp_path, cartpole_fmu):
-    text = f'''name = "failing"
-duration = 2.0
-control_period = 0.02
-[plant]
-fmu = "{cartpole_fmu}"
-states = ["x", "v", "theta", "omega"]
-input = "F"
-[constraints]
-force = 1.0
-[[controllers]]
+def test_failed_runs_are_recorded_and_others_kept(tmp_path, cartpole_fmu, experiment_file, run_files):
+    body = '''[[controllers]]
 name = "LQR"
 kind = "lqr"
 [[controllers]]
@@ -220,14 +188,13 @@ kind = "pole-placement"
 poles = [-2.0, -2.0, -3.0, -4.0]
 [[scenarios]]
 name = "small"
-x0 = {{ theta = 0.01 }}
+x0 = { theta = 0.01 }
 [[scenarios]]
 name = "too much for 1 N"
-x0 = {{ theta = 0.4 }}
+x0 = { theta = 0.4 }
 '''
-    f = tmp_path / "failing.toml"
-    f.write_text(text)
-    report = run_batch([load_experiment(f)], tmp_path, jobs=1, progress=False, code=CODE)
+    f = experiment_file(tmp_path, "failing", cartpole_fmu, body, duration=2.0, constraints="force = 1.0")
+    report = run_files([f], tmp_path, jobs=1)
     assert report.total == 4 and report.failed == 3
     rows = {(r["controller"], r["scenario"]): r for r in read_rows(tmp_path / "failing" / "metrics.csv", drop=())}
     assert rows[("LQR", "small")]["success"] == "true"
@@ -258,20 +225,9 @@ def test_csv_is_deterministic_text():
     assert [ln.split(",")[1:4] for ln in lines[1:3]] == [["a", "x", "0"], ["a", "x", "1"]]
 
 
-def test_foreign_fmu_end_to_end(tmp_path, rod_fmu):
+def test_foreign_fmu_end_to_end(tmp_path, rod_fmu, experiment_file, run_files):
     """The rod-on-cart FMU (other names, no CasADi twin): designs come from linearize_fmu."""
-    f = tmp_path / "rod.toml"
-    f.write_text(f'''name = "rod"
-duration = 1.5
-control_period = 0.02
-comm_step = 0.01
-[plant]
-fmu = "{rod_fmu}"
-states = ["s", "s_dot", "phi", "phi_dot"]
-input = "u"
-[constraints]
-force = 20.0
-[[controllers]]
+    body = '''[[controllers]]
 name = "LQR"
 kind = "lqr"
 [[controllers]]
@@ -280,13 +236,15 @@ kind = "lqg"
 measured = ["s", "phi"]
 [[scenarios]]
 name = "tilt"
-x0 = {{ phi = 0.1 }}
-noise = {{ s = 0.001, phi = 0.001 }}
-disturbances = [{{ input = "u_dist", kind = "pulse", start = 0.5, duration = 0.1, amplitude = 3.0 }}]
-''')
+x0 = { phi = 0.1 }
+noise = { s = 0.001, phi = 0.001 }
+disturbances = [{ input = "u_dist", kind = "pulse", start = 0.5, duration = 0.1, amplitude = 3.0 }]
+'''
+    f = experiment_file(tmp_path, "rod", rod_fmu, body, duration=1.5, states=("s", "s_dot", "phi", "phi_dot"),
+                        control_input="u")
     cfg = load_experiment(f)
     assert cfg.design.model == "fmu"
-    run_batch([cfg], tmp_path / "out", jobs=1, progress=False, code=CODE)
+    run_files([f], tmp_path / "out", jobs=1)
     rows = {r["controller"]: r for r in read_rows(tmp_path / "out" / "rod" / "metrics.csv", drop=())}
     assert all(r["success"] == "true" for r in rows.values()), rows
     manifest = json.loads((tmp_path / "out" / "rod" / "manifest.json").read_text())

@@ -12,25 +12,12 @@ import pytest
 from designs import (default_cascade_tuning, discretize, integral_margins, linearize, lqi, lqr, margins, pid_loop,
                      pid_margins)
 from designs.lqi import augmented_system
-from experiments.config import load_experiment
-from experiments.runner import code_version, run_batch
 from plants import cartpole_model
 
 PERIOD = 0.02
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
 R = np.array([[1 / 400]])
-FILE = '''name = "designs"
-duration = 0.5
-control_period = 0.02
-comm_step = 0.01
-seeds = [0]
-[plant]
-fmu = "{fmu}"
-states = ["x", "v", "theta", "omega"]
-input = "F"
-[constraints]
-force = 20.0
-[[controllers]]
+BODY = '''[[controllers]]
 name = "LQR"
 kind = "lqr"
 [[controllers]]
@@ -42,16 +29,15 @@ name = "PID"
 kind = "pid"
 [[scenarios]]
 name = "step"
-x0 = {{}}
-setpoints = [{{ time = 0.1, value = 0.2 }}]
+x0 = {}
+setpoints = [{ time = 0.1, value = 0.2 }]
 '''
 
 
 @pytest.fixture(scope="module")
-def out(tmp_path_factory, cartpole_fmu):
+def out(tmp_path_factory, cartpole_fmu, experiment_file, run_files):
     d = tmp_path_factory.mktemp("designs")
-    (d / "designs.toml").write_text(FILE.format(fmu=cartpole_fmu))
-    run_batch([load_experiment(d / "designs.toml")], d / "out", jobs=1, progress=False, code=code_version())
+    run_files([experiment_file(d, "designs", cartpole_fmu, BODY, duration=0.5)], d / "out")
     return d / "out" / "designs"
 
 

@@ -6,22 +6,8 @@ import csv
 
 import pytest
 
-from experiments.config import load_experiment
 from experiments.registry import KINDS
-from experiments.runner import code_version, run_batch
 
-HEADER = '''name = "{name}"
-duration = {duration}
-control_period = 0.02
-comm_step = 0.01
-seeds = [0]
-[plant]
-fmu = "{fmu}"
-states = ["x", "v", "theta", "omega"]
-input = "F"
-[constraints]
-{constraints}
-'''
 ALL_KINDS = '''
 [[controllers]]
 name = "lqr"
@@ -51,31 +37,28 @@ horizon = 15
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory, cartpole_fmu) -> dict[str, dict[str, dict]]:
+def results(tmp_path_factory, cartpole_fmu, experiment_file, run_files) -> dict[str, dict[str, dict]]:
     d = tmp_path_factory.mktemp("physics")
-    files = {
-        "seed": HEADER.format(name="seed", duration=2.0, fmu=cartpole_fmu, constraints="force = 20.0")
-        + ALL_KINDS + '[[scenarios]]\nname = "tilt"\nx0 = { theta = 0.05 }\n',
-        "disturbance": HEADER.format(name="disturbance", duration=6.0, fmu=cartpole_fmu, constraints="force = 20.0")
-        + '[[controllers]]\nname = "lqr"\nkind = "lqr"\n[[controllers]]\nname = "lqi"\nkind = "lqi"\n'
-        + '[[scenarios]]\nname = "push"\nx0 = {}\n'
-        + 'disturbances = [{ input = "F_dist", kind = "step", time = 0.2, amplitude = 2.0 }]\n',
-        "tilt": HEADER.format(name="tilt", duration=3.0, fmu=cartpole_fmu,
-                              constraints="force = 15.0\ntrack = 0.3\nangle = 0.5")
-        + '[[controllers]]\nname = "lqr"\nkind = "lqr"\n'
-        + '[[controllers]]\nname = "mpc-osqp"\nkind = "mpc-osqp"\nhorizon = 40\n'
-        + '[[controllers]]\nname = "nmpc-casadi"\nkind = "nmpc-casadi"\nhorizon = 25\n'
-        + '[[scenarios]]\nname = "tilt 0.3"\nx0 = { theta = 0.3 }\n',
-    }
-    configs = []
-    for name, text in files.items():
-        (d / f"{name}.toml").write_text(text)
-        configs.append(load_experiment(d / f"{name}.toml"))
-    run_batch(configs, d / "out", jobs=2, progress=False, code=code_version())
+    files = [
+        experiment_file(d, "seed", cartpole_fmu, ALL_KINDS + '[[scenarios]]\nname = "tilt"\nx0 = { theta = 0.05 }\n',
+                        duration=2.0),
+        experiment_file(d, "disturbance", cartpole_fmu,
+                        '[[controllers]]\nname = "lqr"\nkind = "lqr"\n[[controllers]]\nname = "lqi"\nkind = "lqi"\n'
+                        '[[scenarios]]\nname = "push"\nx0 = {}\n'
+                        'disturbances = [{ input = "F_dist", kind = "step", time = 0.2, amplitude = 2.0 }]\n',
+                        duration=6.0),
+        experiment_file(d, "tilt", cartpole_fmu,
+                        '[[controllers]]\nname = "lqr"\nkind = "lqr"\n'
+                        '[[controllers]]\nname = "mpc-osqp"\nkind = "mpc-osqp"\nhorizon = 40\n'
+                        '[[controllers]]\nname = "nmpc-casadi"\nkind = "nmpc-casadi"\nhorizon = 25\n'
+                        '[[scenarios]]\nname = "tilt 0.3"\nx0 = { theta = 0.3 }\n',
+                        duration=3.0, constraints="force = 15.0\ntrack = 0.3\nangle = 0.5"),
+    ]
+    run_files(files, d / "out", jobs=2)
     out = {}
-    for name in files:
-        rows = csv.DictReader((d / "out" / name / "metrics.csv").open())
-        out[name] = {r["controller"]: r for r in rows}
+    for f in files:
+        rows = csv.DictReader((d / "out" / f.stem / "metrics.csv").open())
+        out[f.stem] = {r["controller"]: r for r in rows}
     return out
 
 
