@@ -21,7 +21,8 @@ from experiments.config import expand_runs, load_experiment
 from experiments.runner import run_key
 
 REPO = Path(__file__).resolve().parents[2]
-#: Wall-clock measurements: the only columns allowed to differ between two executions.
+#: Wall-clock measurements: the only columns allowed to differ between two executions (the
+#: README names the same four).
 TIMING = ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "deadline_misses")
 
 SMALL_LIMITS = "force = 20.0\ntrack = 0.5"
@@ -51,9 +52,28 @@ disturbances = [{ input = "F_dist", kind = "pulse", start = 0.2, duration = 0.1,
 '''
 
 
-def read_rows(path: Path, drop=TIMING) -> list[dict]:
-    rows = list(csv.DictReader(io.StringIO(path.read_text())))
-    return [{k: v for k, v in r.items() if k not in drop} for r in rows]
+def csv_bytes(rows: list[list[str]]) -> bytes:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(rows)   # the runner's dialect
+    return buf.getvalue().encode()
+
+
+def without_wall_clock(path: Path) -> bytes:
+    """metrics.csv byte for byte, except that every field of a :data:`TIMING` column reads
+    "<wall-clock>". The file is split into fields and written back; the round trip of the
+    unmasked fields is checked to give the file's exact bytes, so equal results mean the
+    header, the row order and every other field are identical bytes."""
+    data = path.read_bytes()
+    rows = list(csv.reader(io.StringIO(data.decode())))
+    assert csv_bytes(rows) == data
+    timing = [rows[0].index(c) for c in TIMING]     # the wall-clock columns are kept in the file
+    assert all(r[i] not in ("", "nan") for r in rows[1:] for i in timing)   # and measured
+    return csv_bytes([rows[0]] + [["<wall-clock>" if i in timing else v for i, v in enumerate(r)]
+                                  for r in rows[1:]])
+
+
+def read_rows(path: Path) -> list[dict]:
+    return list(csv.DictReader(io.StringIO(path.read_text())))
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +110,7 @@ def test_results_layout(serial_out, small_file):
     for k in ("git_commit", "git_dirty", "date", "machine", "python", "packages", "fmu", "command", "wall_time_s"):
         assert k in prov, k
     assert len(prov["fmu"]["sha256"]) == 64 and prov["packages"]["numpy"]
-    rows = read_rows(serial_out / "metrics.csv", drop=())
+    rows = read_rows(serial_out / "metrics.csv")
     assert [r["success"] for r in rows] == ["true"] * 12
     assert sorted(rows, key=lambda r: (r["controller"], r["scenario"], int(r["sweep_index"]), int(r["seed"]))) == rows
     # noise makes the seeds differ; the same seed is the same run
@@ -102,8 +122,8 @@ def test_serial_and_parallel_identical_and_rerun_cached(serial_out, small_file, 
     report = run_files([small_file], tmp_path, jobs=2)
     assert report.executed == 12
     par = tmp_path / "small"
-    # every deterministic column is bit-identical (floats are written with repr)
-    assert read_rows(par / "metrics.csv") == read_rows(serial_out / "metrics.csv")
+    # every column but the wall-clock ones is bit-identical (floats are written with repr)
+    assert without_wall_clock(par / "metrics.csv") == without_wall_clock(serial_out / "metrics.csv")
     for r in json.loads((par / "manifest.json").read_text())["runs"]:
         t1 = Trajectory.load(par / r["trajectory"])
         t2 = Trajectory.load(serial_out / r["trajectory"])
@@ -126,6 +146,14 @@ def test_close_plants_frees_the_cached_instances(small_file):
     execute.close_plants()
     assert execute._PLANTS == {} and plants[0]._fmu is None
     execute.close_plants()                         # idempotent
+
+
+def test_readme_names_the_wall_clock_columns():
+    from experiments.metrics import METRIC_COLUMNS
+
+    assert set(TIMING) <= set(METRIC_COLUMNS)
+    readme = " ".join((REPO / "experiments" / "README.md").read_text().split())
+    assert "wall-clock columns `solve_ms_median`, `solve_ms_p95`, `solve_ms_max` and `deadline_misses`" in readme
 
 
 def test_cache_key_covers_run_fmu_and_code(small_file, code):
@@ -162,7 +190,7 @@ def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu, experiment_file, 
     assert not (out / "killme" / "metrics.csv").exists()
     report = run_files([f], out, jobs=2)
     assert report.total == 36 and report.cached == done_before and report.executed == 36 - done_before
-    rows = read_rows(out / "killme" / "metrics.csv", drop=())
+    rows = read_rows(out / "killme" / "metrics.csv")
     assert len(rows) == 36 and len({r["key"] for r in rows}) == 36
     assert all(r["success"] == "true" for r in rows)
     for r in rows:
@@ -175,7 +203,7 @@ def test_dask_local_cluster(serial_out, small_file, tmp_path, run_files):
                                   dashboard_address=None) as cluster:
         report = run_files([small_file], tmp_path, jobs=None, scheduler=cluster.scheduler_address)
     assert report.executed == 12 and report.failed == 0
-    assert read_rows(tmp_path / "small" / "metrics.csv") == read_rows(serial_out / "metrics.csv")
+    assert without_wall_clock(tmp_path / "small" / "metrics.csv") == without_wall_clock(serial_out / "metrics.csv")
 
 
 def test_failed_runs_are_recorded_and_others_kept(tmp_path, cartpole_fmu, experiment_file, run_files):
@@ -196,7 +224,7 @@ x0 = { theta = 0.4 }
     f = experiment_file(tmp_path, "failing", cartpole_fmu, body, duration=2.0, constraints="force = 1.0")
     report = run_files([f], tmp_path, jobs=1)
     assert report.total == 4 and report.failed == 3
-    rows = {(r["controller"], r["scenario"]): r for r in read_rows(tmp_path / "failing" / "metrics.csv", drop=())}
+    rows = {(r["controller"], r["scenario"]): r for r in read_rows(tmp_path / "failing" / "metrics.csv")}
     assert rows[("LQR", "small")]["success"] == "true"
     fell = rows[("LQR", "too much for 1 N")]
     assert fell["success"] == "false" and "safe_set" in fell["failure_reason"] and fell["cost_J"] == "nan"
@@ -245,7 +273,7 @@ disturbances = [{ input = "u_dist", kind = "pulse", start = 0.5, duration = 0.1,
     cfg = load_experiment(f)
     assert cfg.design.model == "fmu"
     run_files([f], tmp_path / "out", jobs=1)
-    rows = {r["controller"]: r for r in read_rows(tmp_path / "out" / "rod" / "metrics.csv", drop=())}
+    rows = {r["controller"]: r for r in read_rows(tmp_path / "out" / "rod" / "metrics.csv")}
     assert all(r["success"] == "true" for r in rows.values()), rows
     manifest = json.loads((tmp_path / "out" / "rod" / "manifest.json").read_text())
     run = next(r for r in manifest["runs"] if r["controller"] == "LQG")
