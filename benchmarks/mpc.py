@@ -35,6 +35,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from cosim.protocol import STATUS_OK, STATUS_OK_RETRY
 from designs.linear_model import discretize
 from designs.linearize import linearize
 from designs.mpc import MPCDesign, mpc_design
@@ -274,7 +275,7 @@ def _nmpc_record(problem: BenchProblem, model: NonlinearModel, X: np.ndarray, U_
     return _record("nmpc-casadi", problem.nmpc_horizon, t, m, U_ref40, solver=nm.solver_name,
                    retry_solver=nm.retry_solver,
                    max_dev_late_N=float(np.max(np.abs(m[late] - U_ref40[late]))),
-                   failed_steps=int(sum(s != "ok" for s in statuses)),
+                   failed_steps=int(sum(s not in (STATUS_OK, STATUS_OK_RETRY) for s in statuses)),
                    retried_steps=int(sum(u != nm.solver_name for u in used)),
                    iterations_median=float(np.median(its)))
 

@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from cosim.protocol import STATUS_OK, STATUS_OK_RETRY
 from reports import figures as fig
 from reports.aggregate import KEY_METRICS, CellSummary, ranking, score, summarize, verdict
 from reports.display import complex_text, flatten, fmt, margin_table, matrix_text, percent, poles_array
@@ -364,12 +365,16 @@ def solver(ctx: Context, figures: FigureBag, drawn: Sequence[Any]) -> dict[str, 
         statuses = sorted(records[c][1].items(), key=lambda kv: (-kv[1], kv[0]))
         rows.append({"controller": c, "n": int(v.size),
                      "statuses": ", ".join(f"{name} {count}" for name, count in statuses) or "n/a",
-                     "not_ok": any(name != "ok" for name, _ in statuses),
+                     "not_ok": any(name not in SOLVED_STATUSES for name, _ in statuses),
                      "median": fmt(np.median(v)) if v.size else "n/a",
                      "p95": fmt(np.percentile(v, 95)) if v.size else "n/a",
                      "max": fmt(v.max()) if v.size else "n/a",
                      "misses": int(np.sum(v > period_ms)) if (v.size and period_ms) else "n/a"})
     return {"id": fid, "rows": rows, "period_ms": None if period_ms is None else fmt(period_ms)}
+
+
+#: Step statuses whose move came from a converged solver (primary or retry): not failures.
+SOLVED_STATUSES = (STATUS_OK, STATUS_OK_RETRY)
 
 
 # ----------------------------------------------------------------------------- 6 designs

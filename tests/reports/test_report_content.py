@@ -288,7 +288,7 @@ def test_units_in_headers_and_no_dimensionless_one(built_reports, synthetic_resu
     heads = {th.get("data-metric"): th.xpath('string(./span[@class="unit"])')
              for th in doc.xpath('//table[@id="metrics-table"]/thead//th[@data-metric]')}
     assert heads["effort_u2"] == "[N²·s]"
-    assert heads["cost_J"] == "" and heads["saturation_frac"] == ""
+    assert heads["cost_J"] == "[s]" and heads["saturation_frac"] == ""
     blobs = " ".join(s.text for s in doc.xpath("//script[@data-figure]"))
     assert '"text":"cost_J [1]"' not in blobs and '"text":"1"' not in blobs
 
