@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from designs.linear_model import LinearModel, discretize
+from designs.linear_model import LinearModel, as_discrete
 from designs.validation import as_matrix, check_detectable, check_stabilizable, check_symmetric_psd
 
 FORMS = ("current", "predictor")
@@ -94,14 +94,7 @@ def kalman(
         No process noise given, bad covariance (named), (Ad, C) not detectable, or the noise
         not exciting an unstable mode on the unit circle (no stabilizing DARE solution).
     """
-    if model.is_discrete:
-        if dt is not None and not np.isclose(dt, model.dt):
-            raise ValueError(f"dt={dt} differs from the discrete model's dt={model.dt}")
-        model_d = model
-    else:
-        if dt is None:
-            raise ValueError("dt [s] is required to discretize a continuous model for kalman")
-        model_d = discretize(model, dt)
+    model_d = as_discrete(model, dt, "kalman")
     measured = (measured,) if isinstance(measured, str) else tuple(measured)
     model_d = model_d.with_outputs(measured)
     n_x, n_y = model_d.n_x, model_d.n_y

@@ -96,3 +96,16 @@ def discretize(model: LinearModel, dt: float) -> LinearModel:
     block[:n_x, n_x:] = model.B
     phi = scipy.linalg.expm(block * dt)
     return replace(model, A=phi[:n_x, :n_x], B=phi[:n_x, n_x:], dt=float(dt))
+
+
+def as_discrete(model: LinearModel, dt: float | None, design: str) -> LinearModel:
+    """``model`` itself when discrete (``dt`` must then be None or equal to its dt), else its
+    exact ZOH discretization at ``dt`` [s]; ``design`` names the caller in error messages."""
+    if model.is_discrete:
+        if dt is not None and not np.isclose(dt, model.dt):
+            raise ValueError(f"dt={dt} differs from the discrete model's dt={model.dt}")
+        return model
+    if dt is None:
+        raise ValueError(f"dt [s] is required to discretize a continuous model for {design}")
+    return discretize(model, dt)
+

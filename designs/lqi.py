@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from designs.linear_model import LinearModel, discretize
+from designs.linear_model import LinearModel, as_discrete
 from designs.lqr import dlqr
 from designs.validation import as_matrix, check_stabilizable
 
@@ -86,14 +86,7 @@ def lqi(model: LinearModel, Q, R, Q_int, dt: float | None = None, tracked=("x",)
         For bad weights (named), unknown tracked names, or an augmented pair that is not
         stabilizable (a tracked output with a transmission zero at z = 1).
     """
-    if model.is_discrete:
-        if dt is not None and not np.isclose(dt, model.dt):
-            raise ValueError(f"dt={dt} differs from the discrete model's dt={model.dt}")
-        model_d = model
-    else:
-        if dt is None:
-            raise ValueError("dt [s] is required to discretize a continuous model for lqi")
-        model_d = discretize(model, dt)
+    model_d = as_discrete(model, dt, "lqi")
     tracked = (tracked,) if isinstance(tracked, str) else tuple(tracked)
     if not tracked:
         raise ValueError("tracked must name at least one output")

@@ -31,7 +31,7 @@ import scipy.sparse as sp
 
 from designs.linear_model import LinearModel
 from designs.lqr import LQRDesign, dlqr
-from designs.validation import as_matrix, check_symmetric_psd
+from designs.validation import check_cost_weights
 
 #: Names of the states that carry the soft bounds ``x_max`` and ``theta_max``.
 TRACK_STATE = "x"
@@ -308,15 +308,7 @@ def mpc_design(
         x_op=np.asarray(model_d.x_op, float), u_op=np.asarray(model_d.u_op, float).reshape(-1)[[j]],
         state_names=model_d.state_names, input_names=(control_input,), output_names=model_d.output_names,
     )
-    n_x = model.n_x
-    Q = as_matrix("Q", Q)
-    if Q.shape != (n_x, n_x):
-        raise ValueError(f"Q has shape {Q.shape}, expected ({n_x}, {n_x}) for states {list(model.state_names)}")
-    check_symmetric_psd("Q", Q, strict=False)
-    R = as_matrix("R", R)
-    if R.shape != (1, 1):
-        raise ValueError(f"R has shape {R.shape}, expected (1, 1) for the input {control_input!r}")
-    check_symmetric_psd("R", R, strict=True)
+    Q, R = check_cost_weights(Q, R, model.state_names, control_input)
 
     F_max_v = _positive_or_none("F_max", F_max)
     if F_max_v is None:

@@ -35,7 +35,7 @@ from designs.linearize import linearize
 from designs.lqr import dlqr
 from designs.mpc import ANGLE_STATE, TRACK_STATE, _positive_or_none
 from designs.mpc_osqp import apply_failure_policy, check_failure_policy
-from designs.validation import as_matrix, check_symmetric_psd
+from designs.validation import check_cost_weights
 from plants.casadi_model import NonlinearModel
 
 #: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
@@ -162,15 +162,7 @@ class NonlinearMPC:
         self.hessian = hessian
         self.retry_solver = None if retry_solver == solver else retry_solver
         self.on_failure = check_failure_policy(on_failure)
-        n_x = model.n_x
-        Q = as_matrix("Q", Q)
-        if Q.shape != (n_x, n_x):
-            raise ValueError(f"Q has shape {Q.shape}, expected ({n_x}, {n_x}) for states {list(model.state_names)}")
-        check_symmetric_psd("Q", Q, strict=False)
-        R = as_matrix("R", R)
-        if R.shape != (1, 1):
-            raise ValueError(f"R has shape {R.shape}, expected (1, 1) for the force")
-        check_symmetric_psd("R", R, strict=True)
+        Q, R = check_cost_weights(Q, R, model.state_names, model.control_input)
         F_max_v = _positive_or_none("F_max", F_max)
         if F_max_v is None:
             raise ValueError("F_max must be a positive finite number [N], got None")

@@ -143,3 +143,19 @@ def check_detectable(A, C, discrete: bool, what: str = "(A, C)") -> None:
     bad = [z for z in uncontrollable_modes(as_matrix("A", A).T, as_matrix("C", C).T) if _is_unstable(z, discrete)]
     if bad:
         raise ValueError(f"{what} is not detectable: unobservable unstable mode(s) {_format_modes(bad)}")
+
+
+def check_cost_weights(Q, R, state_names, input_name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Q (n_x×n_x, symmetric PSD, n_x = len(state_names)) and R (1×1, > 0) of a single-input
+    cost, as float arrays; ``ValueError`` naming the matrix otherwise."""
+    n_x = len(state_names)
+    Q = as_matrix("Q", Q)
+    if Q.shape != (n_x, n_x):
+        raise ValueError(f"Q has shape {Q.shape}, expected ({n_x}, {n_x}) for states {list(state_names)}")
+    check_symmetric_psd("Q", Q, strict=False)
+    R = as_matrix("R", R)
+    if R.shape != (1, 1):
+        raise ValueError(f"R has shape {R.shape}, expected (1, 1) for the input {input_name!r}")
+    check_symmetric_psd("R", R, strict=True)
+    return Q, R
+
