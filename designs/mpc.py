@@ -308,6 +308,7 @@ def mpc_design(
         x_op=np.asarray(model_d.x_op, float), u_op=np.asarray(model_d.u_op, float).reshape(-1)[[j]],
         state_names=model_d.state_names, input_names=(control_input,), output_names=model_d.output_names,
     )
+    n_x = model.n_x
     Q, R = check_cost_weights(Q, R, model.state_names, control_input)
 
     F_max_v = _positive_or_none("F_max", F_max)

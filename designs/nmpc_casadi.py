@@ -162,6 +162,7 @@ class NonlinearMPC:
         self.hessian = hessian
         self.retry_solver = None if retry_solver == solver else retry_solver
         self.on_failure = check_failure_policy(on_failure)
+        n_x = model.n_x
         Q, R = check_cost_weights(Q, R, model.state_names, model.control_input)
         F_max_v = _positive_or_none("F_max", F_max)
         if F_max_v is None:
