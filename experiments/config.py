@@ -378,7 +378,7 @@ def check_matrix(t: _Table, path: str, v: Any, n: int, *, definite: bool) -> tup
     """A weight: a number (times identity), a diagonal list of n numbers, or an n×n matrix;
     symmetric and positive semidefinite (``definite=False``) or positive definite."""
     kind = "definite" if definite else "semidefinite"
-    what = (f"a positive number (or [[r]])" if n == 1 and definite else
+    what = ("a positive number (or [[r]])" if n == 1 and definite else
             f"a number, a list of {n} diagonal entries or a {n}x{n} matrix, symmetric positive {kind}")
     try:
         if isinstance(v, bool):
@@ -476,7 +476,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
                  f"k * comm_step for an integer k >= 1 (e.g. {comm * max(1, round(ratio))!r})")
     if duration < period:
         top.fail("duration", f"{duration!r} s is shorter than one control period {period!r} s",
-                 f"a duration >= control_period")
+                 "a duration >= control_period")
     n_comm = duration / comm
     if abs(n_comm - round(n_comm)) > 1e-9 * max(1.0, n_comm):
         top.fail("duration", f"{duration!r} s is not an integer multiple of comm_step {comm!r} s",

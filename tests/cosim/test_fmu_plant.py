@@ -4,9 +4,7 @@ import math
 import os
 import re
 import zipfile
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 from cosim import FmuError, FmuPlant
