@@ -69,8 +69,42 @@ def test_force_noise_enters_through_the_zoh_column(ld, kd):
     assert np.all(np.abs(kd.poles) < 1)
 
 
+def _sampling_std(kd, n):
+    """Standard deviations of the sample mean, sample variances and correlations of n consecutive
+    stationary filter errors (prior and posterior), from their exact autocovariances R(j).
+
+    Prior error e⁻ₖ₊₁ = Φ e⁻ₖ + B wₖ − A M vₖ with Φ = A − L C, so R⁻(j) = Φʲ P. Posterior error
+    e⁺ₖ = (I − M C) e⁻ₖ − M vₖ, so R⁺(j) = (I − M C) Φʲ⁻¹ G for j ≥ 1 with
+    G = Φ P (I − M C)ᵀ + A M V Mᵀ. For a Gaussian sequence (Bartlett):
+    var(mean_i) = Σⱼ Rᵢᵢ(j) / n, var(sample variance_i) = 2 Σⱼ Rᵢᵢ(j)² / n (sums over all j ∈ ℤ),
+    and a sample correlation has std ≤ 1/√n_eff with n_eff = n / Σⱼ ρᵢᵢ(j)².
+    Returns {"prior"|"post": (std of mean (4,), relative std of variance (4,), std of correlation)}.
+    """
+    A, C, M, L, P, V = kd.model_d.A, kd.model_d.C, kd.M, kd.L, kd.P, kd.V
+    Phi, I_MC = A - L @ C, np.eye(4) - kd.M @ C
+    G = Phi @ P @ I_MC.T + A @ M @ V @ M.T
+    out = {}
+    for name, R0, lag in (("prior", P, lambda Pj: Pj @ P), ("post", kd.P_post, lambda Pj: I_MC @ Pj @ G)):
+        d0 = np.diag(R0)
+        s1, s2 = d0.copy(), d0**2
+        Pj = np.eye(4)  # Φʲ for the prior, Φʲ⁻¹ for the posterior
+        for j in range(1, 3000):
+            if name == "prior":
+                Pj = Phi @ Pj
+            Rj = np.diag(lag(Pj))
+            if name == "post":
+                Pj = Phi @ Pj
+            s1, s2 = s1 + 2 * Rj, s2 + 2 * Rj**2
+        out[name] = (np.sqrt(s1 / n), np.sqrt(2 * s2 / n) / d0, np.sqrt((s2 / d0**2).max() / n))
+    return out
+
+
 def test_error_covariance_matches_dare_on_a_long_seeded_run(ld, kd):
-    """Plant under true-state DLQR, noise as modelled; the filter runs alongside on y and u."""
+    """Plant under true-state DLQR, noise as modelled; the filter runs alongside on y and u.
+
+    Tolerances are 4 standard deviations of each sample statistic, computed from the sample size
+    and the errors' exact autocorrelation (:func:`_sampling_std`), not picked by hand.
+    """
     rng = np.random.default_rng(2024)
     n_steps, burn_in = 60000, 500
     K = dlqr(ld.A, ld.B, *bryson([0.5, 2.0, 0.1, 1.0], [20.0])).K
@@ -90,13 +124,17 @@ def test_error_covariance_matches_dare_on_a_long_seeded_run(ld, kd):
         kf.predict(u)
         x = ld.A @ x + ld.B[:, 0] * (u[0] + w[k])
     e_prior, e_post = np.array(e_prior), np.array(e_post)
-    for errors, P in ((e_prior, kd.P), (e_post, kd.P_post)):
+    std = _sampling_std(kd, n_steps - burn_in)
+    for name, errors, P in (("prior", e_prior, kd.P), ("post", e_post, kd.P_post)):
+        std_mean, rel_std_var, std_corr = std[name]
+        assert rel_std_var.max() < 0.03 and std_corr < 0.03  # the run is long enough to mean something
         cov = np.cov(errors.T)
-        np.testing.assert_allclose(np.diag(cov), np.diag(P), rtol=0.08)
+        ratio = np.diag(cov) / np.diag(P)
+        assert np.all(np.abs(ratio - 1.0) < 4 * rel_std_var), (name, ratio, rel_std_var)
         corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
         corr_p = P / np.sqrt(np.outer(np.diag(P), np.diag(P)))
-        np.testing.assert_allclose(corr, corr_p, atol=0.05)
-        assert np.abs(errors.mean(axis=0)).max() < 0.1 * np.sqrt(np.diag(P)).max()
+        np.testing.assert_allclose(corr, corr_p, atol=4 * std_corr, err_msg=name)
+        assert np.all(np.abs(errors.mean(axis=0)) < 4 * std_mean), name
     # The current estimate is better than the prediction.
     assert np.all(np.diag(kd.P_post) <= np.diag(kd.P))
 
