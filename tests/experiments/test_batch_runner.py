@@ -198,7 +198,8 @@ def test_sigkill_mid_batch_then_resume(tmp_path, cartpole_fmu, experiment_file, 
 
 
 def test_dask_local_cluster(serial_out, small_file, tmp_path, run_files):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a declared dependency (pyproject.toml): missing it is a failure, not a skip
+
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
         report = run_files([small_file], tmp_path, jobs=None, scheduler=cluster.scheduler_address)
