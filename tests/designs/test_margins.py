@@ -30,6 +30,19 @@ def _check_interval_by_eigenvalues(A, B, K, m, dt):
             assert is_stable(A, B, K, k, dt)
 
 
+def _agrees_with_python_control(A, B, K, m, dt, quantities=("gm_low", "pm_deg", "sm", "wgc"), rel=1e-6):
+    """python-control's ``stability_margins`` of L = K (sI − A)⁻¹ B (or its z-domain form) gives the
+    same lower gain margin, phase margin, stability margin and crossover frequency.
+
+    (It finds no gain crossing at the Nyquist frequency, so gm_high is checked by eigenvalues
+    in :func:`_check_interval_by_eigenvalues` instead.)
+    """
+    gm, pm, sm, _, wgc, _ = control.stability_margins(control.ss(A, B, K, 0, dt))
+    theirs = {"gm_low": gm, "pm_deg": pm, "sm": sm, "wgc": wgc}
+    for q in quantities:
+        assert getattr(m, q) == pytest.approx(theirs[q], rel=rel), q
+
+
 def test_continuous_lqr_keeps_the_seed_guarantees(lin, seed_design):
     """|1 + L(jω)| ≥ 1 for a SISO LQR loop: GM ⊇ [0.5, ∞), PM ≥ 60°."""
     m = margins(lin, seed_design.K)
@@ -58,6 +71,7 @@ def test_sampled_loop_at_50_hz_loses_margin(lin, seed_design):
     assert m.sm == pytest.approx(0.4742, abs=1e-3)
     ld = discretize(lin, DT)
     _check_interval_by_eigenvalues(ld.A, ld.B, seed_design.K, m, DT)
+    _agrees_with_python_control(ld.A, ld.B, seed_design.K, m, DT)
 
 
 def test_dlqr_at_50_hz(lin):
@@ -69,9 +83,8 @@ def test_dlqr_at_50_hz(lin):
     assert m.gm_high == pytest.approx(2.826, abs=1e-2)
     assert m.pm_deg == pytest.approx(55.04, abs=0.05)
     _check_interval_by_eigenvalues(ld.A, ld.B, d.K, m, DT)
-    # The phase margin agrees with python-control on the discrete loop too.
-    _, pm, _, _, _, _ = control.stability_margins(control.ss(ld.A, ld.B, d.K, 0, DT))
-    assert pm == pytest.approx(m.pm_deg, rel=1e-5)
+    # The margins agree with python-control on the discrete loop too.
+    _agrees_with_python_control(ld.A, ld.B, d.K, m, DT)
 
 
 def test_random_lqr_loops_have_unit_disk_margin():
@@ -107,6 +120,7 @@ def test_lqi_loop_margins_include_the_integrator(lin):
     assert m.gm_low == pytest.approx(0.1441, abs=1e-3)
     assert m.gm_high == pytest.approx(2.786, abs=1e-2)
     assert m.pm_deg == pytest.approx(54.10, abs=0.05)
+    _agrees_with_python_control(A_aug, B_aug, d.K, m, DT, rel=1e-5)
 
 
 def test_pid_loop_is_stable_at_50_hz_with_computed_margins(lin):
@@ -123,6 +137,17 @@ def test_pid_loop_is_stable_at_50_hz_with_computed_margins(lin):
     assert m.gm_low == pytest.approx(0.3694, abs=1e-3)
     assert m.gm_high == pytest.approx(4.972, abs=1e-2)
     assert m.pm_deg == pytest.approx(42.84, abs=0.05)
+    # python-control 0.10 agrees on min |1 + L| but finds no gain crossover on this 9-state loop
+    # (it reports PM = inf), so the crossings are checked by evaluating L(e^{jωT}) directly.
+    _agrees_with_python_control(A, B, K, m, DT, quantities=("sm",))
+
+    def L(w):
+        return (K @ np.linalg.solve(np.exp(1j * w * DT) * np.eye(A.shape[0]) - A, B))[0, 0]
+
+    assert abs(L(m.wgc)) == pytest.approx(1.0, abs=1e-9)
+    assert 180.0 + np.angle(L(m.wgc), deg=True) == pytest.approx(m.pm_deg, abs=1e-6)
+    for w, gm in ((m.wpc_low, m.gm_low), (m.wpc_high, m.gm_high)):
+        assert L(w) == pytest.approx(-1.0 / gm, abs=1e-9)
     # The state-space form reproduces the controller (unsaturated, from the first sample on).
     Ac, Bc, Cc, Dc = pid_state_space(tuning, DT)
     rng = np.random.default_rng(5)
