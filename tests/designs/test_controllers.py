@@ -110,7 +110,12 @@ def test_lqi_and_lqg_on_the_nonlinear_twin(twin, lin):
 
     _, X, _, steps = simulate_nonlinear(twin, Measured(lq, kd, u_max=20.0), X0, 10.0, DT)
     assert np.abs(X[-1]).max() < 1e-3
-    np.testing.assert_allclose(steps[-1].extras["x_hat"], X[-2], atol=1e-3)
+    # The filter starts at x̂ = 0 while θ = 0.1 rad; its error must die out far faster than the
+    # state itself (X near the end is ~1e-5, so an absolute 1e-3 check alone would be vacuous).
+    err = np.abs(np.array([s.extras["x_hat"] for s in steps]) - X[:-1]).max(axis=1)  # x̂ₖ estimates Xₖ
+    assert err[0] > 0.05                              # a real initial error to converge from
+    assert err[int(4.0 / DT):].max() < 1e-4 * err.max()
+    assert err[-1] < 1e-6 * np.abs(X[-2]).max()
 
 
 def test_state_feedback_is_the_control_law(lin):
