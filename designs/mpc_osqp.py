@@ -54,8 +54,30 @@ class _OsqpHandle:
     def __init__(self, problem: osqp.OSQP) -> None:
         self.problem = problem
         self.ext = getattr(problem, "_solver", None)
-        if not all(hasattr(self.ext, a) for a in ("update_data_vec", "warm_start", "solve", "info", "solution")):
+        if not all(hasattr(self.ext, a) for a in ("update_data_vec", "warm_start", "solve", "info", "solution",
+                                                   "update_settings")):
             self.ext = None
+        self.check_termination = problem.settings.check_termination
+        self._settings_by_interval: dict[int, object] = {}
+
+    def set_check_termination(self, interval: int) -> None:
+        """Check the termination criteria every ``interval`` ADMM iterations from now on."""
+        if interval == self.check_termination:
+            return
+        if self.ext is None:
+            self.problem.update_settings(check_termination=interval)
+        else:
+            settings = self._settings_by_interval.get(interval)
+            if settings is None:
+                settings = type(self.problem.settings)()
+                for name in dir(self.problem.settings):
+                    if not name.startswith("_"):
+                        setattr(settings, name, getattr(self.problem.settings, name))
+                settings.check_termination = interval
+                self._settings_by_interval[interval] = settings
+            if self.ext.update_settings(settings) != 0:
+                raise RuntimeError(f"OSQP refused check_termination={interval}")
+        self.check_termination = interval
 
     def update(self, q, l, u) -> None:
         if self.ext is not None:
@@ -177,7 +199,7 @@ class OsqpMPC:
         self._solver = _OsqpHandle(problem)
         self._retry = ClarabelRetry(qp.P, qp.A) if retry else None
         # index arrays and buffers for the hot path
-        self._rows_x0 = np.arange(L.row_initial().start, L.row_initial().stop)
+        self._rows_x0 = L.row_initial()
         self._z_x0 = L.x(0)
         self._z_u0 = L.u(0)
         self._row_rate0 = L.row_rate(0) if L.has_rate else None
@@ -191,7 +213,9 @@ class OsqpMPC:
         self._ipos = ipos
         self._soft_idx = np.array(design.soft_index, dtype=int)
         self._inv_soft_bound = 1.0 / design.soft_bound
-        self._xs_block = np.tile(design.x_scale, L.horizon + 1)
+        self._soft_pairs = [(int(i), float(b)) for i, b in zip(self._soft_idx, self._inv_soft_bound)]
+        self._xp_shape = (L.horizon + 1, design.n_x)
+        self._x_scale = np.asarray(design.x_scale, float)
         self._x_slice = L.x_all()
         self._s_slice = L.slack_all()
         self._K = design.lqr.K
@@ -203,6 +227,10 @@ class OsqpMPC:
         self._A_t = design.model.A * (1.0 / Dx)[:, None] * Dx[None, :]
         self._B_t = design.model.B * (1.0 / Dx)[:, None] * Du[None, :]
         self._costate_t = -2.0 * (design.S * np.outer(Dx, Dx)) / qp.cost_scale
+        # the tail as three products with x̃_{N-1}: ũ = −K̃x̃, x̃_N = (Ã − B̃K̃)x̃, costate of x̃_N
+        self._tail_u = -self._K_t
+        self._tail_x = self._A_t - self._B_t @ self._K_t
+        self._tail_y = self._costate_t @ self._tail_x
         self._z_xN1, self._z_xN, self._z_uN1 = L.x(N - 1), L.x(N), L.u(N - 1)
         self._row_dynN1 = L.row_dynamics(N - 1)
         # warm-start sensitivities: the unconstrained solution is affine in x̃0, z = Φ x̃0,
@@ -212,6 +240,13 @@ class OsqpMPC:
         cols = [self._lqr_warm_start(e) for e in np.eye(design.n_x)]
         self._Phi = np.column_stack([c[0] - z_c for c in cols])
         self._Psi = np.column_stack([c[1] - self._y_c for c in cols])
+        self._PhiPsi = np.vstack([self._Phi, self._Psi])   # one product per step
+        self._n_z = L.n_z
+        # the inequality rows (inputs, rates, soft bounds, slacks): when the LQR rollout Φx̃0
+        # satisfies all of them it is the QP's exact optimum, with duals Ψx̃0 + y_c
+        self._rows_ineq = slice(L.row_input(0).start, L.n_rows)
+        self._A_ineq = qp.A.tocsr()[self._rows_ineq]
+        self._check_every = int(opts["check_termination"])
         self._z_x1 = L.x(1)
         self.reset()
 
@@ -260,21 +295,32 @@ class OsqpMPC:
                 self._r_last = r
                 q = self._q
         solver.update(q, l, u)
-        if self._z_prev is not None:
+        lqr = self._PhiPsi @ xt0
+        z_lqr = lqr[: self._n_z]
+        a_lqr = self._A_ineq @ z_lqr
+        ri = self._rows_ineq
+        if q is None and self._r_last == 0.0 and not (a_lqr < l[ri]).any() and not (a_lqr > u[ri]).any():
+            # no bound active along the LQR rollout: it is the solution; ADMM confirms it at
+            # its first iteration when termination is checked every iteration
+            solver.set_check_termination(1)
+            y_lqr = lqr[self._n_z:]
+            y_lqr += self._y_c
+            solver.warm_start(z_lqr, y_lqr)
+        elif self._z_prev is not None:
+            solver.set_check_termination(self._check_every)
             z_ws = self._z_prev[self._shift_z]
-            gap = xt0 - self._z_prev[self._z_x1]
-            z_ws += self._Phi @ gap
-            x_last = z_ws[self._z_xN1]
-            u_last = -self._K_t @ x_last
-            z_ws[self._z_uN1] = u_last
-            x_end = self._A_t @ x_last + self._B_t @ u_last
-            z_ws[self._z_xN] = x_end
             y_ws = self._y_prev[self._shift_y]
-            y_ws[self._row_dynN1] = self._costate_t @ x_end
-            y_ws += self._Psi @ gap
+            corr = self._PhiPsi @ (xt0 - self._z_prev[self._z_x1])
+            z_ws += corr[: self._n_z]
+            x_last = z_ws[self._z_xN1]
+            z_ws[self._z_uN1] = self._tail_u @ x_last
+            z_ws[self._z_xN] = self._tail_x @ x_last
+            y_ws[self._row_dynN1] = self._tail_y @ x_last
+            y_ws += corr[self._n_z:]
             solver.warm_start(z_ws, y_ws)
         else:
-            solver.warm_start(self._Phi @ xt0, self._Psi @ xt0 + self._y_c)
+            solver.set_check_termination(self._check_every)
+            solver.warm_start(z_lqr, lqr[self._n_z:] + self._y_c)
         try:
             status_val, status, iterations, z, y_dual = solver.solve()
         except Exception as exc:   # noqa: BLE001 -- a solver fault is a failed solve, not a crash
@@ -298,7 +344,8 @@ class OsqpMPC:
         self._y_prev = y_dual
         u_cmd = self._u_op + z[self._z_u0] * self.design.u_scale
         self._u_cmd_last = u_cmd
-        x_pred = (z[self._x_slice] * self._xs_block).reshape(-1, self.design.n_x) + self._x_op
+        x_pred = z[self._x_slice].reshape(self._xp_shape) * self._x_scale
+        x_pred += self._x_op
         slack = z[self._s_slice]
         extras = {
             "iterations": int(iterations),
@@ -337,9 +384,12 @@ class OsqpMPC:
         return z, y
 
     def _violation(self, y: np.ndarray) -> float:
-        if not self._soft_idx.size:
-            return 0.0
-        return max(0.0, float((np.abs(y[self._soft_idx]) * self._inv_soft_bound).max()) - 1.0)
+        worst = 1.0
+        for i, inv_b in self._soft_pairs:
+            v = abs(y.item(i)) * inv_b
+            if v > worst:
+                worst = v
+        return worst - 1.0
 
     def _failure(self, t0: float, x0: np.ndarray, solver_status: str, iterations: int) -> ControlStep:
         extras = {
