@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import json
+from pathlib import Path
 
 import pytest
 
@@ -37,7 +39,8 @@ horizon = 15
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory, cartpole_fmu, experiment_file, run_files) -> dict[str, dict[str, dict]]:
+def batch(tmp_path_factory, cartpole_fmu, experiment_file, run_files) -> Path:
+    """The folder holding <experiment>/metrics.csv and manifest.json of the three small batches."""
     d = tmp_path_factory.mktemp("physics")
     files = [
         experiment_file(d, "seed", cartpole_fmu, ALL_KINDS + '[[scenarios]]\nname = "tilt"\nx0 = { theta = 0.05 }\n',
@@ -55,10 +58,15 @@ def results(tmp_path_factory, cartpole_fmu, experiment_file, run_files) -> dict[
                         duration=3.0, constraints="force = 15.0\ntrack = 0.3\nangle = 0.5"),
     ]
     run_files(files, d / "out", jobs=2)
+    return d / "out"
+
+
+@pytest.fixture(scope="module")
+def results(batch) -> dict[str, dict[str, dict]]:
     out = {}
-    for f in files:
-        rows = csv.DictReader((d / "out" / f.stem / "metrics.csv").open())
-        out[f.stem] = {r["controller"]: r for r in rows}
+    for name in ("seed", "disturbance", "tilt"):
+        rows = csv.DictReader((batch / name / "metrics.csv").open())
+        out[name] = {r["controller"]: r for r in rows}
     return out
 
 
@@ -71,11 +79,13 @@ def test_seed_case_every_kind_succeeds(results):
         assert abs(float(r["ss_error_x"])) < 0.05, name
 
 
-def test_lqi_removes_the_offset_of_a_constant_push(results):
+def test_lqi_removes_the_offset_of_a_constant_push(results, batch):
     lqr, lqi = results["disturbance"]["lqr"], results["disturbance"]["lqi"]
     assert lqr["success"] == lqi["success"] == "true"
-    # LQR: F = -K_x x must cancel the 2 N push, so x settles at 2 / |K_x| (about 0.05 m)
-    assert float(lqr["ss_error_x"]) > 0.02
+    # LQR: at rest upright F = −K_x x must cancel the 2 N push, so |x| settles at 2 N / |K_x|
+    # (hand equilibrium of the nonlinear plant, K_x read from the recorded design).
+    K = json.loads((batch / "disturbance" / "manifest.json").read_text())["designs"]["lqr"]["gains"]["K"]
+    assert float(lqr["ss_error_x"]) == pytest.approx(2.0 / abs(K[0][0]), rel=0.02)
     assert float(lqi["ss_error_x"]) < 0.05 * float(lqr["ss_error_x"])
 
 
