@@ -240,12 +240,14 @@ class OsqpMPC:
         cols = [self._lqr_warm_start(e) for e in np.eye(design.n_x)]
         self._Phi = np.column_stack([c[0] - z_c for c in cols])
         self._Psi = np.column_stack([c[1] - self._y_c for c in cols])
-        self._PhiPsi = np.vstack([self._Phi, self._Psi])   # one product per step
         self._n_z = L.n_z
         # the inequality rows (inputs, rates, soft bounds, slacks): when the LQR rollout Φx̃0
-        # satisfies all of them it is the QP's exact optimum, with duals Ψx̃0 + y_c
+        # satisfies all of them it is the QP's exact optimum, with duals Ψx̃0 + y_c. One
+        # product gives the rollout, its duals and its inequality rows: [Φ; Ψ; A_ineq Φ] x̃0.
         self._rows_ineq = slice(L.row_input(0).start, L.n_rows)
-        self._A_ineq = qp.A.tocsr()[self._rows_ineq]
+        A_ineq_Phi = qp.A.tocsr()[self._rows_ineq] @ self._Phi
+        self._PhiPsi = np.vstack([self._Phi, self._Psi, A_ineq_Phi])
+        self._n_zy = L.n_z + L.n_rows
         self._check_every = int(opts["check_termination"])
         self._z_x1 = L.x(1)
         self.reset()
@@ -297,20 +299,20 @@ class OsqpMPC:
         solver.update(q, l, u)
         lqr = self._PhiPsi @ xt0
         z_lqr = lqr[: self._n_z]
-        a_lqr = self._A_ineq @ z_lqr
+        a_lqr = lqr[self._n_zy:]
         ri = self._rows_ineq
         if q is None and self._r_last == 0.0 and not (a_lqr < l[ri]).any() and not (a_lqr > u[ri]).any():
             # no bound active along the LQR rollout: it is the solution; ADMM confirms it at
             # its first iteration when termination is checked every iteration
             solver.set_check_termination(1)
-            y_lqr = lqr[self._n_z:]
+            y_lqr = lqr[self._n_z:self._n_zy]
             y_lqr += self._y_c
             solver.warm_start(z_lqr, y_lqr)
         elif self._z_prev is not None:
             solver.set_check_termination(self._check_every)
             z_ws = self._z_prev[self._shift_z]
             y_ws = self._y_prev[self._shift_y]
-            corr = self._PhiPsi @ (xt0 - self._z_prev[self._z_x1])
+            corr = self._PhiPsi[: self._n_zy] @ (xt0 - self._z_prev[self._z_x1])
             z_ws += corr[: self._n_z]
             x_last = z_ws[self._z_xN1]
             z_ws[self._z_uN1] = self._tail_u @ x_last
@@ -320,7 +322,7 @@ class OsqpMPC:
             solver.warm_start(z_ws, y_ws)
         else:
             solver.set_check_termination(self._check_every)
-            solver.warm_start(z_lqr, lqr[self._n_z:] + self._y_c)
+            solver.warm_start(z_lqr, lqr[self._n_z:self._n_zy] + self._y_c)
         try:
             status_val, status, iterations, z, y_dual = solver.solve()
         except Exception as exc:   # noqa: BLE001 -- a solver fault is a failed solve, not a crash
