@@ -22,9 +22,17 @@ def step_at(t0, value):
 
 
 def test_design_is_dlqr_on_the_augmented_model(lin, design):
+    """qₖ₊₁ = qₖ + T (xₖ − r): the augmented pair built by hand, the gain from python-control."""
+    import control
+
     ld = discretize(lin, DT)
     A_aug, B_aug = augmented_system(ld, np.eye(4)[:1])
-    np.testing.assert_allclose(A_aug[4, :4], [DT, 0, 0, 0])
+    A_hand = np.block([[ld.A, np.zeros((4, 1))], [DT * np.eye(4)[:1], np.ones((1, 1))]])
+    B_hand = np.vstack([ld.B, np.zeros((1, 1))])
+    np.testing.assert_array_equal(A_aug, A_hand)
+    np.testing.assert_array_equal(B_aug, B_hand)
+    K_ref, _, _ = control.dlqr(A_hand, B_hand, np.diag([4, 0.25, 100, 1, 4]), [[1 / 400]])
+    np.testing.assert_allclose(design.K, K_ref, rtol=1e-8)
     ref = dlqr(A_aug, B_aug, np.diag([4, 0.25, 100, 1, 4]), [[1 / 400]])
     np.testing.assert_allclose(design.K, ref.K, rtol=1e-12)
     np.testing.assert_allclose(design.Kx, ref.K[:, :4])
