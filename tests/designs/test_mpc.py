@@ -132,6 +132,24 @@ def test_inactive_constraints_give_the_lqr_move(design):
         assert np.allclose(step.extras["x_pred"][1], Acl @ x, atol=1e-6)
 
 
+def test_feasible_lqr_rollout_is_confirmed_in_one_iteration(design, oracle):
+    """Where the LQR rollout violates no bound it is the optimum: OSQP, warm started from it,
+    stops at its first iteration with the Clarabel move; where the force bound binds it does
+    not take that path and still lands on the Clarabel move."""
+    ctrl = OsqpMPC(design, on_failure="raise")
+    rng = np.random.default_rng(7)
+    for k in range(10):
+        x = 0.005 * rng.standard_normal(4)         # LQR force along the rollout well inside 5 N
+        step = ctrl.step(k * DT, x)
+        assert step.extras["iterations"] == 1 and step.extras["solver"] == "osqp"
+        assert abs(step.u[0] - oracle.solve(x).u[0]) <= 1e-6
+    x = np.array([0.0, 0.0, 0.2, 0.0])          # LQR asks for ~ -40 N against |F| <= 5 N
+    assert abs((design.lqr.K @ x)[0]) > F_MAX
+    step = ctrl.step(10 * DT, x)
+    assert step.extras["iterations"] > 1
+    assert abs(step.u[0] - oracle.solve(x).u[0]) <= 1e-4
+
+
 @pytest.mark.parametrize("x, violation", [
     ([1.3, 0.5, 0.05, 0.0], 0.3),     # 30 % beyond the track end, moving out
     ([-1.2, 0.0, 0.0, 0.0], 0.2),     # beyond the other end, at rest
