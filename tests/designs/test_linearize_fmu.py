@@ -9,6 +9,8 @@ from plants.casadi_model import cartpole_model
 from plants.params import CartPoleParams
 
 STATES = ("x", "v", "theta", "omega")
+#: Published in the seed article (quoted in issue 3) for its A, B with Bryson Q = diag(4, 0.25, 100, 1),
+#: R = 1/400; given to two decimals, hence the 5e-3 tolerance below.
 SEED_K = np.array([[-40.00, -48.59, -288.10, -50.62]])
 
 

@@ -9,7 +9,10 @@ from designs.linear_model import discretize
 
 from design_helpers import assert_same_poles, random_system
 
+#: Published in the seed article (quoted in issue 3) for its A, B with Bryson Q = diag(4, 0.25, 100, 1),
+#: R = 1/400; given to two decimals, hence the 5e-3 tolerance below.
 SEED_K = np.array([[-40.00, -48.59, -288.10, -50.62]])
+#: The same source's closed-loop poles, also to two decimals.
 SEED_POLES = np.array([-40.52, -10.02, -1.05 - 0.91j, -1.05 + 0.91j])
 
 
