@@ -86,13 +86,31 @@ def test_pid_cascade_equals_state_feedback_without_filters_and_integrators(lin):
 
 
 def test_pid_anti_windup_clamps_the_position_integrator(twin):
+    """Clamping: i_pos holds on exactly the steps where F (at ±u_max) or θ_ref (at its limit) is
+    saturated and the increment T (r − x) would push it further; otherwise i_pos += T (r − x)."""
     tuning = default_cascade_tuning()
+    kp_ang, ki_pos, th_max = tuning.angle.kp, tuning.position.ki, tuning.theta_ref_max
     runs = {}
     for aw in ("clamping", "none"):
         ctrl = PIDController(tuning, DT, u_max=3.0, reference=lambda t: 1.0, anti_windup=aw)
         _, X, U, steps = simulate_nonlinear(twin, ctrl, [0, 0, 0, 0], 6.0, DT)
-        runs[aw] = np.array([s.extras["i_pos"] for s in steps])
-    assert np.abs(runs["clamping"]).max() < np.abs(runs["none"]).max()
+        i_pos = np.array([s.extras["i_pos"] for s in steps])
+        inc = DT * (1.0 - X[:-1, 0])
+        frozen = 0
+        for k in range(len(steps) - 1):
+            excess_f = steps[k].extras["u_unsat"][0] - U[k, 0]
+            th_ref = steps[k].extras["theta_ref"]
+            pushes_f = excess_f != 0 and np.sign(-kp_ang * ki_pos * inc[k]) == np.sign(excess_f)
+            pushes_th = abs(th_ref) == th_max and np.sign(ki_pos * inc[k]) == np.sign(th_ref)
+            if aw == "clamping" and (pushes_f or pushes_th):
+                assert i_pos[k + 1] == i_pos[k], k
+                frozen += 1
+            else:
+                assert i_pos[k + 1] == pytest.approx(i_pos[k] + inc[k], abs=1e-15), (aw, k)
+        runs[aw] = (i_pos, frozen, np.mean(np.abs(U[:, 0]) == 3.0))
+    assert runs["clamping"][1] > 0 and runs["none"][1] == 0   # the holding branch is exercised
+    assert runs["none"][2] > 0.05                 # the 3 N limit is really active
+    assert np.abs(runs["clamping"][0]).max() < np.abs(runs["none"][0]).max()
 
 
 def test_lqi_and_lqg_on_the_nonlinear_twin(twin, lin):
