@@ -2,9 +2,11 @@
 
 Each step writes the measured state into the initial-state rows' bounds (and the last applied
 force into the first rate row), updates the linear cost only when the reference changes, warm
-starts from the previous solution shifted by one stage (the freed last stage filled by one LQR
-move, the gap between measured and predicted state corrected along the LQR rollout), solves
-and checks the status. If OSQP does not report "solved", the same QP goes once to Clarabel;
+starts from the unconstrained LQR rollout when it violates no bound (it is then the exact
+optimum, and OSQP, checking termination every iteration, confirms it in one iteration), else
+from the previous solution shifted by one stage (the freed last stage filled by one LQR move,
+the gap between measured and predicted state corrected along the LQR rollout), solves and
+checks the status. If OSQP does not report "solved", the same QP goes once to Clarabel;
 only then does the failure policy apply. See designs/MPC.md for the measured choices.
 """
 
@@ -30,10 +32,11 @@ FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
 #: OSQP settings of ``mpc-osqp`` (chosen with ``python -m benchmarks``; see designs/MPC.md).
 #: The problem arrives Bryson-scaled (and its slacks scaled so the L1 weight is 1); OSQP's own
 #: Ruiz equilibration on top of that slowed convergence and failed on some states, so it is
-#: off. With the warm start (shifted solution + LQR tail + LQR correction of the prediction
-#: gap) ADMM stops at its first termination check on most steps, so a tight tolerance is
-#: cheap; it keeps the force error near 1e-5 N without polishing (polishing costs one more
-#: sparse factorization, ~110 µs, per step).
+#: off. Where a bound is active the warm start (shifted solution + LQR tail + LQR correction
+#: of the prediction gap) is checked every ``check_termination`` = 5 iterations; where none is,
+#: the exact LQR warm start is checked every iteration (see :meth:`OsqpMPC.step`). A tight
+#: tolerance is therefore cheap; it keeps the force error near 1e-5 N without polishing
+#: (polishing costs one more sparse factorization, ~110 µs, per step).
 DEFAULT_OSQP_SETTINGS: dict = dict(
     eps_abs=1e-7, eps_rel=1e-7, rho=0.1, scaling=0, polishing=False, check_termination=5,
     adaptive_rho=True, warm_starting=True, max_iter=250, verbose=False,
