@@ -42,7 +42,7 @@ from designs.mpc import MPCDesign, mpc_design
 from designs.mpc_cvxpy import CvxpyMPC, cvxpy_solve
 from designs.mpc_osqp import OsqpMPC
 from designs.nmpc_casadi import DEFAULT_SOLVER, NonlinearMPC
-from plants.casadi_model import NonlinearModel, cartpole_model
+from plants.casadi_model import NonlinearModel, cartpole_model, rk4
 
 
 @dataclass(frozen=True)
@@ -72,15 +72,7 @@ def plant_step_function(model: NonlinearModel, dt: float, substeps: int) -> ca.F
     x = ca.SX.sym("x", model.n_x)
     F = ca.SX.sym("F")
     u = ca.vertcat(F, ca.DM.zeros(model.n_u - 1))
-    p = model.params.as_vector()
-    h = dt / substeps
-    xk = x
-    for _ in range(substeps):
-        k1 = model.f(xk, u, p)
-        k2 = model.f(xk + h / 2 * k1, u, p)
-        k3 = model.f(xk + h / 2 * k2, u, p)
-        k4 = model.f(xk + h * k3, u, p)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xk = rk4(model.f, x, u, model.params.as_vector(), dt, substeps)
     return ca.Function("plant_step", [x, F], [xk])
 
 

@@ -36,7 +36,7 @@ from designs.lqr import dlqr
 from designs.mpc import ANGLE_STATE, TRACK_STATE, _positive_or_none
 from designs.mpc_osqp import apply_failure_policy, check_failure_policy
 from designs.validation import check_cost_weights
-from plants.casadi_model import NonlinearModel
+from plants.casadi_model import NonlinearModel, rk4
 
 #: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
 #: real-time iteration (one SQP step per sample, warm started); "ipopt", "fatrop" interior point.
@@ -222,14 +222,7 @@ class NonlinearMPC:
         u_full = [0.0] * n_in
         u_full[j_in] = ut[0] * us
         u_full = ca.vertcat(*u_full)
-        h = self.dt / self.substeps
-        xk = x
-        for _ in range(self.substeps):
-            k1 = self.model.f(xk, u_full, p_vec)
-            k2 = self.model.f(xk + h / 2 * k1, u_full, p_vec)
-            k3 = self.model.f(xk + h / 2 * k2, u_full, p_vec)
-            k4 = self.model.f(xk + h * k3, u_full, p_vec)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xk = rk4(self.model.f, x, u_full, p_vec, self.dt, self.substeps)
         F = ca.Function("F", [xt, ut], [xk / ca.DM(xs)])
         self._F = F
 

@@ -96,6 +96,21 @@ class NonlinearModel:
         return jac
 
 
+def rk4(f, x, u, p, dt: float, substeps: int = 1):
+    """Classical RK4 of ``ẋ = f(x, u, p)`` over ``dt`` [s] in ``substeps`` equal steps, u held
+    (zero-order hold). Works on CasADi symbols and numbers; returns x(t + dt)."""
+    if substeps < 1:
+        raise ValueError(f"rk4: substeps must be >= 1, got {substeps}")
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = f(x, u, p)
+        k2 = f(x + h / 2 * k1, u, p)
+        k3 = f(x + h / 2 * k2, u, p)
+        k4 = f(x + h * k3, u, p)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
 def cartpole_model(params: CartPoleParams | None = None) -> NonlinearModel:
     """The CasADi twin of the CartPole FMU with the given default parameters."""
     xs = ca.SX.sym("x", len(STATE_NAMES))

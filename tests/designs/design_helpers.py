@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from plants.casadi_model import rk4
+
 
 def random_system(rng: np.random.Generator, n: int, m: int):
     """A random (almost surely controllable) pair with weights Q ≥ 0, R > 0 and a feasible cross term N."""
@@ -25,15 +27,7 @@ def _rk4_step(model, dt: float, substeps: int):
     if key not in _STEP_CACHE:
         x = ca.SX.sym("x", model.n_x)
         u = ca.SX.sym("u", model.n_u)
-        p = model.params.as_vector()
-        h = dt / substeps
-        xk = x
-        for _ in range(substeps):
-            k1 = model.f(xk, u, p)
-            k2 = model.f(xk + h / 2 * k1, u, p)
-            k3 = model.f(xk + h / 2 * k2, u, p)
-            k4 = model.f(xk + h * k3, u, p)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xk = rk4(model.f, x, u, model.params.as_vector(), dt, substeps)
         _STEP_CACHE[key] = ca.Function("rk4_step", [x, u], [xk])
     return _STEP_CACHE[key]
 
