@@ -28,7 +28,7 @@ import numpy as np
 import scipy.linalg
 
 from designs.linear_model import LinearModel, as_discrete
-from designs.validation import as_matrix, check_detectable, check_stabilizable, check_symmetric_psd
+from designs.validation import as_matrix, as_weight, check_detectable, check_stabilizable, check_symmetric_psd
 
 FORMS = ("current", "predictor")
 
@@ -98,10 +98,7 @@ def kalman(
     measured = (measured,) if isinstance(measured, str) else tuple(measured)
     model_d = model_d.with_outputs(measured)
     n_x, n_y = model_d.n_x, model_d.n_y
-    Vm = np.asarray(V, dtype=float)
-    if Vm.ndim <= 1:
-        Vm = np.diag(np.atleast_1d(Vm))
-    Vm = as_matrix("V", Vm)
+    Vm = as_weight("V", V)
     if Vm.shape != (n_y, n_y):
         raise ValueError(f"V has shape {Vm.shape}, expected ({n_y}, {n_y}) for measured {list(measured)}")
     check_symmetric_psd("V", Vm, strict=True)

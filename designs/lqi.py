@@ -22,7 +22,7 @@ import numpy as np
 
 from designs.linear_model import LinearModel, as_discrete
 from designs.lqr import dlqr
-from designs.validation import as_matrix, check_stabilizable
+from designs.validation import as_matrix, as_weight, check_stabilizable
 
 
 @dataclass(frozen=True)
@@ -105,10 +105,7 @@ def lqi(model: LinearModel, Q, R, Q_int, dt: float | None = None, tracked=("x",)
     C_track = np.array(rows, dtype=float)
     n_t = len(tracked)
     Q = as_matrix("Q", Q)
-    Q_int = np.asarray(Q_int, dtype=float)
-    if Q_int.ndim <= 1:
-        Q_int = np.diag(np.atleast_1d(Q_int))
-    Q_int = as_matrix("Q_int", Q_int)
+    Q_int = as_weight("Q_int", Q_int)
     if Q_int.shape != (n_t, n_t):
         raise ValueError(f"Q_int has shape {Q_int.shape}, expected ({n_t}, {n_t}) for {n_t} tracked output(s)")
     if Q.shape != (model.n_x, model.n_x):

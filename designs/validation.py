@@ -21,6 +21,12 @@ def as_matrix(name: str, value, shape: tuple[int, int] | None = None) -> np.ndar
     return arr
 
 
+def as_weight(name: str, value) -> np.ndarray:
+    """A weight or covariance given as a matrix, or as its diagonal (a number or a 1-D list)."""
+    arr = np.asarray(value, dtype=float)
+    return as_matrix(name, np.diag(np.atleast_1d(arr)) if arr.ndim <= 1 else arr)
+
+
 def check_symmetric_psd(name: str, M: np.ndarray, strict: bool) -> None:
     if M.shape[0] != M.shape[1]:
         raise ValueError(f"{name} must be square, got shape {M.shape}")
