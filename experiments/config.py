@@ -19,10 +19,11 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, NoReturn
+from typing import Any, Mapping
 
 import numpy as np
 
+from experiments.checks import ConfigError, Table, check_matrix, check_number, freeze, thaw, type_name
 from experiments.registry import KINDS, ParamSpec
 
 #: Keys allowed at each level of an experiment file.
@@ -57,28 +58,6 @@ N_STATES = 4
 POSITION, ANGLE = 0, 2
 #: Sweep paths below this prefix apply only to the controllers that have the parameter.
 CONTROLLER_PARAMS = "controller.params."
-
-
-class ConfigError(ValueError):
-    """A bad experiment file; the message names the file, the key path and what is allowed."""
-
-
-def _freeze(value):
-    """Nested dicts/lists as read-only mappings/tuples (so the dataclasses are truly frozen)."""
-    if isinstance(value, Mapping):
-        return MappingProxyType({k: _freeze(v) for k, v in value.items()})
-    if isinstance(value, (list, tuple)):
-        return tuple(_freeze(v) for v in value)
-    return value
-
-
-def thaw(value):
-    """Inverse of :func:`_freeze`: plain dicts and lists (JSON-serializable)."""
-    if isinstance(value, Mapping):
-        return {k: thaw(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [thaw(v) for v in value]
-    return value
 
 
 # --------------------------------------------------------------------------- dataclasses
@@ -276,135 +255,6 @@ def _scenario_dict(s: Scenario) -> dict:
     }
 
 
-# --------------------------------------------------------------------------- checking helpers
-
-class _Table:
-    """A TOML table being read: typed getters that name the key path, then unknown-key check."""
-
-    def __init__(self, file: str, path: str, data: Any):
-        self.file = file
-        self.path = path
-        if not isinstance(data, dict):
-            self.fail(path, f"must be a table, got {_type_name(data)}", "a TOML table")
-        self.data = data
-
-    def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
-
-    def fail(self, path: str, problem: str, allowed: str) -> NoReturn:
-        raise ConfigError(f"{self.file}: {path or '<top level>'}: {problem}; allowed: {allowed}")
-
-    def check_keys(self, allowed: tuple[str, ...] | list[str]) -> None:
-        for k in self.data:
-            if k not in allowed:
-                self.fail(self.key(k), "unknown key", ", ".join(allowed))
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str, default: Any = None) -> Any:
-        return self.data.get(name, default)
-
-    def require(self, name: str) -> Any:
-        if name not in self.data:
-            self.fail(self.key(name), "missing required key", f"a value for {name!r}")
-        return self.data[name]
-
-    def number(self, name: str, default: float | None = None, *, required: bool = False,
-               positive: bool = False, nonneg: bool = False) -> float | None:
-        if name not in self.data:
-            if required:
-                self.require(name)
-            return default
-        return check_number(self, self.key(name), self.data[name], positive=positive, nonneg=nonneg)
-
-    def integer(self, name: str, default: int, minimum: int | None = None) -> int:
-        if name not in self.data:
-            return default
-        v = self.data[name]
-        if not isinstance(v, int) or isinstance(v, bool):
-            self.fail(self.key(name), f"must be an integer, got {_type_name(v)} {v!r}", "an integer")
-        if minimum is not None and v < minimum:
-            self.fail(self.key(name), f"must be >= {minimum}, got {v}", f"an integer >= {minimum}")
-        return v
-
-    def string(self, name: str, default: str | None = None, *, required: bool = False,
-               choices: tuple[str, ...] | None = None) -> str | None:
-        if name not in self.data:
-            if required:
-                self.require(name)
-            return default
-        v = self.data[name]
-        if not isinstance(v, str):
-            self.fail(self.key(name), f"must be a string, got {_type_name(v)} {v!r}",
-                      ", ".join(choices) if choices else "a string")
-        if choices is not None and v not in choices:
-            self.fail(self.key(name), f"unknown value {v!r}", ", ".join(choices))
-        if not v.strip():
-            self.fail(self.key(name), "must not be empty", "a non-empty string")
-        return v
-
-    def strings(self, name: str, default: tuple[str, ...] | None = None) -> tuple[str, ...] | None:
-        if name not in self.data:
-            return default
-        v = self.data[name]
-        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-            self.fail(self.key(name), f"must be a list of strings, got {v!r}", "a list of strings")
-        return tuple(v)
-
-    def table(self, name: str) -> "_Table":
-        return _Table(self.file, self.key(name), self.data.get(name, {}))
-
-
-def _type_name(v: Any) -> str:
-    return {bool: "boolean", int: "integer", float: "float", str: "string", list: "array",
-            dict: "table"}.get(type(v), type(v).__name__)
-
-
-def check_number(t: _Table, path: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        t.fail(path, f"must be a number, got {_type_name(v)} {v!r}", "a finite number")
-    v = float(v)
-    if not math.isfinite(v):
-        t.fail(path, f"must be finite, got {v!r}", "a finite number")
-    if positive and v <= 0:
-        t.fail(path, f"must be > 0, got {v!r}", "a number > 0")
-    if nonneg and v < 0:
-        t.fail(path, f"must be >= 0, got {v!r}", "a number >= 0")
-    return v
-
-
-def check_matrix(t: _Table, path: str, v: Any, n: int, *, definite: bool) -> tuple[tuple[float, ...], ...]:
-    """A weight: a number (times identity), a diagonal list of n numbers, or an n×n matrix;
-    symmetric and positive semidefinite (``definite=False``) or positive definite."""
-    kind = "definite" if definite else "semidefinite"
-    what = ("a positive number (or [[r]])" if n == 1 and definite else
-            f"a number, a list of {n} diagonal entries or a {n}x{n} matrix, symmetric positive {kind}")
-    try:
-        if isinstance(v, bool):
-            raise TypeError
-        arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        t.fail(path, f"must be a numeric matrix, got {v!r}", what)
-    if arr.ndim == 0:
-        arr = arr * np.eye(n)
-    elif arr.ndim == 1 and arr.shape == (n,):
-        arr = np.diag(arr)
-    if arr.shape != (n, n):
-        t.fail(path, f"has shape {arr.shape}, expected ({n}, {n})", what)
-    if not np.all(np.isfinite(arr)):
-        t.fail(path, "has non-finite entries", what)
-    if not np.allclose(arr, arr.T, rtol=0, atol=1e-12 * max(1.0, np.abs(arr).max())):
-        t.fail(path, "is not symmetric", what)
-    eig = np.linalg.eigvalsh(arr)
-    tol = 1e-12 * max(1.0, np.abs(arr).max())
-    if definite and eig.min() <= tol:
-        t.fail(path, f"is not positive definite (smallest eigenvalue {eig.min():.6g})", what)
-    if not definite and eig.min() < -tol:
-        t.fail(path, f"is not positive semidefinite (smallest eigenvalue {eig.min():.6g})", what)
-    return tuple(tuple(float(x) for x in row) for row in arr)
-
-
 # --------------------------------------------------------------------------- FMU introspection
 
 @dataclass(frozen=True)
@@ -461,7 +311,7 @@ def load_experiment(path: str | os.PathLike, root: str | os.PathLike | None = No
 
 def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     """Validate the parsed TOML ``data`` of ``file`` (see :func:`load_experiment`)."""
-    top = _Table(file, "", data)
+    top = Table(file, "", data)
     top.check_keys(TOP_KEYS)
     name = top.string("name", required=True)
     if not all(c.isalnum() or c in "-_" for c in name):
@@ -511,7 +361,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     return config
 
 
-def _parse_plant(top: _Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
+def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
     if not top.has("plant"):
         top.require("plant")
     t = top.table("plant")
@@ -563,11 +413,11 @@ def _parse_plant(top: _Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
     if not st.data:
         safe = {states[ANGLE]: math.pi / 2}
     return PlantConfig(fmu=fmu, fmu_source=source, states=states, input=inp,
-                       disturbance_inputs=tuple(dist), parameters=_freeze(params),
-                       safe_set=_freeze(safe)), fv
+                       disturbance_inputs=tuple(dist), parameters=freeze(params),
+                       safe_set=freeze(safe)), fv
 
 
-def _parse_design(top: _Table, plant: PlantConfig, fv: FmuVariables) -> DesignConfig:
+def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignConfig:
     t = top.table("design")
     t.check_keys(DESIGN_KEYS)
     default_model = "casadi" if set(CARTPOLE_PARAMS) <= set(fv.parameters) else "fmu"
@@ -584,16 +434,16 @@ def _parse_design(top: _Table, plant: PlantConfig, fv: FmuVariables) -> DesignCo
         if k not in allowed:
             pt.fail(pt.key(k), f"{k!r} is not a parameter of the design model ({model})", ", ".join(allowed))
         params[k] = check_number(pt, pt.key(k), v)
-    return DesignConfig(model=model, parameters=_freeze(params))
+    return DesignConfig(model=model, parameters=freeze(params))
 
 
-def _parse_constraints(top: _Table) -> Constraints:
+def _parse_constraints(top: Table) -> Constraints:
     t = top.table("constraints")
     t.check_keys(CONSTRAINT_KEYS)
     return Constraints(**{k: t.number(k, None, positive=True) for k in CONSTRAINT_KEYS})
 
 
-def _parse_cost(top: _Table) -> CostConfig:
+def _parse_cost(top: Table) -> CostConfig:
     t = top.table("cost")
     t.check_keys(COST_KEYS)
     Q = check_matrix(t, t.key("Q"), t.raw("Q", [4.0, 0.25, 100.0, 1.0]), N_STATES, definite=False)
@@ -601,7 +451,7 @@ def _parse_cost(top: _Table) -> CostConfig:
     return CostConfig(Q=Q, R=R)
 
 
-def _parse_settling(top: _Table) -> SettlingConfig:
+def _parse_settling(top: Table) -> SettlingConfig:
     t = top.table("settling")
     t.check_keys(SETTLING_KEYS)
     band = t.number("band", 0.02, positive=True)
@@ -614,14 +464,14 @@ def _parse_settling(top: _Table) -> SettlingConfig:
                           theta_abs=t.number("theta_abs", 0.002, nonneg=True), final_window=fw)
 
 
-def _array_of_tables(top: _Table, name: str) -> list[_Table]:
+def _array_of_tables(top: Table, name: str) -> list[Table]:
     if name not in top.data:
         top.fail(name, "missing", f"one or more [[{name}]] tables")
     items = top.data[name]
     if not isinstance(items, list) or not items:
-        top.fail(name, f"must be a non-empty array of tables ([[{name}]]), got {_type_name(items)}",
+        top.fail(name, f"must be a non-empty array of tables ([[{name}]]), got {type_name(items)}",
                  f"one or more [[{name}]] tables")
-    return [_Table(top.file, f"{name}[{i}]", item) for i, item in enumerate(items)]
+    return [Table(top.file, f"{name}[{i}]", item) for i, item in enumerate(items)]
 
 
 def _parse_controllers(top, plant, design, constraints) -> tuple[ControllerConfig, ...]:
@@ -640,7 +490,7 @@ def _parse_controllers(top, plant, design, constraints) -> tuple[ControllerConfi
             t.fail(t.key(path), what, allowed)
         if any(c.name == name for c in out):
             t.fail(t.key("name"), f"duplicate controller name {name!r}", "a name unique in the file")
-        out.append(ControllerConfig(name=name, kind=kind, params=_freeze(params)))
+        out.append(ControllerConfig(name=name, kind=kind, params=freeze(params)))
     return tuple(out)
 
 
@@ -666,11 +516,11 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
         setpoints = []
         raw_sp = t.raw("setpoints", [])
         if not isinstance(raw_sp, list):
-            t.fail(t.key("setpoints"), f"must be an array of tables, got {_type_name(raw_sp)}",
+            t.fail(t.key("setpoints"), f"must be an array of tables, got {type_name(raw_sp)}",
                    "[[scenarios.setpoints]] tables with time, value")
         last = -math.inf
         for i, item in enumerate(raw_sp):
-            st = _Table(t.file, f"{t.key('setpoints')}[{i}]", item)
+            st = Table(t.file, f"{t.key('setpoints')}[{i}]", item)
             st.check_keys(SETPOINT_KEYS)
             time = st.number("time", required=True, nonneg=True)
             value = st.number("value", required=True)
@@ -683,10 +533,10 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
         dists = []
         raw_d = t.raw("disturbances", [])
         if not isinstance(raw_d, list):
-            t.fail(t.key("disturbances"), f"must be an array of tables, got {_type_name(raw_d)}",
+            t.fail(t.key("disturbances"), f"must be an array of tables, got {type_name(raw_d)}",
                    "[[scenarios.disturbances]] tables")
         for i, item in enumerate(raw_d):
-            dt_ = _Table(t.file, f"{t.key('disturbances')}[{i}]", item)
+            dt_ = Table(t.file, f"{t.key('disturbances')}[{i}]", item)
             kind = dt_.string("kind", required=True, choices=tuple(DISTURBANCE_KINDS))
             required, optional = DISTURBANCE_KINDS[kind]
             dt_.check_keys(("input", "kind") + required + optional)
@@ -701,7 +551,7 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
             for k in optional:
                 if dt_.has(k):
                     params[k] = dt_.number(k, nonneg=k in ("start", "time"), positive=k == "period")
-            dists.append(Disturbance(input=inp, kind=kind, params=_freeze(params)))
+            dists.append(Disturbance(input=inp, kind=kind, params=freeze(params)))
         nt = t.table("noise")
         noise = {}
         for k, v in nt.data.items():
@@ -714,12 +564,12 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
             if k not in fv.parameters:
                 pt.fail(pt.key(k), f"{k!r} is not a parameter of {fv.model_identifier}", ", ".join(fv.parameters))
             pp[k] = check_number(pt, pt.key(k), v)
-        out.append(Scenario(name=name, x0=_freeze(x0), setpoints=tuple(setpoints),
-                            disturbances=tuple(dists), noise=_freeze(noise), plant_parameters=_freeze(pp)))
+        out.append(Scenario(name=name, x0=freeze(x0), setpoints=tuple(setpoints),
+                            disturbances=tuple(dists), noise=freeze(noise), plant_parameters=freeze(pp)))
     return tuple(out)
 
 
-def _parse_sweep(top: _Table, plant, fv, design) -> SweepConfig | None:
+def _parse_sweep(top: Table, plant, fv, design) -> SweepConfig | None:
     if not top.has("sweep"):
         return None
     t = top.table("sweep")
@@ -752,7 +602,7 @@ def _parse_sweep(top: _Table, plant, fv, design) -> SweepConfig | None:
     if kind == "grid" and t.has("draws"):
         t.fail(t.key("draws"), "is only used by a Monte Carlo sweep", "kind = 'monte-carlo' with draws")
     seed = t.integer("seed", 0, minimum=0)
-    return SweepConfig(kind=kind, parameters=_freeze(params), draws=draws, seed=seed)
+    return SweepConfig(kind=kind, parameters=freeze(params), draws=draws, seed=seed)
 
 
 # --------------------------------------------------------------------------- expansion into runs
@@ -826,11 +676,11 @@ def apply_path(run: dict, path: str, value: float) -> None:
         raise KeyError(path)
     old = node.get(last)
     if old is not None and (isinstance(old, bool) or not isinstance(old, (int, float))):
-        raise TypeError(f"{path} holds {_type_name(old)} {old!r}, not a number")
+        raise TypeError(f"{path} holds {type_name(old)} {old!r}, not a number")
     node[last] = int(value) if isinstance(old, int) and float(value).is_integer() else float(value)
 
 
-def _check_sweep_paths(top: _Table, config: ExperimentConfig) -> None:
+def _check_sweep_paths(top: Table, config: ExperimentConfig) -> None:
     probe = base_run(config, config.controllers[0], config.scenarios[0], config.seeds[0])
     fv_params = fmu_variables(config.plant.fmu).parameters
     for path in config.sweep.parameters:

@@ -18,6 +18,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from experiments.checks import check_matrix, check_number
+
 #: Canonical design-order names; every design model is expressed in them, whatever the FMU calls
 #: its variables (the runner maps them to ``plant.states`` at the FMU boundary).
 DESIGN_STATES = ("x", "v", "theta", "omega")
@@ -43,8 +45,7 @@ class ParamSpec:
     required: bool = False
 
     def check(self, t, key: str, plant=None) -> Any:
-        """Validate ``t.data[key]`` (t is an ``experiments.config._Table``); return the value."""
-        from experiments.config import check_matrix, check_number
+        """Validate ``t.data[key]`` (t is an :class:`experiments.checks.Table`); return the value."""
 
         path = t.key(key)
         if key not in t.data:
