@@ -35,7 +35,11 @@ try:  # fmpy's native helper that formats the FMI 2 logger's variadic arguments
 except Exception:  # pragma: no cover - platform without the helper: messages stay unformatted
     addLoggerProxy = None
 
-from plants.casadi_model import CONTROL_INPUT, DISTURBANCE_INPUTS, STATE_NAMES
+from plants.interface import PlantInterface, cartpole_interface
+
+#: The defaults of :class:`FmuPlant`: our CartPole FMU, as ``plants/cartpole/model.toml`` describes it.
+_CARTPOLE = cartpole_interface()
+STATE_NAMES, CONTROL_INPUT, DISTURBANCE_INPUTS = _CARTPOLE.states, _CARTPOLE.inputs[0], _CARTPOLE.disturbance_inputs
 
 __all__ = ["FmuPlant", "FmuError", "HotPath"]
 
@@ -87,10 +91,12 @@ class FmuPlant:
     fmu_path : path of the ``.fmu`` file (FMI 2.0 or 3.0 with Co-Simulation)
     states : names of the state variables in design order (their start values must be
         settable when ``reset`` is given ``x0``); default ``("x", "v", "theta", "omega")``
-    control_input : name (or names) of the control input(s), causality ``input``; default ``"F"``
+    control_input : name (or names) of the control input(s), causality ``input``; default ``"F"``;
+        ``()`` for an FMU without inputs (an open-loop run)
     disturbance_inputs : names of the disturbance inputs, causality ``input``;
         default ``("F_dist", "tau_dist")``
-    outputs : names of the measured variables, default = ``states``
+    outputs : names of the measured variables (outputs, locals or states, read by value
+        reference), default = ``states``; may be empty (nothing measured)
     parameters : start values of parameters (causality ``parameter``) by name, e.g.
         ``{"M": 1.2}``; overridable per run in :meth:`reset`. Others keep the FMU's defaults.
     instance_name : FMU instance name (default: the model identifier)
@@ -137,11 +143,12 @@ class FmuPlant:
         self._vars = {v.name: v for v in md.modelVariables}
 
         self.state_names = self._names_arg("states", states)
-        self.input_names = self._names_arg("control_input", (control_input,) if isinstance(control_input, str) else control_input)
+        self.input_names = self._names_arg("control_input", (control_input,) if isinstance(control_input, str) else control_input,
+                                           allow_empty=True)
         self.disturbance_names = self._names_arg("disturbance_inputs", disturbance_inputs, allow_empty=True)
-        self.output_names = self.state_names if outputs is None else self._names_arg("outputs", outputs)
-        if not self.input_names:
-            raise ValueError(f"{self._label}: control_input must name at least one input")
+        self.output_names = self.state_names if outputs is None else self._names_arg("outputs", outputs, allow_empty=True)
+        #: the plant's description when built by :meth:`from_interface` (None otherwise)
+        self.interface: PlantInterface | None = None
         for arg, names in (("control_input", self.input_names), ("disturbance_inputs", self.disturbance_names)):
             for n in names:
                 self._require(n, arg, causality=("input",))
@@ -168,6 +175,19 @@ class FmuPlant:
         self._finalizer = None
         self.messages: collections.deque[str] = collections.deque(maxlen=20)
         self._sha256: str | None = None
+
+    @classmethod
+    def from_interface(cls, fmu_path: str | os.PathLike, interface: PlantInterface,
+                       outputs: Sequence[str] | None = None, parameters: Mapping[str, float] | None = None,
+                       instance_name: str | None = None) -> "FmuPlant":
+        """The FMU as ``interface`` describes it: its states, control inputs and disturbance
+        inputs; ``outputs`` default to ``interface.measured``."""
+        plant = cls(fmu_path, states=interface.states, control_input=interface.inputs,
+                    disturbance_inputs=interface.disturbance_inputs,
+                    outputs=interface.measured if outputs is None else outputs,
+                    parameters=parameters, instance_name=instance_name)
+        plant.interface = interface
+        return plant
 
     # ------------------------------------------------------------------ names
     def _var(self, name: str, arg: str):
@@ -270,6 +290,7 @@ class FmuPlant:
             "control_input": list(self.input_names),
             "disturbance_inputs": list(self.disturbance_names),
             "outputs": list(self.output_names),
+            **({} if self.interface is None else {"interface": self.interface.as_dict()}),
         }
 
     # ------------------------------------------------------------------ lifecycle

@@ -17,6 +17,8 @@ from typing import Mapping, Sequence, Union
 
 import numpy as np
 
+from plants.interface import cartpole_interface
+
 __all__ = [
     "Schedule",
     "Step",
@@ -28,9 +30,10 @@ __all__ = [
     "DEFAULT_SAFE_SET",
 ]
 
-#: Default safe set: the pole has fallen when |theta| > pi/2 [rad]. Applied only when the
-#: plant has a state named ``theta``.
-DEFAULT_SAFE_SET: dict[str, tuple[float, float]] = {"theta": (-math.pi / 2, math.pi / 2)}
+#: Default safe set: the cart-pole's, from its description (``plants/cartpole/model.toml``):
+#: the pole has fallen when |theta| > pi/2 [rad]. Applied only to the states a plant has;
+#: a run of any other plant passes its own (``PlantInterface.safe_bounds()``).
+DEFAULT_SAFE_SET: dict[str, tuple[float, float]] = cartpole_interface().safe_bounds()
 
 _RATIO_TOL = 1e-9
 

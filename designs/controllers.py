@@ -12,6 +12,7 @@ master loop records as ``Trajectory.reference``.
 * :class:`LQIController` — u = u_op − Kx (x − x_ref) − Ki q with anti-windup
 * :class:`LQGController` — steady-state Kalman filter + state-feedback gain
 * :class:`designs.pid.PIDController` — cascade PID baseline (re-exported here)
+* :class:`OpenLoopController` — u = u_op, no feedback
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from designs.pid import PIDController, check_u_max, saturate
 
 ANTI_WINDUP = ("clamping", "back-calculation", "none")
 
-__all__ = ["StateFeedbackController", "LQIController", "LQGController", "PIDController", "ANTI_WINDUP"]
+__all__ = ["StateFeedbackController", "LQIController", "LQGController", "PIDController", "OpenLoopController",
+           "ANTI_WINDUP"]
 
 
 def _gain(design_or_K, n_u: int, n_x: int) -> np.ndarray:
@@ -257,3 +259,19 @@ class LQGController:
 
     def observe_applied(self, t: float, u_applied) -> None:
         self._u_applied = np.asarray(u_applied, dtype=float).reshape(self.kalman_design.model_d.n_u)
+
+
+class OpenLoopController(StatelessObserveMixin):
+    """u = u_op at every sample, whatever is measured: no feedback (a baseline, and the only
+    controller of a plant without inputs, where u has shape (0,))."""
+
+    def __init__(self, u_op) -> None:
+        self.u_op = np.asarray(u_op, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(self.u_op)):
+            raise ValueError(f"u_op must be finite, got {self.u_op}")
+
+    def reset(self) -> None:
+        return None
+
+    def step(self, t: float, y) -> ControlStep:
+        return ControlStep(u=self.u_op.copy(), status=STATUS_OK, solve_time=0.0)

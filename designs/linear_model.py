@@ -74,14 +74,22 @@ class LinearModel:
         return self.dt > 0
 
     def with_outputs(self, names: tuple[str, ...] | list[str]) -> "LinearModel":
-        """The same model measuring only the named states (C selects them, D = 0)."""
-        idx = []
+        """The same model measuring only the named variables: an output of the model keeps its
+        rows of C and D, a state that is not an output is selected (C = e_i, D = 0)."""
+        C, D = [], []
         for n in names:
-            if n not in self.state_names:
-                raise ValueError(f"output {n!r} is not a state; states are {list(self.state_names)}")
-            idx.append(self.state_names.index(n))
-        C = np.eye(self.n_x)[idx]
-        return replace(self, C=C, D=np.zeros((len(idx), self.n_u)), output_names=tuple(names))
+            if n in self.output_names:
+                i = self.output_names.index(n)
+                C.append(self.C[i])
+                D.append(self.D[i])
+            elif n in self.state_names:
+                C.append(np.eye(self.n_x)[self.state_names.index(n)])
+                D.append(np.zeros(self.n_u))
+            else:
+                raise ValueError(f"output {n!r} is not a state nor an output; outputs are "
+                                 f"{list(self.output_names)}, states {list(self.state_names)}")
+        return replace(self, C=np.array(C, dtype=float).reshape(len(names), self.n_x),
+                       D=np.array(D, dtype=float).reshape(len(names), self.n_u), output_names=tuple(names))
 
 
 def discretize(model: LinearModel, dt: float) -> LinearModel:

@@ -8,7 +8,7 @@ The design solves, at every sample, with x the state deviation from the operatin
     subject to x_0 = x(t),   x_{k+1} = A x_k + B u_k                (k = 0..N−1)
                F_min ≤ u_op + u_k ≤ F_max                         (hard)
                |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied   (hard, optional)
-               |x_op,j + x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0     (soft: cart track, pole angle)
+               |x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0              (soft: position, angle about x_op)
 
 S is the DARE solution for (A, B, Q, R), so with no active constraint the first move is the LQR
 move u = −K x. The slack σ is the violation as a fraction of its bound b_j (dimensionless); the
@@ -33,7 +33,8 @@ from designs.linear_model import LinearModel
 from designs.lqr import LQRDesign, dlqr
 from designs.validation import check_cost_weights
 
-#: Names of the states that carry the soft bounds ``x_max`` and ``theta_max``.
+#: Default names of the states that carry the soft bounds ``x_max`` and ``theta_max`` (the
+#: cart-pole's); :func:`mpc_design` takes any others (``track_state``, ``angle_state``).
 TRACK_STATE = "x"
 ANGLE_STATE = "theta"
 
@@ -221,6 +222,7 @@ class MPCDesign:
     slack_l2: float
     x_scale: np.ndarray
     u_scale: np.ndarray
+    track_state: str = TRACK_STATE
 
     @property
     def n_x(self) -> int:
@@ -246,7 +248,7 @@ class MPCDesign:
     @property
     def position_index(self) -> int:
         """Index of the cart position, the state that the reference moves."""
-        return self.model.state_names.index(TRACK_STATE)
+        return self.model.state_names.index(self.track_state)
 
 
 def _positive_or_none(name: str, value) -> float | None:
@@ -270,6 +272,8 @@ def mpc_design(
     *,
     F_min: float | None = None,
     control_input: str = "F",
+    track_state: str = TRACK_STATE,
+    angle_state: str | None = ANGLE_STATE,
     slack_l1: float = 1.0e3,
     slack_l2: float = 10.0,
     x_scale=None,
@@ -284,10 +288,13 @@ def mpc_design(
     Q : (n_x, n_x) symmetric PSD stage weight on the states
     R : (1, 1) positive weight on the force [1/N²]
     F_max : upper force bound [N] (> 0); the lower bound is −F_max unless ``F_min`` is given
-    x_max, theta_max : soft bounds on |x| [m] and |θ| [rad] (None = unbounded)
+    x_max, theta_max : soft bounds on the deviations |x − x_op| [m] and |θ − θ_op| [rad] of
+        ``track_state`` and ``angle_state`` (None = unbounded)
     dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = no rate bound)
     F_min : lower force bound [N] (< F_max); default −F_max
     control_input : name of the model input that the MPC moves; other inputs are dropped
+    track_state, angle_state : the states with the position and angle roles (default the
+        cart-pole's ``x``, ``theta``); the position is also the state the reference moves
     slack_l1, slack_l2 : ρ₁ > 0, ρ₂ ≥ 0 of the slack penalty (σ = violation / bound)
     x_scale, u_scale : override the Bryson scaling, (n_x,) [state units] and (1,) [N]
 
@@ -324,15 +331,15 @@ def mpc_design(
 
     soft_index: list[int] = []
     soft_bound: list[float] = []
-    for name, state, value in (("x_max", TRACK_STATE, x_max), ("theta_max", ANGLE_STATE, theta_max)):
+    if track_state not in model.state_names:
+        raise ValueError(f"track_state: model has no state {track_state!r}; states are {list(model.state_names)}")
+    for name, state, value in (("x_max", track_state, x_max), ("theta_max", angle_state, theta_max)):
         v = _positive_or_none(name, value)
         if v is None:
             continue
         if state not in model.state_names:
             raise ValueError(f"{name}: model has no state {state!r}; states are {list(model.state_names)}")
         i = model.state_names.index(state)
-        if abs(model.x_op[i]) >= v:
-            raise ValueError(f"{name}={v} does not contain the operating point {state}={model.x_op[i]}")
         soft_index.append(i)
         soft_bound.append(v)
 
@@ -366,6 +373,7 @@ def mpc_design(
         F_min=F_min_v, F_max=F_max_v, dF_max=dF_v,
         soft_index=tuple(soft_index), soft_bound=np.array(soft_bound, float),
         slack_l1=float(slack_l1), slack_l2=float(slack_l2), x_scale=xs, u_scale=us,
+        track_state=track_state,
     )
 
 
@@ -457,16 +465,15 @@ def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
         sel = np.zeros((n_s, n_x))
         for r, i in enumerate(design.soft_index):
             sel[r, i] = 1.0
-        b_t = design.soft_bound / Dx[list(design.soft_index)]
-        x_op_soft = design.model.x_op[list(design.soft_index)] / Dx[list(design.soft_index)]
+        b_t = design.soft_bound / Dx[list(design.soft_index)]   # bounds on the deviation from x_op
         Sx = sp.hstack([sp.csc_matrix((N * n_s, n_x)), sp.kron(sp.eye(N), sel)])
         Zu = sp.csc_matrix((N * n_s, N * n_u))
         Bs = sp.kron(sp.eye(N), sp.diags(b_t * sig))
         rows.append(sp.hstack([Sx, Zu, -Bs]))
         l_parts.append(np.full(N * n_s, -np.inf))
-        u_parts.append(np.tile(b_t - x_op_soft, N))
+        u_parts.append(np.tile(b_t, N))
         rows.append(sp.hstack([Sx, Zu, Bs]))
-        l_parts.append(np.tile(-b_t - x_op_soft, N))
+        l_parts.append(np.tile(-b_t, N))
         u_parts.append(np.full(N * n_s, np.inf))
         rows.append(sp.hstack([sp.csc_matrix((N * n_s, (N + 1) * n_x + N * n_u)), sp.eye(N * n_s)]))
         l_parts.append(np.zeros(N * n_s))

@@ -71,7 +71,7 @@ class CvxpyMPC:
                 cons += [cp.abs(U[:, 1:] - U[:, :-1]) <= d.dF_max]
         # ---- soft state bounds ----
         for r_, (i, b) in enumerate(zip(d.soft_index, d.soft_bound)):
-            xi = X[i, 1:] + d.model.x_op[i]
+            xi = X[i, 1:]   # the deviation from the operating point
             cons += [xi <= b * (1 + Sg[r_, :]), xi >= -b * (1 + Sg[r_, :])]
         # ---- cost ----
         e = np.zeros((n_x, 1))

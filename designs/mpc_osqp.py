@@ -216,7 +216,7 @@ class OsqpMPC:
         self._ipos = ipos
         self._soft_idx = np.array(design.soft_index, dtype=int)
         self._inv_soft_bound = 1.0 / design.soft_bound
-        self._soft_pairs = [(int(i), float(b)) for i, b in zip(self._soft_idx, self._inv_soft_bound)]
+        self._soft_pairs = [(int(i), float(b), float(self._x_op[i])) for i, b in zip(self._soft_idx, self._inv_soft_bound)]
         self._xp_shape = (L.horizon + 1, design.n_x)
         self._x_scale = np.asarray(design.x_scale, float)
         self._x_slice = L.x_all()
@@ -390,8 +390,8 @@ class OsqpMPC:
 
     def _violation(self, y: np.ndarray) -> float:
         worst = 1.0
-        for i, inv_b in self._soft_pairs:
-            v = abs(y.item(i)) * inv_b
+        for i, inv_b, op in self._soft_pairs:   # bounds on the deviation from the operating point
+            v = abs(y.item(i) - op) * inv_b
             if v > worst:
                 worst = v
         return worst - 1.0

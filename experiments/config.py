@@ -23,17 +23,18 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from experiments.checks import ConfigError, Table, check_matrix, check_number, freeze, thaw, type_name
+from experiments.checks import ConfigError, Table, check_matrix, check_number, check_weight, freeze, thaw, type_name
 from experiments.registry import KINDS, ParamSpec
 
 #: Keys allowed at each level of an experiment file.
 TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "delay_periods",
             "on_controller_error", "seeds", "plant", "design", "constraints", "cost", "settling", "controllers",
             "scenarios", "sweep")
-PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set")
+PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set", "position", "angle",
+              "measured", "operating_point")
 DESIGN_KEYS = ("model", "parameters")
 CONSTRAINT_KEYS = ("force", "track", "angle", "rate")
-COST_KEYS = ("Q", "R")
+COST_KEYS = ("Q", "R", "max")
 SETTLING_KEYS = ("band", "x_abs", "theta_abs", "final_window")
 SCENARIO_KEYS = ("name", "x0", "setpoints", "disturbances", "noise", "plant_parameters")
 SETPOINT_KEYS = ("time", "value")
@@ -53,9 +54,10 @@ CONTROLLER_ERROR_POLICIES = ("fail", "hold_last")
 #: The CartPole FMU's parameters and the CasADi twin's: only these can feed design.model = "casadi".
 CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 
-#: Design-order roles of the four states: cart position, cart velocity, pole angle, angular rate.
-N_STATES = 4
-POSITION, ANGLE = 0, 2
+#: Largest max_i |ẋ_i| [state units/s] accepted at the operating point after the trim solve.
+TRIM_TOLERANCE = 1e-6
+#: Default [cost] Q of a plant with the cart-pole's layout (Bryson: 0.5 m, 2 m/s, 0.1 rad, 1 rad/s).
+CARTPOLE_Q = (4.0, 0.25, 100.0, 1.0)
 #: Sweep paths below this prefix apply only to the controllers that have the parameter.
 CONTROLLER_PARAMS = "controller.params."
 
@@ -64,24 +66,41 @@ CONTROLLER_PARAMS = "controller.params."
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """The true plant: an FMU, its variable names in design order, and its parameters.
+    """The true plant: an FMU, its variables by role, its operating point and its parameters.
 
     fmu : path to the FMU file (resolved, absolute)
     fmu_source : the path as written in the file (relative to the working directory)
-    states : FMU names of (cart position [m], cart velocity [m/s], pole angle [rad], rate [rad/s])
-    input : FMU name of the control force [N]
-    disturbance_inputs : FMU names of disturbance inputs (force on the cart, torque at the pivot)
+    states : FMU names of the state variables in design order (n >= 1)
+    input : FMU name of the control input (None for an FMU without inputs)
+    disturbance_inputs : FMU names of disturbance inputs
     parameters : FMU start values of the true plant (before any scenario mismatch)
-    safe_set : |state| bound per state name; leaving it stops the run as failed
+    safe_set : half-width b of |state − op| < b per state name; leaving it stops the run as failed
+    position, angle : the states with these roles (None when the plant has none)
+    measured : what partial-measurement controllers read (FMU outputs or states)
+    operating_point : value of every state at the operating point (absolute FMU values)
+    u_op : control input at the operating point (the trim solve's, unless given); () without input
+    trim_residual : max |ẋ| at the operating point (None when the FMU has no Model Exchange)
+    fmu_outputs : the FMU's real outputs (what ``measured`` may name besides states)
     """
 
     fmu: Path
     fmu_source: str
     states: tuple[str, ...]
-    input: str
+    input: str | None
     disturbance_inputs: tuple[str, ...]
     parameters: Mapping[str, float]
     safe_set: Mapping[str, float]
+    position: str | None = None
+    angle: str | None = None
+    measured: tuple[str, ...] = ()
+    operating_point: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    u_op: tuple[float, ...] = ()
+    trim_residual: float | None = None
+    fmu_outputs: tuple[str, ...] = ()
+
+    def op(self, state: str) -> float:
+        """Operating value of ``state``."""
+        return float(self.operating_point.get(state, 0.0))
 
 
 @dataclass(frozen=True)
@@ -98,8 +117,9 @@ class DesignConfig:
 
 @dataclass(frozen=True)
 class Constraints:
-    """Limits (None = none). force [N]: actuator saturation and the MPC bound; track [m]: |x|;
-    angle [rad]: |theta|; rate [N/s]: actuator rate limit."""
+    """Limits (None = none). force: |u| of the control input in its own unit (N for the
+    cart-pole, V for a motor): actuator saturation and the MPC bound; track: |position − op|;
+    angle: |angle − op|; rate: actuator rate limit [input unit/s]."""
 
     force: float | None = None
     track: float | None = None
@@ -109,9 +129,11 @@ class Constraints:
 
 @dataclass(frozen=True)
 class CostConfig:
-    """The common quadratic cost J = ∫ eᵀQe + uᵀRu dt of every run (e = x − x_ref).
+    """The common quadratic cost J = ∫ eᵀQe + uᵀRu dt of every run (e = x − x_ref, x_ref the
+    operating point with the position setpoint).
 
-    Q : (4, 4) symmetric positive semidefinite; R : (1, 1) positive definite, as nested tuples.
+    Q : (n, n) symmetric positive semidefinite over plant.states; R : (1, 1) positive definite,
+    as nested tuples.
     """
 
     Q: tuple[tuple[float, ...], ...]
@@ -153,7 +175,7 @@ class Disturbance:
 class Scenario:
     """Initial state, cart setpoint steps, disturbances, measurement noise and plant mismatch.
 
-    x0 : initial state by FMU state name (missing states start at 0)
+    x0 : initial state by FMU state name, absolute values (missing states start at the operating point)
     setpoints : ((time [s], cart position [m]), ...) piecewise constant, 0 before the first
     disturbances : profiles applied to the FMU's disturbance inputs
     noise : measurement noise standard deviation by state name (units of the state)
@@ -232,7 +254,10 @@ class ExperimentConfig:
 def _plant_dict(p: PlantConfig) -> dict:
     return {"fmu": p.fmu_source, "states": list(p.states), "input": p.input,
             "disturbance_inputs": list(p.disturbance_inputs),
-            "parameters": thaw(p.parameters), "safe_set": thaw(p.safe_set)}
+            "parameters": thaw(p.parameters), "safe_set": thaw(p.safe_set),
+            "position": p.position, "angle": p.angle, "measured": list(p.measured),
+            "operating_point": {s: p.op(s) for s in p.states}, "u_op": list(p.u_op),
+            "trim_residual": p.trim_residual}
 
 
 def _constraints_dict(c: Constraints) -> dict:
@@ -262,10 +287,13 @@ class FmuVariables:
     """Names in an FMU's model description, grouped by what an experiment may use them for."""
 
     model_identifier: str
-    states: tuple[str, ...]       # continuous states (or outputs) with settable start values
+    states: tuple[str, ...]       # real outputs and locals (scalar): what plant.states may name
     inputs: tuple[str, ...]
     parameters: tuple[str, ...]
     all_names: tuple[str, ...]
+    outputs: tuple[str, ...] = ()              # real outputs (scalar): what plant.measured may name
+    continuous_states: tuple[str, ...] = ()    # the FMU's continuous states, in its order
+    model_exchange: bool = False
 
 
 def fmu_variables(fmu: Path) -> FmuVariables:
@@ -273,12 +301,17 @@ def fmu_variables(fmu: Path) -> FmuVariables:
     from fmpy import read_model_description
 
     md = read_model_description(str(fmu))
-    inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
+    real = ("Real", "Float64")
+    scalar = [v for v in md.modelVariables if not getattr(v, "dimensions", None)]
+    inputs = tuple(v.name for v in scalar if v.causality == "input" and v.type in real)
     params = tuple(v.name for v in md.modelVariables if v.causality == "parameter")
-    states = tuple(v.name for v in md.modelVariables
-                   if v.causality in ("output", "local") and v.type in ("Real", "Float64"))
+    states = tuple(v.name for v in scalar if v.causality in ("output", "local") and v.type in real)
+    outputs = tuple(v.name for v in scalar if v.causality == "output" and v.type in real)
+    continuous = tuple(d.variable.derivative.name for d in md.derivatives if d.variable.derivative is not None)
     ident = (md.coSimulation or md.modelExchange).modelIdentifier
-    return FmuVariables(ident, states, inputs, params, tuple(v.name for v in md.modelVariables))
+    return FmuVariables(ident, states, inputs, params, tuple(v.name for v in md.modelVariables),
+                        outputs=outputs, continuous_states=continuous,
+                        model_exchange=md.modelExchange is not None)
 
 
 # --------------------------------------------------------------------------- loading
@@ -343,8 +376,9 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
 
     plant, fmu_vars = _parse_plant(top, root)
     design = _parse_design(top, plant, fmu_vars)
+    plant = _operating_point(top, plant, fmu_vars)
     constraints = _parse_constraints(top)
-    cost = _parse_cost(top)
+    cost = _parse_cost(top, plant)
     settling = _parse_settling(top)
     controllers = _parse_controllers(top, plant, design, constraints)
     scenarios = _parse_scenarios(top, plant, fmu_vars, duration)
@@ -380,24 +414,43 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
     states = t.strings("states")
     if states is None:
         t.require("states")
-    if len(states) != N_STATES:
-        t.fail(t.key("states"), f"has {len(states)} names, expected {N_STATES}",
-               "[cart position, cart velocity, pole angle, angular rate] FMU variable names")
+    if not states:
+        t.fail(t.key("states"), "is empty", "one or more FMU state variables in design order")
     for i, s in enumerate(states):
         if s not in fv.states:
             t.fail(f"{t.key('states')}[{i}]", f"{s!r} is not a state/output variable of {fv.model_identifier}",
                    ", ".join(fv.states))
     if len(set(states)) != len(states):
         t.fail(t.key("states"), f"has duplicates {list(states)}", "distinct FMU variable names")
-    inp = t.string("input", required=True)
-    if inp not in fv.inputs:
-        t.fail(t.key("input"), f"{inp!r} is not an input of {fv.model_identifier}", ", ".join(fv.inputs))
+    roles = {}
+    for role, default in (("position", states[0]), ("angle", states[2] if len(states) > 2 else None)):
+        name = t.string(role, default)
+        if name is not None and name not in states:
+            t.fail(t.key(role), f"{name!r} is not one of plant.states", ", ".join(states))
+        roles[role] = name
+    if fv.inputs:
+        inp = t.string("input", required=True)
+        if inp not in fv.inputs:
+            t.fail(t.key("input"), f"{inp!r} is not an input of {fv.model_identifier}", ", ".join(fv.inputs))
+    else:
+        inp = t.string("input")
+        if inp is not None:
+            t.fail(t.key("input"), f"{fv.model_identifier} has no inputs", "no plant.input (an open-loop plant)")
     default_dist = tuple(n for n in fv.inputs if n != inp)
     dist = t.strings("disturbance_inputs", default_dist)
     for i, d in enumerate(dist):
         if d not in fv.inputs or d == inp:
             t.fail(f"{t.key('disturbance_inputs')}[{i}]", f"{d!r} is not a disturbance input of "
                    f"{fv.model_identifier}", ", ".join(default_dist))
+    measurable = states + tuple(n for n in fv.outputs if n not in states)
+    default_measured = tuple(roles[r] for r in ("position", "angle") if roles[r] is not None)
+    measured = t.strings("measured", default_measured)
+    for i, m in enumerate(measured):
+        if m not in measurable:
+            t.fail(f"{t.key('measured')}[{i}]", f"{m!r} is not an output or a state of {fv.model_identifier}",
+                   ", ".join(measurable))
+    if len(set(measured)) != len(measured):
+        t.fail(t.key("measured"), f"has duplicates {list(measured)}", "distinct FMU variable names")
     pt = t.table("parameters")
     params = {}
     for k, v in pt.data.items():
@@ -410,11 +463,49 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
         if k not in states:
             st.fail(st.key(k), f"{k!r} is not one of plant.states", ", ".join(states))
         safe[k] = check_number(st, st.key(k), v, positive=True)
-    if not st.data:
-        safe = {states[ANGLE]: math.pi / 2}
+    if not st.data and roles["angle"] is not None:
+        safe = {roles["angle"]: math.pi / 2}
+    ot = t.table("operating_point")
+    op_names = states + ((inp,) if inp is not None else ())
+    op = {}
+    for k, v in ot.data.items():
+        if k not in op_names:
+            ot.fail(ot.key(k), f"{k!r} is not one of plant.states or plant.input", ", ".join(op_names))
+        op[k] = check_number(ot, ot.key(k), v)
+    u_given = (op.pop(inp),) if inp in op else None
     return PlantConfig(fmu=fmu, fmu_source=source, states=states, input=inp,
                        disturbance_inputs=tuple(dist), parameters=freeze(params),
-                       safe_set=freeze(safe)), fv
+                       safe_set=freeze(safe), position=roles["position"], angle=roles["angle"],
+                       measured=tuple(measured), operating_point=freeze({s: op.get(s, 0.0) for s in states}),
+                       u_op=u_given if u_given is not None else (() if inp is None else (0.0,)),
+                       trim_residual=None, fmu_outputs=fv.outputs), fv
+
+
+def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantConfig:
+    """Trim: u_op = argmin ‖f(x_op, u)‖ (unless [plant.operating_point] gives the input), checked
+    to be an equilibrium within :data:`TRIM_TOLERANCE`. Needs Model Exchange and ``states``
+    equal to the FMU's continuous states; otherwise the operating point is taken as given."""
+    from dataclasses import replace
+
+    if not fv.model_exchange or sorted(plant.states) != sorted(fv.continuous_states):
+        return plant
+    from designs.linearize import trim_fmu
+
+    given = "operating_point" in top.table("plant").data and plant.input in top.table("plant").table("operating_point").data
+    inputs = () if plant.input is None else (plant.input,)
+    x_op = [plant.op(s) for s in plant.states]
+    where = "plant.operating_point"
+    try:
+        u_op, residual, worst = trim_fmu(plant.fmu, plant.states, inputs, x_op, plant.parameters,
+                                         u_guess=plant.u_op, solve=not given)
+    except Exception as exc:  # noqa: BLE001 -- an FMU that refuses: reported as a bad file
+        top.fail(where, f"cannot evaluate the FMU's derivatives there ({type(exc).__name__}: {exc})",
+                 "an operating point the FMU accepts")
+    if not residual <= TRIM_TOLERANCE:
+        top.fail(where, f"is not an equilibrium: max |der| = {residual:.6g} (der({worst})) after the trim "
+                 f"solve for {', '.join(inputs) or 'no input'}",
+                 f"values of plant.states where f(x_op, u_op) = 0 within {TRIM_TOLERANCE:g}")
+    return replace(plant, u_op=tuple(float(v) for v in u_op), trim_residual=residual)
 
 
 def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignConfig:
@@ -423,6 +514,15 @@ def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignCon
     default_model = "casadi" if set(CARTPOLE_PARAMS) <= set(fv.parameters) else "fmu"
     model = t.string("model", default_model, choices=DESIGN_MODELS)
     allowed = CARTPOLE_PARAMS if model == "casadi" else fv.parameters
+    if model == "casadi" and len(plant.states) != 4:
+        t.fail(t.key("model"), f"the CasADi twin has the cart-pole's 4 states, plant.states has {len(plant.states)}",
+               "design.model = 'fmu' (linearize the FMU itself)")
+    if model == "fmu" and not fv.model_exchange:
+        t.fail(t.key("model"), f"{fv.model_identifier} has no Model Exchange interface to linearize",
+               "an FMU with Model Exchange, or design.model = 'casadi' for the cart-pole")
+    if model == "fmu" and sorted(plant.states) != sorted(fv.continuous_states):
+        t.fail("plant.states", f"{list(plant.states)} are not the FMU's continuous states, which design.model = "
+               "'fmu' linearizes", "the names " + ", ".join(fv.continuous_states) + " in design order")
     if model == "casadi":
         for k in plant.parameters:
             if k not in CARTPOLE_PARAMS and k != "h_int":
@@ -443,11 +543,28 @@ def _parse_constraints(top: Table) -> Constraints:
     return Constraints(**{k: t.number(k, None, positive=True) for k in CONSTRAINT_KEYS})
 
 
-def _parse_cost(top: Table) -> CostConfig:
+def _parse_cost(top: Table, plant: PlantConfig) -> CostConfig:
     t = top.table("cost")
     t.check_keys(COST_KEYS)
-    Q = check_matrix(t, t.key("Q"), t.raw("Q", [4.0, 0.25, 100.0, 1.0]), N_STATES, definite=False)
-    R = check_matrix(t, t.key("R"), t.raw("R", 1 / 400), 1, definite=True)
+    mt = t.table("max")
+    maxima = {}
+    allowed = plant.states + ((plant.input,) if plant.input else ())
+    for k, v in mt.data.items():
+        if k not in allowed:
+            mt.fail(mt.key(k), f"{k!r} is not one of plant.states or plant.input", ", ".join(allowed))
+        maxima[k] = check_number(mt, mt.key(k), v, positive=True)
+    if maxima and t.has("Q"):
+        t.fail(t.key("Q"), "given together with [cost.max]", "either Q or [cost.max] (Bryson: Q_ii = 1/max_i²)")
+    if maxima and plant.input in maxima and t.has("R"):
+        t.fail(t.key("R"), f"given together with cost.max.{plant.input}", "either R or the input's maximum")
+    cartpole = (len(plant.states) == 4 and plant.position == plant.states[0] and plant.angle == plant.states[2])
+    if maxima:
+        Q_raw = {s: 1.0 / maxima[s] ** 2 for s in plant.states if s in maxima}
+    else:
+        Q_raw = t.raw("Q", list(CARTPOLE_Q) if cartpole else 1.0)
+    Q = check_weight(t, t.key("Q"), Q_raw, plant.states)
+    R_raw = 1.0 / maxima[plant.input] ** 2 if plant.input in maxima else t.raw("R", 1 / 400)
+    R = check_matrix(t, t.key("R"), R_raw, 1, definite=True)
     return CostConfig(Q=Q, R=R)
 
 
@@ -510,11 +627,15 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
                 xt.fail(xt.key(k), f"{k!r} is not one of plant.states", ", ".join(plant.states))
             x0[k] = check_number(xt, xt.key(k), v)
         for k, bound in plant.safe_set.items():
-            if abs(x0.get(k, 0.0)) >= bound:
-                xt.fail(xt.key(k), f"|{x0[k]!r}| is outside the safe set |{k}| < {bound!r}",
-                        f"|{k}| < {bound!r} (plant.safe_set)")
+            op = plant.op(k)
+            if abs(x0.get(k, op) - op) >= bound:
+                centre = f" - {op!r}" if op else ""
+                xt.fail(xt.key(k), f"|{x0[k]!r}{centre}| is outside the safe set |{k}{centre}| < {bound!r}",
+                        f"|{k}{centre}| < {bound!r} (plant.safe_set{', about the operating point' if op else ''})")
         setpoints = []
         raw_sp = t.raw("setpoints", [])
+        if raw_sp and plant.position is None:
+            t.fail(t.key("setpoints"), "the plant has no position state to move", "set plant.position, or no setpoints")
         if not isinstance(raw_sp, list):
             t.fail(t.key("setpoints"), f"must be an array of tables, got {type_name(raw_sp)}",
                    "[[scenarios.setpoints]] tables with time, value")
@@ -554,9 +675,10 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
             dists.append(Disturbance(input=inp, kind=kind, params=freeze(params)))
         nt = t.table("noise")
         noise = {}
+        measurable = plant.states + tuple(m for m in plant.measured if m not in plant.states)
         for k, v in nt.data.items():
-            if k not in plant.states:
-                nt.fail(nt.key(k), f"{k!r} is not one of plant.states", ", ".join(plant.states))
+            if k not in measurable:
+                nt.fail(nt.key(k), f"{k!r} is not one of plant.states or plant.measured", ", ".join(measurable))
             noise[k] = check_number(nt, nt.key(k), v, nonneg=True)
         pt = t.table("plant_parameters")
         pp = {}
@@ -639,7 +761,7 @@ def base_run(config: ExperimentConfig, controller: ControllerConfig, scenario: S
     """
     plant = _plant_dict(config.plant)
     plant["parameters"] = {**plant["parameters"], **thaw(scenario.plant_parameters)}
-    x0 = {s: float(scenario.x0.get(s, 0.0)) for s in config.plant.states}
+    x0 = {s: float(scenario.x0.get(s, config.plant.op(s))) for s in config.plant.states}
     sc = _scenario_dict(scenario)
     sc["x0"] = x0
     return {

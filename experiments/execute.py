@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 
 from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
-from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignContext
+from experiments.registry import KINDS, DesignContext
 
 #: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
 _PLANTS: dict[tuple, Any] = {}
 _CLOSE_AT_EXIT: list = []   # the exit finalizer of this process, once registered
+_UNITS: dict[str, dict[str, str]] = {}   # units of each FMU's variables, by path
 
 
 def close_plants() -> None:
@@ -39,20 +40,38 @@ def close_plants() -> None:
             pass
 
 
+def plant_interface(run: dict, fmu_path: str):
+    """The :class:`plants.interface.PlantInterface` of a resolved run (units from the FMU)."""
+    from plants.interface import PlantInterface, fmu_units
+
+    p = run["plant"]
+    if fmu_path not in _UNITS:
+        _UNITS[fmu_path] = fmu_units(fmu_path)
+    names = set(p["states"]) | set(p["measured"]) | set(p["disturbance_inputs"]) | {p["input"]}
+    return PlantInterface(
+        states=tuple(p["states"]), inputs=() if p["input"] is None else (p["input"],),
+        disturbance_inputs=tuple(p["disturbance_inputs"]), measured=tuple(p["measured"]),
+        units={n: u for n, u in _UNITS[fmu_path].items() if n in names},
+        x_op=tuple(p["operating_point"][s] for s in p["states"]), u_op=tuple(p["u_op"]),
+        position=p["position"], angle=p["angle"], safe_set=p["safe_set"], trim_residual=p["trim_residual"],
+    )
+
+
 def metric_settings(run: dict) -> MetricSettings:
     """The :class:`MetricSettings` of a resolved run description."""
-    c, st = run["constraints"], run["settling"]
+    c, st, p = run["constraints"], run["settling"], run["plant"]
     return MetricSettings(
-        states=tuple(run["plant"]["states"]), control_input=run["plant"]["input"],
+        states=tuple(p["states"]), control_input=p["input"],
         control_period=run["control_period"], force_limit=c["force"], track_limit=c["track"],
         angle_limit=c["angle"], Q=tuple(tuple(r) for r in run["cost"]["Q"]),
         R=float(run["cost"]["R"][0][0]),
         setpoints=tuple((float(a), float(b)) for a, b in run["scenario"]["setpoints"]),
         band=st["band"], x_abs=st["x_abs"], theta_abs=st["theta_abs"], final_window=st["final_window"],
+        position=p["position"], angle=p["angle"], x_op=tuple(p["operating_point"][s] for s in p["states"]),
     )
 
 
-def reference_function(setpoints):
+def reference_function(setpoints, before: float = 0.0):
     """t [s] -> cart setpoint [m] (:func:`experiments.metrics.setpoint_values`, the same
     definition the metrics use); None if there are no steps."""
     steps = tuple((float(a), float(b)) for a, b in setpoints)
@@ -60,53 +79,56 @@ def reference_function(setpoints):
         return None
 
     def reference(t: float) -> float:
-        return float(setpoint_values(steps, t))
+        return float(setpoint_values(steps, t, before=before))
 
     return reference
 
 
 def design_context(run: dict, fmu_path: str) -> DesignContext:
-    """Linearize the design model at upright and discretize it at the control period."""
+    """Linearize the design model at the operating point and discretize it at the control period."""
     from dataclasses import replace
 
     from designs import discretize, linearize, linearize_fmu
 
-    plant, design = run["plant"], run["design"]
+    design = run["design"]
+    iface = plant_interface(run, fmu_path)
     nonlinear = None
     if design["model"] == "casadi":
+        # The twin's states are the cart-pole's (position, velocity, angle, rate): plant.states
+        # in design order name them, so the FMU's names are the model's.
         from plants import CartPoleParams, cartpole_model
 
         nonlinear = cartpole_model(CartPoleParams(**design["parameters"]))
-        lin = linearize(nonlinear, inputs=(DESIGN_INPUT,))
+        lin = linearize(nonlinear, x_op=iface.x_op, u_op=iface.u_op, inputs=(nonlinear.control_input,))
+        lin = replace(lin, state_names=iface.states, input_names=iface.inputs, output_names=iface.states)
     else:
-        lin = linearize_fmu(fmu_path, states=plant["states"], inputs=(plant["input"],),
-                            parameters=design["parameters"])
-        lin = replace(lin, state_names=DESIGN_STATES, input_names=(DESIGN_INPUT,),
-                      output_names=DESIGN_STATES)
+        extra = tuple(m for m in iface.measured if m not in iface.states)
+        lin = linearize_fmu(fmu_path, states=iface.states, inputs=iface.inputs, outputs=iface.states + extra,
+                            parameters=design["parameters"], x_op=iface.x_op, u_op=iface.u_op)
     c = run["constraints"]
     return DesignContext(
         linear=lin, linear_d=discretize(lin, run["control_period"]), nonlinear=nonlinear,
         control_period=run["control_period"], Q=np.asarray(run["cost"]["Q"], dtype=float),
         R=np.asarray(run["cost"]["R"], dtype=float), force=c["force"], track=c["track"],
-        angle=c["angle"], rate=c["rate"], reference=reference_function(run["scenario"]["setpoints"]),
-        plant_states=tuple(plant["states"]),
+        angle=c["angle"], rate=c["rate"], plant=iface,
+        reference=reference_function(run["scenario"]["setpoints"],
+                                     before=iface.op(iface.position) if iface.position else 0.0),
     )
 
 
-def _plant(run: dict, fmu_path: str, outputs: tuple[str, ...]):
+def _plant(run: dict, fmu_path: str, iface, outputs: tuple[str, ...]):
     from cosim import FmuPlant
 
-    p = run["plant"]
-    key = (fmu_path, tuple(p["states"]), p["input"], tuple(p["disturbance_inputs"]), outputs)
+    key = (fmu_path, iface.states, iface.inputs, iface.disturbance_inputs, outputs)
     if key not in _PLANTS:
         if not _CLOSE_AT_EXIT:
             _CLOSE_AT_EXIT.append(multiprocessing.util.Finalize(None, close_plants, exitpriority=10))
-        _PLANTS[key] = FmuPlant(fmu_path, states=p["states"], control_input=p["input"],
-                                disturbance_inputs=p["disturbance_inputs"], outputs=outputs)
+        _PLANTS[key] = FmuPlant.from_interface(fmu_path, iface, outputs=outputs)
+    _PLANTS[key].interface = iface
     return _PLANTS[key]
 
 
-def _signals(run: dict, outputs: tuple[str, ...]):
+def _signals(run: dict, iface, outputs: tuple[str, ...]):
     from cosim import Pulse, SampledNoise, Signals, Sine, Step
 
     sc, c = run["scenario"], run["constraints"]
@@ -126,7 +148,7 @@ def _signals(run: dict, outputs: tuple[str, ...]):
     noise = {k: v for k, v in sc["noise"].items() if k in outputs and v > 0}
     return Signals(noise_std=noise, seed=run["seed"], disturbances=profiles, u_max=c["force"],
                    rate_limit=c["rate"], delay_periods=run["delay_periods"],
-                   safe_set=dict(run["plant"]["safe_set"]))
+                   safe_set=iface.safe_bounds())
 
 
 def execute_run(task: dict) -> dict:
@@ -146,19 +168,20 @@ def execute_run(task: dict) -> dict:
         ctl = run["controller"]
         built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
         design_info = {"kind": ctl["kind"], **built.design}
-        states = tuple(run["plant"]["states"])
-        outputs = tuple(states[DESIGN_STATES.index(m)] for m in built.measured)
-        plant = _plant(run, task["fmu_path"], outputs)
+        iface = ctx.plant
+        states = iface.states
+        outputs = tuple(built.measured)
+        plant = _plant(run, task["fmu_path"], iface, outputs)
         schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
                             comm_step=run["comm_step"])
         x0 = [run["scenario"]["x0"][s] for s in states]
         traj = run_closed_loop(
-            plant, built.controller, schedule, _signals(run, outputs), x0=x0,
+            plant, built.controller, schedule, _signals(run, iface, outputs), x0=x0,
             parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
             on_controller_error=run["on_controller_error"],
             meta={"experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
                   "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
-                  "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"]},
+                  "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": iface.as_dict()},
         )
         metrics = compute_metrics(traj, metric_settings(run))
         success, reason = bool(traj.success), str(traj.failure_reason)

@@ -10,8 +10,13 @@ Conventions shared by all metrics
   first-order approximation for the states (the grid is the FMU communication step).
 * "Force" is the control input the plant received (``Trajectory.u``, after saturation, rate
   limit and delay) unless the definition says *commanded* (``Trajectory.u_cmd``).
-* The cart reference r(t) is the scenario's piecewise-constant setpoint (0 before the first
-  step), so every controller is judged against the same reference.
+* The plant is read by role (``MetricSettings.position``, ``.angle``: FMU state names from the
+  plant description) and measured from the operating point ``x_op``: "x" below is the
+  position, "θ" the angle minus its operating value (e.g. revolute.phi − π), "F" the control
+  input in its own unit. A metric of a role the plant does not have is NaN.
+* The cart reference r(t) is the scenario's piecewise-constant setpoint (the position's
+  operating value, 0 for the cart-pole, before the first step), so every controller is judged
+  against the same reference.
 * Behaviour metrics (settling times, overshoot, steady-state error, cost) are NaN for a run
   that failed (``success`` false): a truncated run must not look cheap or settled.
 """
@@ -47,16 +52,19 @@ class MetricSettings:
 
     Attributes
     ----------
-    states : FMU names of (cart position, cart velocity, pole angle, angular rate), design order
-    control_input : FMU name of the control force
+    states : FMU names of the states, design order
+    control_input : FMU name of the control input (None for a plant without inputs)
     control_period : controller period [s] (the deadline of one ``step`` call)
-    force_limit, track_limit, angle_limit : |F| [N], |x| [m], |θ| [rad] bounds; None = none
-    Q : (4, 4) state weight of ``cost_J`` in design order [1/unit² of each state], R : weight
-        of the force [1/N²] (Bryson-scaled, so ``cost_J`` is in seconds)
+    force_limit, track_limit, angle_limit : |F| [input unit], |x − x_op| [m], |θ − θ_op| [rad]
+        bounds; None = none
+    Q : (n, n) state weight of ``cost_J`` in design order [1/unit² of each state], R : weight
+        of the input [1/unit²] (Bryson-scaled, so ``cost_J`` is in seconds)
     setpoints : ((time [s], cart position [m]), ...), piecewise constant, 0 before the first
     band : relative settling band (fraction of the peak error), e.g. 0.02
     x_abs, theta_abs : absolute floors of the settling bands [m], [rad]
     final_window : fraction of the run at its end over which ``ss_error_x`` averages
+    position, angle : FMU names of the states with these roles (None: the plant has none)
+    x_op : operating point in ``states`` order (default zeros)
     """
 
     states: tuple[str, ...] = ("x", "v", "theta", "omega")
@@ -72,14 +80,15 @@ class MetricSettings:
     x_abs: float = 0.005
     theta_abs: float = 0.002
     final_window: float = 0.1
+    position: str | None = "x"
+    angle: str | None = "theta"
+    x_op: tuple[float, ...] = ()
 
-    @property
-    def position(self) -> str:
-        return self.states[0]
-
-    @property
-    def angle(self) -> str:
-        return self.states[2]
+    def op(self, state: str | None) -> float:
+        """Operating value of ``state`` (0 when no operating point is given)."""
+        if not self.x_op or state is None:
+            return 0.0
+        return float(self.x_op[self.states.index(state)])
 
 
 # --------------------------------------------------------------------------- building blocks
@@ -152,24 +161,29 @@ def _column(traj: Trajectory, group: str, name: str, array: np.ndarray) -> np.nd
 
 
 def force_applied(traj: Trajectory, s: MetricSettings) -> np.ndarray:
-    """Applied control force F_k [N], shape (K,)."""
+    """Applied control input F_k [input unit], shape (K,); zeros for a plant without input."""
+    if s.control_input is None:
+        return np.zeros(np.asarray(traj.t).shape)
     return _column(traj, "input_names", s.control_input, traj.u)
 
 
 def force_commanded(traj: Trajectory, s: MetricSettings) -> np.ndarray:
-    """Commanded control force [N], shape (K,)."""
+    """Commanded control input [input unit], shape (K,); zeros for a plant without input."""
+    if s.control_input is None:
+        return np.zeros(np.asarray(traj.t).shape)
     return _column(traj, "input_names", s.control_input, traj.u_cmd)
 
 
-def setpoint_values(setpoints: Sequence[tuple[float, float]], t: np.ndarray) -> np.ndarray:
+def setpoint_values(setpoints: Sequence[tuple[float, float]], t: np.ndarray, before: float = 0.0) -> np.ndarray:
     """The piecewise-constant cart setpoint r(t) [m] at times ``t`` [s] (any shape, same shape out).
 
-    ``setpoints`` = ((time [s], value [m]), ...): r = 0 before the first step; from each step's
+    ``setpoints`` = ((time [s], value [m]), ...): r = ``before`` (the position's operating
+    value, 0 for the cart-pole) before the first step; from each step's
     time on (within :data:`SETPOINT_TIME_TOL`, so t = k·h rounding cannot delay a step by a
     sample) r is its value, a later entry overriding an earlier one. The one definition of the
     reference: the controllers' reference function and the metrics both use it."""
     t = np.asarray(t, dtype=float)
-    r = np.zeros(t.shape)
+    r = np.full(t.shape, float(before))
     for time, value in setpoints:
         r[t >= float(time) - SETPOINT_TIME_TOL] = float(value)
     return r
@@ -177,7 +191,7 @@ def setpoint_values(setpoints: Sequence[tuple[float, float]], t: np.ndarray) -> 
 
 def cart_reference(traj: Trajectory, s: MetricSettings) -> np.ndarray:
     """r(t_k): the scenario's cart setpoint [m] at each sample, shape (K,)."""
-    return setpoint_values(s.setpoints, traj.t)
+    return setpoint_values(s.setpoints, traj.t, before=s.op(s.position))
 
 
 def last_setpoint_time(traj: Trajectory, s: MetricSettings) -> float:
@@ -199,6 +213,11 @@ def _since_last_setpoint(traj: Trajectory, s: MetricSettings) -> tuple[float, np
 def position_error(traj: Trajectory, s: MetricSettings) -> np.ndarray:
     """x_k − r_k [m], shape (K,)."""
     return traj.state(s.position) - cart_reference(traj, s)
+
+
+def angle_deviation(traj: Trajectory, s: MetricSettings) -> np.ndarray:
+    """θ_k − θ_op [rad], shape (K,): the angle from its operating value (upright)."""
+    return traj.state(s.angle) - s.op(s.angle)
 
 
 # --------------------------------------------------------------------------- the metric columns
@@ -246,7 +265,7 @@ def settling_time_x(traj: Trajectory, s: MetricSettings) -> float:
     (band = 2 % of |y_final| or of the step size): the latter is a zero-width band when
     regulating to zero, and neither has an absolute floor, so measurement-level wiggles
     after a small excursion count as "not settled"."""
-    if not traj.success:
+    if not traj.success or s.position is None:
         return math.nan
     t_s, sel = _since_last_setpoint(traj, s)
     t = np.asarray(traj.t, dtype=float)
@@ -258,9 +277,9 @@ def settling_time_theta(traj: Trajectory, s: MetricSettings) -> float:
     sample after the last one where |θ| exceeds max(band · max|θ|, theta_abs), band = 2 % by
     default. NaN if never settles or the run failed (the band rule of settling_time_x, but
     always counted from t = 0)."""
-    if not traj.success:
+    if not traj.success or s.angle is None:
         return math.nan
-    return settling_time(traj.t, traj.state(s.angle), s.band, s.theta_abs)
+    return settling_time(traj.t, angle_deviation(traj, s), s.band, s.theta_abs)
 
 
 def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
@@ -270,7 +289,7 @@ def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
     after t_s: max(0, max_{t ≥ t_s} d (x − r_end)) [m]. Excursions before t_s do not count.
     With no travel (d = 0, e.g. regulation from x = r_end) the peak deviation
     max_{t ≥ t_s} |x − r_end|. NaN if the run failed."""
-    if not traj.success:
+    if not traj.success or s.position is None:
         return math.nan
     _, sel = _since_last_setpoint(traj, s)
     x = traj.state(s.position)[sel]
@@ -284,7 +303,7 @@ def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
 def ss_error_x(traj: Trajectory, s: MetricSettings) -> float:
     """Steady-state cart-position error |mean(x − r)| over the samples in the final
     ``final_window`` (10 % by default) of the run. NaN if the run failed."""
-    if not traj.success:
+    if not traj.success or s.position is None:
         return math.nan
     t = np.asarray(traj.t, dtype=float)
     start = t[-1] - s.final_window * (t[-1] - t[0])
@@ -296,13 +315,18 @@ def _constraint_signal(traj: Trajectory, s: MetricSettings, c: str) -> tuple[np.
     if c == "force":
         return force_commanded(traj, s), s.force_limit
     if c == "track":
-        return traj.state(s.position), s.track_limit
-    return traj.state(s.angle), s.angle_limit
+        if s.position is None:
+            return np.zeros(np.asarray(traj.t).shape), None
+        return traj.state(s.position) - s.op(s.position), s.track_limit
+    if s.angle is None:
+        return np.zeros(np.asarray(traj.t).shape), None
+    return angle_deviation(traj, s), s.angle_limit
 
 
 def viol_count(traj: Trajectory, s: MetricSettings, c: str) -> float:
     """Number of samples where |signal| exceeds its limit (force: the *commanded* force
-    against F_max; track: |x| against the track limit; angle: |θ| against the angle limit).
+    against F_max; track: |x − x_op| against the track limit; angle: |θ − θ_op| against the
+    angle limit).
     NaN when the limit is not configured."""
     return violation_stats(traj.t, *_constraint_signal(traj, s, c))[0]
 
@@ -366,16 +390,18 @@ def solver_retries(traj: Trajectory, s: MetricSettings) -> float:
 
 
 def cost_J(traj: Trajectory, s: MetricSettings) -> float:
-    """Common quadratic cost J = ∫ eᵀ Q e + R F² dt with e = (x − r, v, θ, ω) and the
-    applied force F, with the experiment's [cost] Q and R for every controller (rectangle
-    rule). Unit: s. The weights are Bryson-scaled, Q_ii = 1/e_i,max² and R = 1/F_max² (Q in
+    """Common quadratic cost J = ∫ eᵀ Q e + R F² dt with e the state minus the operating point
+    and the position minus r instead (cart-pole: e = (x − r, v, θ, ω)) and the applied input F,
+    with the experiment's [cost] Q and R for every controller (rectangle rule). Unit: s. The weights are Bryson-scaled, Q_ii = 1/e_i,max² and R = 1/F_max² (Q in
     1/m², s²/m², 1/rad², s²/rad²; R in 1/N²), so the integrand is dimensionless and J is a
     time: the number of seconds spent at the reference deviations and force of the scaling.
     NaN if the run failed."""
     if not traj.success:
         return math.nan
-    e = np.column_stack([traj.state(n) for n in s.states])
-    e[:, 0] -= cart_reference(traj, s)
+    e = np.column_stack([traj.state(n) - s.op(n) for n in s.states])
+    if s.position is not None:
+        i = s.states.index(s.position)
+        e[:, i] = position_error(traj, s)
     Q = np.asarray(s.Q, dtype=float)
     stage = np.einsum("ki,ij,kj->k", e, Q, e) + s.R * force_applied(traj, s) ** 2
     return rect_integral(traj.t, stage)

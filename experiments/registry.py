@@ -18,12 +18,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from experiments.checks import check_matrix, check_number
+from experiments.checks import check_matrix, check_number, check_weight
 
-#: Canonical design-order names; every design model is expressed in them, whatever the FMU calls
-#: its variables (the runner maps them to ``plant.states`` at the FMU boundary).
-DESIGN_STATES = ("x", "v", "theta", "omega")
-DESIGN_INPUT = "F"
 FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
 
 
@@ -31,9 +27,10 @@ FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
 class ParamSpec:
     """One parameter of a controller kind.
 
-    type : "Q" (4×4 weight, PSD), "R" (1×1 weight, PD), "number", "positive", "int",
-        "choice", "states" (list of design-order state names), "stds" (table state -> std >= 0),
-        "poles" (list of numbers or [re, im] pairs, s-plane [1/s]), "string"
+    type : "Q" (n×n weight over plant.states, PSD; also a table state = weight), "R" (1×1
+        weight, PD), "number", "positive", "int", "choice", "measured" (list of FMU states or
+        outputs), "stds" (table measured name -> std > 0), "poles" (n numbers or [re, im]
+        pairs, s-plane [1/s]), "string"
     default : value when the key is absent (None: the experiment's default, e.g. [cost] Q)
     doc : one line for the README
     """
@@ -54,7 +51,7 @@ class ParamSpec:
             return self.default
         v = t.data[key]
         if self.type == "Q":
-            return [list(r) for r in check_matrix(t, path, v, 4, definite=False)]
+            return [list(r) for r in check_weight(t, path, v, _state_names(plant))]
         if self.type == "R":
             return [list(r) for r in check_matrix(t, path, v, 1, definite=True)]
         if self.type in ("number", "positive"):
@@ -69,30 +66,33 @@ class ParamSpec:
             if self.choices and v not in self.choices:
                 t.fail(path, f"unknown value {v!r}", ", ".join(self.choices))
             return v
-        if self.type == "states":
-            allowed = _state_names(plant)
+        if self.type == "measured":
+            allowed = _measurable(plant)
             if not isinstance(v, list) or not v or not all(isinstance(s, str) for s in v):
-                t.fail(path, f"must be a non-empty list of state names, got {v!r}", ", ".join(allowed))
+                t.fail(path, f"must be a non-empty list of state or output names, got {v!r}", ", ".join(allowed))
             for i, s in enumerate(v):
                 if s not in allowed:
-                    t.fail(f"{path}[{i}]", f"{s!r} is not one of plant.states", ", ".join(allowed))
+                    t.fail(f"{path}[{i}]", f"{s!r} is not one of plant.states or the FMU's outputs",
+                           ", ".join(allowed))
             if len(set(v)) != len(v):
                 t.fail(path, f"has duplicates {v!r}", "distinct state names")
             return list(v)
         if self.type == "stds":
-            allowed = _state_names(plant)
+            allowed = _measurable(plant)
             if not isinstance(v, dict):
-                t.fail(path, f"must be a table state = std, got {v!r}", ", ".join(allowed))
+                t.fail(path, f"must be a table name = std, got {v!r}", ", ".join(allowed))
             out = {}
             for s, std in v.items():
                 if s not in allowed:
-                    t.fail(f"{path}.{s}", f"{s!r} is not one of plant.states", ", ".join(allowed))
+                    t.fail(f"{path}.{s}", f"{s!r} is not one of plant.states or the FMU's outputs",
+                           ", ".join(allowed))
                 out[s] = check_number(t, f"{path}.{s}", std, positive=True)
             return out
         if self.type == "poles":
-            what = "4 s-plane poles [1/s]: numbers or [re, im] pairs (conjugates listed both), Re < 0"
-            if not isinstance(v, list) or len(v) != 4:
-                t.fail(path, f"must list 4 poles, got {v!r}", what)
+            n = len(_state_names(plant))
+            what = f"{n} s-plane poles [1/s] (one per state): numbers or [re, im] pairs (conjugates listed both), Re < 0"
+            if not isinstance(v, list) or len(v) != n:
+                t.fail(path, f"must list {n} poles (plant.states has {n}), got {v!r}", what)
             poles = []
             for i, p in enumerate(v):
                 if isinstance(p, list) and len(p) == 2:
@@ -110,22 +110,35 @@ class ParamSpec:
 
 
 def _state_names(plant) -> tuple[str, ...]:
-    return tuple(plant.states) if plant is not None else DESIGN_STATES
+    """plant.states of the file being read (the cart-pole's when checking without a plant)."""
+    if plant is None:
+        from plants.interface import cartpole_interface
+
+        return cartpole_interface().states
+    return tuple(plant.states)
+
+
+def _measurable(plant) -> tuple[str, ...]:
+    states = _state_names(plant)
+    outputs = tuple(getattr(plant, "fmu_outputs", ()) or ())
+    return states + tuple(n for n in outputs if n not in states)
 
 
 @dataclass(frozen=True)
 class DesignContext:
     """Everything a factory needs (all built by the runner from the run's description).
 
-    linear : continuous LinearModel of the design model at upright, states ``DESIGN_STATES``,
-        input ``F``, outputs all states
+    plant : the :class:`plants.interface.PlantInterface` (names in FMU terms, roles, operating point)
+    linear : continuous LinearModel of the design model at the operating point: states
+        ``plant.states``, input the control input (none for a plant without input), outputs
+        the states followed by the measured outputs that are not states (C, D linearized)
     linear_d : its exact ZOH discretization at ``control_period``
     nonlinear : the CasADi twin with the design parameters (None for design.model = "fmu")
     control_period : [s]
     Q, R : the experiment's [cost] weights, defaults of every kind's Q and R
-    force, track, angle, rate : constraints [N], [m], [rad], [N/s] (None = none)
-    reference : cart-position setpoint [m] as a function of time [s] (None = regulation)
-    plant_states : FMU names of the design-order states (to name measured outputs)
+    force, track, angle, rate : constraints in the input's unit, |position − op|, |angle − op|,
+        input unit/s (None = none)
+    reference : position setpoint as a function of time [s] (None = regulation)
     """
 
     linear: Any
@@ -139,12 +152,18 @@ class DesignContext:
     angle: float | None
     rate: float | None
     reference: Callable[[float], float] | None
-    plant_states: tuple[str, ...] = DESIGN_STATES
+    plant: Any = None
+
+    def __post_init__(self) -> None:
+        if self.plant is None:  # the cart-pole, as plants/cartpole/model.toml describes it
+            from plants.interface import cartpole_interface
+
+            object.__setattr__(self, "plant", cartpole_interface())
 
 
 @dataclass(frozen=True)
 class Built:
-    """A controller ready to run: measured = design-order state names it reads, in order."""
+    """A controller ready to run: measured = the FMU names (states or outputs) it reads, in order."""
 
     controller: Any
     measured: tuple[str, ...]
@@ -160,9 +179,23 @@ class Kind:
     doc: str
     needs: tuple[str, ...] = ()      # constraints this kind requires (e.g. "force" for MPC)
     casadi_only: bool = False
+    needs_input: bool = True         # moves a control input (all kinds but open-loop)
+    roles: tuple[str, ...] = ()      # plant roles it reads ("position", "angle")
+    cartpole_only: bool = False      # assumes the cart-pole's 4-state layout (cascade PID)
 
     def check(self, params, *, plant, design, constraints):
         """None if consistent with the rest of the file, else (key, problem, allowed)."""
+        if self.needs_input and getattr(plant, "input", "F") is None:
+            return ("kind", "needs a control input; the plant has none",
+                    "kind = 'open-loop' for a plant without inputs")
+        for role in self.roles:
+            if getattr(plant, role, role) is None:
+                return ("kind", f"needs the plant's {role} (plant.{role})", f"set plant.{role}, or another kind")
+        if self.cartpole_only and plant is not None and not (
+                len(plant.states) == 4 and plant.position == plant.states[0] and plant.angle == plant.states[2]
+                and all(plant.op(s) == 0.0 for s in plant.states)):
+            return ("kind", "is written for the cart-pole's layout only (4 states: position, its rate, angle, "
+                    "its rate; operating point 0)", "lqr, lqi, lqg, pole-placement, mpc-osqp for other plants")
         for c in self.needs:
             if getattr(constraints, c) is None:
                 return ("kind", f"needs a [constraints] {c} limit",
@@ -276,78 +309,91 @@ def _mpc_limits(ctx: DesignContext) -> dict:
     return {"F_max": ctx.force, "x_max": ctx.track, "theta_max": ctx.angle, "dF_max": dF}
 
 
+def _position(ctx: DesignContext) -> str:
+    """The state a setpoint moves (the plant's position; its first state when it has none and
+    there is no reference to follow)."""
+    return ctx.plant.position or ctx.plant.states[0]
+
+
 # --------------------------------------------------------------------------- factories
 
 def build_lqr(ctx: DesignContext, params) -> Built:
-    """Discrete LQR on the ZOH model: u = −K (x − x_ref), K from the DARE with Q, R."""
+    """Discrete LQR on the ZOH model: u = u_op − K (x − x_ref), K from the DARE with Q, R."""
     from designs import StateFeedbackController, dlqr
 
     Q, R = _weights(ctx, params)
     d = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
-    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference)
+    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference,
+                                   reference_state=_position(ctx))
     summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K)}
-    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
+    return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
 def build_pole_placement(ctx: DesignContext, params) -> Built:
-    """State feedback placing the sampled closed loop at z = exp(s · period) for the s-plane poles."""
+    """State feedback placing the sampled closed loop at z = exp(s · period) for the n s-plane poles."""
     from designs import StateFeedbackController, place
 
     s = np.array([complex(*p) for p in params["poles"]])
     d = place(ctx.linear_d.A, ctx.linear_d.B, np.exp(s * ctx.control_period), dt=ctx.control_period)
-    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference)
+    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference,
+                                   reference_state=_position(ctx))
     summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K),
                "poles_continuous": _poles(place(ctx.linear.A, ctx.linear.B, s).poles)}
-    return Built(ctrl, DESIGN_STATES, summary)
+    return Built(ctrl, ctx.plant.states, summary)
 
 
 def build_lqi(ctx: DesignContext, params) -> Built:
-    """Discrete integral LQR on the cart position with anti-windup."""
+    """Discrete integral LQR on the position with anti-windup."""
     from designs import LQIController, lqi
 
     Q, R = _weights(ctx, params)
-    d = lqi(ctx.linear, Q, R, params["q_int"], dt=ctx.control_period, tracked=("x",))
+    d = lqi(ctx.linear, Q, R, params["q_int"], dt=ctx.control_period, tracked=(ctx.plant.position,))
     ctrl = LQIController(d, u_max=ctx.force, reference=ctx.reference, anti_windup=params["anti_windup"])
     summary = {"gains": _gain_dict(K=d.K, Kx=d.Kx, Ki=d.Ki), "poles": _poles(d.poles),
                "margins": _lqi_margins(ctx, d)}
     A_c, B_c = _continuous_augmented(ctx, d.C_track)
-    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(
+    return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(
         A_c, B_c, np.block([[d.Q, np.zeros((d.Q.shape[0], d.Q_int.shape[0]))],
                             [np.zeros((d.Q_int.shape[0], d.Q.shape[0])), d.Q_int]]), d.R)))
 
 
 def build_lqg(ctx: DesignContext, params) -> Built:
-    """Discrete LQR on a steady-state Kalman estimate from the measured states."""
+    """Discrete LQR on a steady-state Kalman estimate from the measured variables (states or
+    FMU outputs; default plant.measured)."""
     from designs import LQGController, dlqr, kalman
 
     Q, R = _weights(ctx, params)
-    measured_fmu = params["measured"] or (ctx.plant_states[0], ctx.plant_states[2])
-    measured = tuple(DESIGN_STATES[ctx.plant_states.index(s)] for s in measured_fmu)
+    measured = tuple(params["measured"] or ctx.plant.measured)
     stds = params["measurement_std"] or {}
-    V = [stds.get(ctx.plant_states[DESIGN_STATES.index(m)], 1e-3) ** 2 for m in measured]
+    V = [stds.get(m, 1e-3) ** 2 for m in measured]
     reg = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
-    kf = kalman(ctx.linear_d, V, force_noise_var=params["force_noise_std"] ** 2, measured=measured)
-    ctrl = LQGController(reg, kf, u_max=ctx.force, reference=ctx.reference, form=params["form"])
+    kf = kalman(ctx.linear_d, V, force_noise_var=params["force_noise_std"] ** 2, measured=measured,
+                force_input=ctx.plant.control_input)
+    ctrl = LQGController(reg, kf, u_max=ctx.force, reference=ctx.reference, form=params["form"],
+                         reference_state=_position(ctx))
     summary = {"gains": _gain_dict(K=reg.K, M=kf.M), "poles": _poles(reg.poles),
                "estimator_poles": _poles(kf.poles), "margins": _margins(ctx, reg.K)}
     return Built(ctrl, measured, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
 def build_mpc_osqp(ctx: DesignContext, params) -> Built:
-    """Constrained linear MPC solved by OSQP (soft track and angle bounds, hard force bound)."""
+    """Constrained linear MPC solved by OSQP (soft position and angle bounds about the operating
+    point, hard input bound)."""
     from designs.mpc import mpc_design
     from designs.mpc_osqp import OsqpMPC
 
     Q, R = _weights(ctx, params)
-    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx),
+                   control_input=ctx.plant.control_input, track_state=_position(ctx),
+                   angle_state=ctx.plant.angle)
     ctrl = OsqpMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
     summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
                "margins": _margins(ctx, d.lqr.K)}
-    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
+    return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
-    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4)."""
+    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4); cart-pole only."""
     from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
@@ -358,14 +404,26 @@ def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
     ctrl = NonlinearMPC(ctx.nonlinear, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
                         lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
                         reference=ctx.reference, **kwargs)
-    return Built(ctrl, DESIGN_STATES, {"gains": {}, "poles": [], "horizon": params["horizon"],
-                                       "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
-                                       "margins": {}})
+    return Built(ctrl, ctx.plant.states, {"gains": {}, "poles": [], "horizon": params["horizon"],
+                                          "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
+                                          "margins": {}})
+
+
+def build_open_loop(ctx: DesignContext, params) -> Built:
+    """No feedback: the operating-point input u_op (the trim) held for the whole run; measures
+    nothing. A baseline for any plant, the only kind for a plant without inputs."""
+    from designs.controllers import OpenLoopController
+
+    ctrl = OpenLoopController(np.asarray(ctx.plant.u_op, dtype=float))
+    poles = np.linalg.eigvals(ctx.linear_d.A) if ctx.linear_d is not None else []
+    return Built(ctrl, (), {"gains": {}, "poles": _poles(poles) if len(poles) else [],
+                            "u_op": list(ctx.plant.u_op), "margins": {}})
 
 
 def build_pid(ctx: DesignContext, params) -> Built:
-    """Cascade PID on x and θ only: angle loop inside a cart-position loop (derivative filter,
-    clamping anti-windup). Default gains: the pole-placement baseline mapped to the cascade."""
+    """Cascade PID on the position and the angle only: angle loop inside a position loop
+    (derivative filter, clamping anti-windup). Written for the cart-pole's 4-state layout.
+    Default gains: the pole-placement baseline mapped to the cascade."""
     from designs import PIDController, place
     from designs.pid import CascadePIDTuning, PIDGains, cascade_from_state_feedback
     from designs.pole_placement import DEFAULT_POLES
@@ -380,9 +438,9 @@ def build_pid(ctx: DesignContext, params) -> Built:
     tuning = CascadePIDTuning(angle=loop(base.angle, "theta"), position=loop(base.position, "x"),
                               theta_ref_max=base.theta_ref_max if params.get("theta_ref_max") is None
                               else params["theta_ref_max"])
-    measured = ("x", "theta")
+    measured = (ctx.plant.position, ctx.plant.angle)
     ctrl = PIDController(tuning, ctx.control_period, u_max=ctx.force, reference=ctx.reference,
-                         y_names=measured)
+                         y_names=measured, position=measured[0], angle=measured[1])
     gains = {f"{k}_{loop_}": getattr(getattr(tuning, g), k) for g, loop_ in (("angle", "theta"), ("position", "x"))
              for k in ("kp", "ki", "kd", "tf")}
     return Built(ctrl, measured, {"gains": gains, "poles": _pid_poles(ctx, tuning),
@@ -420,11 +478,11 @@ KINDS: dict[str, Kind] = {
                  "q_int": ParamSpec("positive", 10.0, "weight on the integral of the cart error [1/(m² s²)]"),
                  "anti_windup": ParamSpec("choice", "clamping", "anti-windup scheme",
                                           ("clamping", "back-calculation"))},
-                build_lqi, build_lqi.__doc__),
+                build_lqi, build_lqi.__doc__, roles=("position",)),
     "lqg": Kind({**_QR,
-                 "measured": ParamSpec("states", None, "measured states (default position and angle)"),
-                 "measurement_std": ParamSpec("stds", None, "design std per measured state (default 1e-3)"),
-                 "force_noise_std": ParamSpec("positive", 1.0, "design process noise: random force std [N]"),
+                 "measured": ParamSpec("measured", None, "measured states or FMU outputs (default plant.measured)"),
+                 "measurement_std": ParamSpec("stds", None, "design std per measured variable (default 1e-3)"),
+                 "force_noise_std": ParamSpec("positive", 1.0, "design process noise: random input std [input unit]"),
                  "form": ParamSpec("choice", "current", "estimator form", ("current", "predictor"))},
                 build_lqg, build_lqg.__doc__),
     "mpc-osqp": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
@@ -438,6 +496,10 @@ KINDS: dict[str, Kind] = {
                     for k in ("kp_theta", "ki_theta", "kd_theta", "kp_x", "ki_x", "kd_x")},
                  "tf": ParamSpec("positive", None, "derivative filter time constant [s] (default 0.01)"),
                  "theta_ref_max": ParamSpec("positive", None, "limit of the angle setpoint [rad] (default 0.3)")},
-                build_pid, build_pid.__doc__),
+                build_pid, build_pid.__doc__, roles=("position", "angle"), cartpole_only=True),
+    "open-loop": Kind({}, build_open_loop, build_open_loop.__doc__, needs_input=False),
 }
 
+#: Kinds that apply no feedback (baselines); every other kind is a feedback controller.
+BASELINE_KINDS: tuple[str, ...] = ("open-loop",)
+FEEDBACK_KINDS: tuple[str, ...] = tuple(k for k in KINDS if k not in BASELINE_KINDS)

@@ -186,9 +186,9 @@ def load_table(path: str | Path) -> ModelTable:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from exc
-    unknown = set(data) - {"model", *_KINDS}
+    unknown = set(data) - {"model", "interface", *_KINDS}  # [interface]: plants.interface, not the FMU
     if unknown:
-        raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: ['model', {', '.join(map(repr, _KINDS))}]")
+        raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: ['model', 'interface', {', '.join(map(repr, _KINDS))}]")
     model = data.get("model")
     if not isinstance(model, dict):
         raise ValueError(f"{path}: section [model] is required")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from experiments.config import ConfigError, expand_runs, load_experiment, sweep_points
-from experiments.registry import KINDS
+from experiments.registry import FEEDBACK_KINDS, KINDS
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -21,7 +21,7 @@ EXPECTED = {
                         "comm_step, delay_periods, on_controller_error, seeds, plant, design, constraints, cost, settling, "
                         "controllers, scenarios, sweep"),
     "unknown_kind": ("controllers[0].kind", "unknown value 'lqr2'; allowed: lqr, pole-placement, lqi, "
-                     "lqg, mpc-osqp, nmpc-casadi, pid"),
+                     "lqg, mpc-osqp, nmpc-casadi, pid, open-loop"),
     "unknown_state_in_x0": ("scenarios[0].x0.phi", "'phi' is not one of plant.states; allowed: x, v, theta, omega"),
     "wrong_type_duration": ("duration", "must be a number, got string '1.0'; allowed: a finite number"),
     "negative_duration": ("duration", "must be > 0, got -1.0; allowed: a number > 0"),
@@ -104,7 +104,7 @@ def test_shipped_experiments_load(path):
     cfg = load_experiment(path, root=REPO)
     assert cfg.question.endswith("?")
     kinds = {c.kind for c in cfg.controllers}
-    assert kinds == set(KINDS), f"{path.name} lacks kinds {set(KINDS) - kinds}"
+    assert kinds == set(FEEDBACK_KINDS), f"{path.name} lacks kinds {set(FEEDBACK_KINDS) - kinds}"
     assert len(cfg.seeds) == 3
     # design parameters default to the plant's: mismatch only where the file says so
     runs = expand_runs(cfg)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.registry import KINDS
+from experiments.registry import FEEDBACK_KINDS
 
 ALL_KINDS = '''
 [[controllers]]
@@ -72,7 +72,7 @@ def results(batch) -> dict[str, dict[str, dict]]:
 
 def test_seed_case_every_kind_succeeds(results):
     rows = results["seed"]
-    assert set(rows) == set(KINDS)
+    assert set(rows) == set(FEEDBACK_KINDS)
     for name, r in rows.items():
         assert r["success"] == "true", (name, r["failure_reason"])
         assert float(r["u_peak"]) <= 20.0 + 1e-9
