@@ -155,7 +155,9 @@ def execute_run(task: dict) -> dict:
     """Run one task ``{"key", "run", "fmu_path", "fmu_sha256"}``; never raises.
 
     Returns ``{"key", "metrics": {metric column: value}, "success", "failure_reason",
-    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s"}``.
+    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s",
+    "roles": {"position": label, "angle": label}}`` (labels as
+    :meth:`plants.interface.PlantInterface.deviation_label` writes them).
     """
     from cosim import Schedule, run_closed_loop
 
@@ -163,7 +165,10 @@ def execute_run(task: dict) -> dict:
     run = task["run"]
     design_info: dict = {}
     traj = None
+    roles: dict = {}
     try:
+        iface = plant_interface(run, task["fmu_path"])
+        roles = {r: iface.deviation_label(getattr(iface, r)) for r in ("position", "angle") if getattr(iface, r)}
         ctx = design_context(run, task["fmu_path"])
         ctl = run["controller"]
         built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
@@ -192,5 +197,6 @@ def execute_run(task: dict) -> dict:
         design_info.setdefault("error", traceback.format_exc(limit=4))
         traj = None
     return {"key": task["key"], "metrics": metrics, "success": success, "failure_reason": reason,
-            "design": design_info, "trajectory": traj, "wall_time_s": time.perf_counter() - wall}
+            "design": design_info, "trajectory": traj, "wall_time_s": time.perf_counter() - wall,
+            "roles": roles}
 

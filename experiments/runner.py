@@ -51,7 +51,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Packages whose sources define the code version of a result.
 CODE_PACKAGES = ("plants", "designs", "cosim", "experiments")
 #: Extra columns after the metrics.
-EXTRA_COLUMNS = ("kind", "sweep_index", "key")
+EXTRA_COLUMNS = ("kind", "sweep_index", "key", "position", "angle")
 PACKAGES = ("numpy", "scipy", "casadi", "osqp", "cvxpy", "clarabel", "control", "fmpy", "dask",
             "distributed", "tqdm")
 #: Relative cost of one simulated second per kind (to start the slow runs first).
@@ -164,6 +164,8 @@ def _row(p: Planned, result: dict) -> dict:
     }
     row.update({k: result["metrics"][k] for k in METRIC_COLUMNS})
     row.update({"kind": run["controller"]["kind"], "sweep_index": run["sweep"]["index"], "key": p.key})
+    # the states the position/angle metrics are about, as measured: "revolute.phi − π [rad]"
+    row.update({role: result.get("roles", {}).get(role, "") for role in ("position", "angle")})
     for path, value in run["sweep"]["values"].items():
         row[f"sweep.{path}"] = value
     return row

@@ -18,6 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from cosim.trajectory import Trajectory
+from plants.interface import PlantInterface, cartpole_interface
 from reports.aggregate import CellSummary
 
 #: Display budget per trace (points); metrics never see downsampled data.
@@ -223,23 +224,49 @@ def _column(traj: Trajectory, group: str, name: str, fallback_index: int | None,
     return None
 
 
-#: Design-order state names of the CartPole FMU used when a trajectory has no names.
-STATE_ROLES = {"position": ("x", 0), "angle": ("theta", 2)}
+def plant_of(traj: Trajectory | None) -> PlantInterface:
+    """The plant description a run recorded (``meta["plant"]``); the cart-pole's (from
+    ``plants/cartpole/model.toml``) for a trajectory recorded without one."""
+    data = None if traj is None else traj.meta.get("plant")
+    if data:
+        try:
+            return PlantInterface.from_dict(data)
+        except (KeyError, TypeError, ValueError):
+            pass
+    return cartpole_interface()
+
+
+def role_label(traj: Trajectory | None, role: str) -> str:
+    """Axis title of a role as the plant names it: ``x [m]``, ``revolute.phi − π [rad]``;
+    the control input as ``F [N]`` (``role="input"``)."""
+    plant = plant_of(traj)
+    if role == "input":
+        name = plant.control_input
+        if name is None:
+            return "input (none)"
+        unit = plant.unit(name)
+        return f"{name} [{unit}]" if unit else name
+    name = getattr(plant, role)
+    return f"{role}: none" if name is None else plant.deviation_label(name)
 
 
 def state_column(traj: Trajectory, role: str) -> np.ndarray | None:
-    """The cart position (``role="position"``) or pole angle (``"angle"``) of ``traj``, (K,)."""
+    """The position (``role="position"``) or angle (``"angle"``) of ``traj`` measured from its
+    operating value (the plant description's names, ``meta["plant"]``), (K,); None when the
+    plant has no such role or the trajectory no such state."""
     return _state(traj, role)
 
 
 def _state(traj: Trajectory, role: str) -> np.ndarray | None:
-    name, index = STATE_ROLES[role]
-    names = tuple(traj.names.get("state_names", ()))
-    if name not in names and names:
-        # A foreign FMU: the design order is (position, velocity, angle, rate).
-        if len(names) == 4:
-            name = names[index]
-    return _column(traj, "state_names", name, index, "x")
+    plant = plant_of(traj)
+    name = getattr(plant, role)
+    if name is None:
+        return None
+    col = _column(traj, "state_names", name, None, "x")
+    if col is None:
+        return None
+    op = plant.op(name) if name in plant.states else 0.0
+    return col - op if op else col
 
 
 def _force(traj: Trajectory, array: str) -> np.ndarray | None:
@@ -263,7 +290,11 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
     0 before the first) are drawn instead.
     """
     layout = _base_layout(f"Trajectories — {scenario}", 720)
-    layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]", "force F [N]"]))
+    first_traj = next((r.trajectory for r in runs if r.trajectory is not None), None)
+    unit_of = {role: role_label(first_traj, role).rpartition("[")[2].rstrip("]") for role in ("position", "angle", "input")}
+    layout.update(_stacked_axes([f"position {role_label(first_traj, 'position')}",
+                                 f"angle {role_label(first_traj, 'angle')}",
+                                 f"input {role_label(first_traj, 'input')}"]))
     shapes: list[dict] = []
     data: list[dict] = []
     ref_drawn = False
@@ -277,7 +308,8 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         group = run.controller
         t = np.asarray(traj.t, dtype=float)
         first = True
-        for row, role, bound, unit in (("", "position", bounds.track, "m"), ("2", "angle", bounds.angle, "rad")):
+        for row, role, bound, unit in (("", "position", bounds.track, unit_of["position"]),
+                                       ("2", "angle", bounds.angle, unit_of["angle"])):
             y = _state(traj, role)
             if y is None:
                 continue
@@ -293,15 +325,16 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         u_cmd = _force(traj, "u_cmd")
         if u_cmd is not None:
             data.append(_line(t, u_cmd, f"{label} commanded", color, dash="dot", width=1.2, group=group,
-                              showlegend=False, xaxis="x3", yaxis="y3", opacity=0.8, hover_unit="N (commanded)"))
+                              showlegend=False, xaxis="x3", yaxis="y3", opacity=0.8,
+                              hover_unit=f"{unit_of['input']} (commanded)"))
         if u is not None:
             data.append(_line(t, u, label, color, group=group, showlegend=first, xaxis="x3", yaxis="y3",
-                              hover_unit="N (applied)"))
+                              hover_unit=f"{unit_of['input']} (applied)"))
             if bounds.force is not None:
                 out = np.abs(u) > bounds.force * (1 + 1e-9)
                 if np.any(out):
                     data.append(_violations(t, u, out, label, group=group, xaxis="x3", yaxis="y3",
-                                            hover=f"{label}: applied force outside ±{bounds.force:g} N"))
+                                            hover=f"{label}: applied input outside ±{bounds.force:g} {unit_of['input']}"))
         if not run.success:
             end = {"position": "", "angle": "2"}
             for role, row in end.items():
@@ -404,8 +437,8 @@ def estimate_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, s
         return None
     names = tuple(shown[0].trajectory.names.get("state_names", ())) or tuple(
         f"x{i}" for i in range(shown[0].trajectory.x.shape[1]))
-    units = {"x": "m", "v": "m/s", "theta": "rad", "omega": "rad/s"}
-    titles = [f"{n} [{units[n]}]" if n in units else n for n in names]
+    plant = plant_of(shown[0].trajectory)
+    titles = [f"{n} [{plant.unit(n)}]" if plant.unit(n) else n for n in names]
     layout = _base_layout(f"Estimates against truth — {scenario}", 150 * len(names) + 120)
     layout.update(_stacked_axes(titles, gap=0.04))
     data = []

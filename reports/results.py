@@ -27,7 +27,7 @@ from cosim.trajectory import Trajectory
 #: metrics.csv columns that identify a run rather than measure it.
 ID_COLUMNS: tuple[str, ...] = (
     "experiment", "controller", "kind", "scenario", "seed", "key", "success", "failure_reason",
-    "sweep_index",
+    "sweep_index", "position", "angle",
 )
 #: Prefix of metrics.csv columns that hold a run's swept parameter values (not metrics).
 SWEEP_PREFIX = "sweep."
