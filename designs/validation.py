@@ -66,6 +66,9 @@ def check_weights(A, B, Q, R, N, discrete: bool):
             raise ValueError(f"B has shape {B.shape}, expected ({n}, m): pass B as a column")
         raise ValueError(f"B has {B.shape[0]} rows, expected {n} (rows of A)")
     m = B.shape[1]
+    if m == 0:
+        raise ValueError(f"B has shape {B.shape}: the plant has no input, so there is no gain to design "
+                         "(run it open loop)")
     Q = as_matrix("Q", Q)
     if Q.shape != (n, n):
         raise ValueError(f"Q has shape {Q.shape}, expected ({n}, {n}) for {n} states")

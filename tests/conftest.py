@@ -5,11 +5,16 @@
 - ``rod_fmu``: ``build/test-fmus/RodCart.fmu``, a second small plant (uniform rod on a cart,
   other variable names, no directional derivatives) built from ``tests/fixtures/rod/`` by the
   same glue, to show that importers do not depend on the cart-pole's names.
+- ``motor_fmu``, ``vanderpol_fmu``: ``build/test-fmus/MotorCartPole.fmu`` and
+  ``VanDerPolFixture.fmu``, plants shaped as Modelica tools export them (local states with
+  structured names, outputs ``y[1]``, ``y[2]``, upright at phi = pi; no input), built from
+  ``tests/fixtures/<plant>/`` by ``tests/fixtures/small_fmus.py``.
 """
 
 from __future__ import annotations
 
 import fcntl
+import importlib.util
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -59,3 +64,28 @@ def cartpole_fmi3_fmu() -> Path:
 def rod_fmu() -> Path:
     """Path to the FMI 2.0 rod-on-cart test FMU (states s, s_dot, phi, phi_dot; inputs u, u_dist)."""
     return _ensure(ROD_DIR, TEST_FMU_DIR, 2, "RodCart")
+
+
+def _small_fmus():
+    spec = importlib.util.spec_from_file_location("small_fmus", REPO / "tests" / "fixtures" / "small_fmus.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _ensure_small(name: str) -> Path:
+    with _build_lock(TEST_FMU_DIR):
+        return _small_fmus().ensure_small_fmu(name, TEST_FMU_DIR)
+
+
+@pytest.fixture(scope="session")
+def motor_fmu() -> Path:
+    """FMI 2.0 DC-motor cart-pole (ME + CS): states prismatic.s, prismatic.v, revolute.phi,
+    revolute.w, motor.i (locals), input u [V], outputs y[1] = s, y[2] = phi."""
+    return _ensure_small("motor_cartpole")
+
+
+@pytest.fixture(scope="session")
+def vanderpol_fmu() -> Path:
+    """FMI 2.0 Van der Pol oscillator (ME + CS) without inputs: states x1, x2 (outputs), parameter mu."""
+    return _ensure_small("vanderpol")
