@@ -14,12 +14,14 @@ the FMU's own ``doStep``.
 from __future__ import annotations
 
 import collections
+import itertools
 import ctypes
 import hashlib
 import math
 import multiprocessing.util
 import os
 import shutil
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -46,6 +48,21 @@ __all__ = ["FmuPlant", "FmuError", "HotPath"]
 _OK, _WARNING, _DISCARD = 0, 1, 2
 _STATUS_LABEL = ("ok", "warning", "discard", "error", "fatal", "pending")
 _REAL_TYPES = ("Real", "Float64")
+
+
+def _fmi2_log(env, name, status, category, message) -> None:
+    """The one FMI 2 logger of every FmuPlant: appends to the log of the instance whose
+    component environment ``env`` is. One function for the process, never freed, because fmpy's
+    logger proxy (which formats the printf-style arguments) forwards every proxied callback,
+    fmpy's default ones included, to the logger proxied last, kept in one C global."""
+    log = _FMI2_LOGS.get(env or 0)
+    if log is not None:
+        log.append(f"[{_label(status)}] {message.decode('utf-8', 'replace')}")
+
+
+_FMI2_LOGS: "weakref.WeakValueDictionary[int, collections.deque]" = weakref.WeakValueDictionary()
+_LOG_KEYS = itertools.count(1)
+_FMI2_LOGGER = fmi2.fmi2CallbackLoggerTYPE(_fmi2_log)
 
 
 class FmuError(RuntimeError):
@@ -317,9 +334,14 @@ class FmuPlant:
         if self.fmi_version.startswith("2."):
             fmu = FMU2Slave(**kwargs)
             callbacks = fmi2.fmi2CallbackFunctions()
-            callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(lambda env, name, status, category, message: log(status, message))
+            callbacks.logger = _FMI2_LOGGER
             callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
             callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
+            # The component environment names this instance's log (see _fmi2_log).
+            key = next(_LOG_KEYS)
+            _FMI2_LOGS[key] = messages
+            callbacks.componentEnvironment = ctypes.c_void_p(key)
+            self._log_key = key
             if addLoggerProxy is not None:
                 addLoggerProxy(ctypes.byref(callbacks))  # formats the printf-style arguments
             fmu.instantiate(callbacks=callbacks)
