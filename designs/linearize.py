@@ -98,7 +98,7 @@ def linearize(model, x_op=None, u_op=None, inputs=("F",), outputs=None) -> Linea
 # FMU (FMI 2.0 or 3.0 Model Exchange)
 # ---------------------------------------------------------------------------------------------
 
-def _fmi3_provides_directional(fmu_path: Path) -> bool:
+def fmi3_provides_directional(fmu_path: Path) -> bool:
     """``providesDirectionalDerivatives`` of the FMI 3.0 ``<ModelExchange>`` element.
 
     Read from modelDescription.xml here because fmpy 0.3 parses only the FMI 2.0 spelling
@@ -300,7 +300,7 @@ class _Fmi3Session(_MeSession):
         from fmpy.fmi3 import FMU3Model
 
         super().__init__(md, fmu_path)
-        self.provides_directional = _fmi3_provides_directional(fmu_path)
+        self.provides_directional = fmi3_provides_directional(fmu_path)
         self.fmu = FMU3Model(guid=md.guid, unzipDirectory=extract(str(fmu_path), unzipdir=workdir),
                              modelIdentifier=md.modelExchange.modelIdentifier, instanceName="linearize")
         self._start(parameters)

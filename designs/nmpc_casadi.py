@@ -3,13 +3,14 @@
 At every sample it solves, with F(x, u) one control interval of RK4 (``substeps`` steps) on
 the nonlinear plant ẋ = f(x, u, p)::
 
-    minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + u_kᵀ R u_k + (x_N − r)ᵀ S (x_N − r)
+    minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + (u_k − u_op)ᵀ R (u_k − u_op) + (x_N − r)ᵀ S (x_N − r)
              + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
     subject to x_0 = x(t),  x_{k+1} = F(x_k, u_k),  F_min ≤ u_k ≤ F_max,
                |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied force   (optional)
-               |x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0         (soft: cart track, pole angle)
+               |x_{k,j} − x_op,j| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0  (soft: position, angle)
 
-S is the DARE solution of the model linearized upright and discretized (ZOH) with dt, so near
+with r the operating point x_op whose position entry is the setpoint. S is the DARE solution
+of the model linearized at (x_op, u_op) and discretized (ZOH) with dt, so near
 upright the problem is the linear MPC of :mod:`designs.mpc` up to the RK4-vs-ZOH difference
 and the nonlinearity. The NLP is built once, in Bryson-scaled variables (x̃ = x / x_scale,
 ũ = u / u_scale, as the linear MPC), with the measured state and the reference as parameters;
@@ -108,7 +109,8 @@ class NonlinearMPC:
 
     Parameters
     ----------
-    model : the CasADi twin (``plants.cartpole_model()``); only its control input is moved,
+    model : a NonlinearModel: the CasADi twin (``plants.cartpole_model()``) or CasADi's import
+        of an FMU (:func:`designs.fmu_casadi.fmu_model`); only its control input is moved,
         the other inputs are held at 0
     dt : control period [s]
     horizon : N ≥ 1
@@ -132,6 +134,10 @@ class NonlinearMPC:
         z_{k+1} = u_k, so the bound stays within one stage
     solver_options : extra options merged into the CasADi solver options (e.g. a tiny
         ``max_iter`` to force failures in tests)
+    x_op, u_op : operating point (default zeros: the cart-pole upright at rest), in the
+        model's state order and (1,) for the control input
+    track_state, angle_state : the states with the position and angle roles (default the
+        cart-pole's ``x``, ``theta``); ``x_max``, ``theta_max`` bound them about x_op
 
     ``step(t, y)`` takes the full state (x, v, θ, ω) and returns a ControlStep with extras
     ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x), ``slack_max`` (largest predicted
@@ -144,7 +150,8 @@ class NonlinearMPC:
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
                  slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
                  retry_solver: str | None = "sqp-osqp", dF_max: float | None = None,
-                 solver_options: dict | None = None) -> None:
+                 solver_options: dict | None = None, x_op=None, u_op=None,
+                 track_state: str = TRACK_STATE, angle_state: str | None = ANGLE_STATE) -> None:
         if not isinstance(model, NonlinearModel):
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
         if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
@@ -168,10 +175,17 @@ class NonlinearMPC:
         if F_max_v is None:
             raise ValueError("F_max must be a positive finite number [N], got None")
         self.dF_max = _positive_or_none("dF_max", dF_max)
+        self.x_op = np.zeros(n_x) if x_op is None else np.asarray(x_op, float).reshape(n_x)
+        self.u_op = np.zeros(1) if u_op is None else np.asarray(u_op, float).reshape(1)
+        if track_state not in model.state_names:
+            raise ValueError(f"track_state: model has no state {track_state!r}; states are {list(model.state_names)}")
+        self.track_state = track_state
         soft_index, soft_bound = [], []
-        for name, state, value in (("x_max", TRACK_STATE, x_max), ("theta_max", ANGLE_STATE, theta_max)):
+        for name, state, value in (("x_max", track_state, x_max), ("theta_max", angle_state, theta_max)):
             v = _positive_or_none(name, value)
             if v is not None:
+                if state not in model.state_names:
+                    raise ValueError(f"{name}: model has no state {state!r}; states are {list(model.state_names)}")
                 soft_index.append(model.state_names.index(state))
                 soft_bound.append(v)
         for name, value, strict in (("slack_l1", slack_l1, True), ("slack_l2", slack_l2, False)):
@@ -183,7 +197,7 @@ class NonlinearMPC:
         self.Q, self.R, self.F_max = Q, R, F_max_v
         self.soft_index, self.soft_bound = tuple(soft_index), np.array(soft_bound, float)
         self.solver_name, self.reference, self.substeps = solver, reference, int(substeps)
-        lin_d = discretize(linearize(model, inputs=(model.control_input,)), self.dt)
+        lin_d = discretize(linearize(model, x_op=self.x_op, u_op=self.u_op, inputs=(model.control_input,)), self.dt)
         self.lqr = dlqr(lin_d.A, lin_d.B, Q, R, dt=self.dt)
         self.S = self.lqr.S
         diag = np.diag(Q)
@@ -230,9 +244,12 @@ class NonlinearMPC:
         w = ca.SX.sym("w", L.n_w)
         p = ca.SX.sym("p", 1)                  # r̃; x̃_0 = x̃(t) is fixed through its bounds
         r_t = p[0]
-        ipos = self.model.state_names.index(TRACK_STATE)
+        ipos = self.model.state_names.index(self.track_state)
         e = ca.DM.zeros(n_x)
         e[ipos] = 1.0
+        xop_t = self.x_op / xs
+        uop_t = float(self.u_op[0] / us)
+        x_ref = ca.DM(xop_t) + e * (r_t - float(xop_t[ipos]))   # x_op with the position at r
         Qt = ca.DM(self.Q * np.outer(xs, xs))
         St = ca.DM(self.S * np.outer(xs, xs))
         Rt = float(self.R[0, 0] * us * us)
@@ -244,8 +261,8 @@ class NonlinearMPC:
         for k in range(N):
             xa_k, uk_ = w[L.x(k)], w[L.u(k)]
             xk_ = xa_k[:n_x]
-            dev = xk_ - e * r_t
-            J += ca.bilin(Qt, dev, dev) + Rt * uk_[0] ** 2
+            dev = xk_ - x_ref
+            J += ca.bilin(Qt, dev, dev) + Rt * (uk_[0] - uop_t) ** 2
             xnext = F(xk_, uk_)
             g.append(w[L.x(k + 1)][:n_x] - xnext)
             if rate:
@@ -257,10 +274,10 @@ class NonlinearMPC:
                 sk = w[L.slack(k + 1)]
                 J += rho1 * ca.sum1(sk) + rho2 * ca.sumsqr(sk)
                 for r_, i in enumerate(self.soft_index):
-                    g.append(xnext[i] - bt[r_] * sk[r_])
+                    g.append(xnext[i] - float(xop_t[i]) - bt[r_] * sk[r_])
                     lbg.append(-np.inf)
                     ubg.append(bt[r_])
-                    g.append(xnext[i] + bt[r_] * sk[r_])
+                    g.append(xnext[i] - float(xop_t[i]) + bt[r_] * sk[r_])
                     lbg.append(-bt[r_])
                     ubg.append(np.inf)
                     equality += [False, False]
@@ -269,7 +286,7 @@ class NonlinearMPC:
                 lbg.append(-dFt)
                 ubg.append(dFt)
                 equality.append(False)
-        devN = w[L.x(N)][:n_x] - e * r_t
+        devN = w[L.x(N)][:n_x] - x_ref
         J += ca.bilin(St, devN, devN)
         g = ca.vertcat(*g)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
@@ -355,7 +372,10 @@ class NonlinearMPC:
             lbg[self._row_rate0] = -window
             ubg[self._row_rate0] = window
         r = 0.0 if self.reference is None else float(self.reference(t))
-        p = r / self.x_scale[self.model.state_names.index(TRACK_STATE)]
+        ipos = self.model.state_names.index(self.track_state)
+        if self.reference is None:
+            r = float(self.x_op[ipos])
+        p = r / self.x_scale[ipos]
         lbw, ubw = self._lbw, self._ubw
         lbw[self._x0] = xt0
         ubw[self._x0] = xt0
@@ -442,7 +462,8 @@ class NonlinearMPC:
     def _violation(self, x: np.ndarray) -> float:
         if not self.soft_index:
             return 0.0
-        return float(max(0.0, np.max(np.abs(x[list(self.soft_index)]) / self.soft_bound - 1.0)))
+        dev = x[list(self.soft_index)] - self.x_op[list(self.soft_index)]
+        return float(max(0.0, np.max(np.abs(dev) / self.soft_bound - 1.0)))
 
     def _failure(self, t0: float, x: np.ndarray, status: str, iterations: int) -> ControlStep:
         extras = {"iterations": int(iterations), "solver_status": status, "solver": "none",
@@ -450,7 +471,7 @@ class NonlinearMPC:
                   "slack_max": float("nan"), "violation_now": float("nan")}
         x0 = x if x.shape == (self._n_plant,) else np.full(self._n_plant, np.nan)
         return apply_failure_policy(
-            self.on_failure, status, x0, self.lqr.K, np.zeros(1), -self.F_max, self.F_max,
+            self.on_failure, status, x0 - self.x_op, self.lqr.K, self.u_op, -self.F_max, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
 
 

@@ -81,6 +81,7 @@ class PlantConfig:
     u_op : control input at the operating point (the trim solve's, unless given); () without input
     trim_residual : max |ẋ| at the operating point (None when the FMU has no Model Exchange)
     fmu_outputs : the FMU's real outputs (what ``measured`` may name besides states)
+    fmu_directional : whether the FMU's Model Exchange provides directional derivatives
     """
 
     fmu: Path
@@ -97,6 +98,7 @@ class PlantConfig:
     u_op: tuple[float, ...] = ()
     trim_residual: float | None = None
     fmu_outputs: tuple[str, ...] = ()
+    fmu_directional: bool = False
 
     def op(self, state: str) -> float:
         """Operating value of ``state``."""
@@ -294,6 +296,7 @@ class FmuVariables:
     outputs: tuple[str, ...] = ()              # real outputs (scalar): what plant.measured may name
     continuous_states: tuple[str, ...] = ()    # the FMU's continuous states, in its order
     model_exchange: bool = False
+    directional: bool = False                  # Model Exchange provides directional derivatives
 
 
 def fmu_variables(fmu: Path) -> FmuVariables:
@@ -309,9 +312,17 @@ def fmu_variables(fmu: Path) -> FmuVariables:
     outputs = tuple(v.name for v in scalar if v.causality == "output" and v.type in real)
     continuous = tuple(d.variable.derivative.name for d in md.derivatives if d.variable.derivative is not None)
     ident = (md.coSimulation or md.modelExchange).modelIdentifier
+    if md.modelExchange is None:
+        directional = False
+    elif md.fmiVersion.startswith("2"):
+        directional = bool(md.modelExchange.providesDirectionalDerivative)
+    else:
+        from designs.linearize import fmi3_provides_directional
+
+        directional = fmi3_provides_directional(fmu)
     return FmuVariables(ident, states, inputs, params, tuple(v.name for v in md.modelVariables),
                         outputs=outputs, continuous_states=continuous,
-                        model_exchange=md.modelExchange is not None)
+                        model_exchange=md.modelExchange is not None, directional=directional)
 
 
 # --------------------------------------------------------------------------- loading
@@ -478,7 +489,7 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
                        safe_set=freeze(safe), position=roles["position"], angle=roles["angle"],
                        measured=tuple(measured), operating_point=freeze({s: op.get(s, 0.0) for s in states}),
                        u_op=u_given if u_given is not None else (() if inp is None else (0.0,)),
-                       trim_residual=None, fmu_outputs=fv.outputs), fv
+                       trim_residual=None, fmu_outputs=fv.outputs, fmu_directional=fv.directional), fv
 
 
 def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantConfig:

@@ -110,7 +110,8 @@ def design_context(run: dict, fmu_path: str) -> DesignContext:
         linear=lin, linear_d=discretize(lin, run["control_period"]), nonlinear=nonlinear,
         control_period=run["control_period"], Q=np.asarray(run["cost"]["Q"], dtype=float),
         R=np.asarray(run["cost"]["R"], dtype=float), force=c["force"], track=c["track"],
-        angle=c["angle"], rate=c["rate"], plant=iface,
+        angle=c["angle"], rate=c["rate"], plant=iface, fmu_path=fmu_path,
+        design_parameters=dict(design["parameters"]),
         reference=reference_function(run["scenario"]["setpoints"],
                                      before=iface.op(iface.position) if iface.position else 0.0),
     )

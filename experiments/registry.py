@@ -134,6 +134,7 @@ class DesignContext:
         the states followed by the measured outputs that are not states (C, D linearized)
     linear_d : its exact ZOH discretization at ``control_period``
     nonlinear : the CasADi twin with the design parameters (None for design.model = "fmu")
+    fmu_path : the plant FMU (what design.model = "fmu" imports into CasADi for the NMPC)
     control_period : [s]
     Q, R : the experiment's [cost] weights, defaults of every kind's Q and R
     force, track, angle, rate : constraints in the input's unit, |position − op|, |angle − op|,
@@ -153,6 +154,8 @@ class DesignContext:
     rate: float | None
     reference: Callable[[float], float] | None
     plant: Any = None
+    fmu_path: str | None = None
+    design_parameters: Mapping[str, float] | None = None
 
     def __post_init__(self) -> None:
         if self.plant is None:  # the cart-pole, as plants/cartpole/model.toml describes it
@@ -182,6 +185,7 @@ class Kind:
     needs_input: bool = True         # moves a control input (all kinds but open-loop)
     roles: tuple[str, ...] = ()      # plant roles it reads ("position", "angle")
     cartpole_only: bool = False      # assumes the cart-pole's 4-state layout (cascade PID)
+    fmu_derivatives: bool = False    # on design.model = "fmu": needs the FMU's directional derivatives
 
     def check(self, params, *, plant, design, constraints):
         """None if consistent with the rest of the file, else (key, problem, allowed)."""
@@ -202,6 +206,10 @@ class Kind:
                         f"set constraints.{c}, or another kind")
         if self.casadi_only and design.model != "casadi":
             return ("kind", "needs the CasADi twin of the plant (design.model = 'casadi')",
+                    "design.model = 'casadi', or a linear kind")
+        if self.fmu_derivatives and design.model == "fmu" and not getattr(plant, "fmu_directional", True):
+            return ("kind", "needs the CasADi twin (design.model = 'casadi') or an FMU with directional derivatives "
+                    f"for CasADi's FMU import; {plant.fmu.stem} has none",
                     "design.model = 'casadi', or a linear kind")
         if "solver" in self.params and params.get("solver") is not None:
             from designs.nmpc_casadi import SOLVERS
@@ -393,15 +401,26 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
 
 
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
-    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4); cart-pole only."""
+    """Nonlinear MPC (multiple shooting, RK4) on the CasADi twin (design.model = "casadi") or on
+    CasADi's import of the FMU itself (design.model = "fmu": ``casadi.DaeBuilder``, needs Model
+    Exchange with directional derivatives), about the operating point."""
     from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
+    model = ctx.nonlinear
+    if model is None:
+        from designs.fmu_casadi import fmu_model
+
+        model = fmu_model(ctx.fmu_path, ctx.plant.states, ctx.plant.inputs, ctx.plant.control_input,
+                          parameters=ctx.design_parameters)
     lim = _mpc_limits(ctx)
     kwargs = {} if params["solver"] is None else {"solver": params["solver"]}
     if lim["dF_max"] is not None:
         kwargs["dF_max"] = lim["dF_max"]
-    ctrl = NonlinearMPC(ctx.nonlinear, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
+    if ctx.nonlinear is None or any(ctx.plant.x_op) or any(ctx.plant.u_op):
+        kwargs.update(x_op=ctx.plant.x_op, u_op=ctx.plant.u_op, track_state=_position(ctx),
+                      angle_state=ctx.plant.angle)
+    ctrl = NonlinearMPC(model, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
                         lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
                         reference=ctx.reference, **kwargs)
     return Built(ctrl, ctx.plant.states, {"gains": {}, "poles": [], "horizon": params["horizon"],
@@ -491,7 +510,7 @@ KINDS: dict[str, Kind] = {
     "nmpc-casadi": Kind({**_QR, "horizon": ParamSpec("int", 15, "prediction horizon N [samples]"),
                          "solver": ParamSpec("string", None, "CasADi solver (default: the MPC module's)"),
                          "on_failure": _ON_FAILURE},
-                        build_nmpc_casadi, build_nmpc_casadi.__doc__, needs=("force",), casadi_only=True),
+                        build_nmpc_casadi, build_nmpc_casadi.__doc__, needs=("force",), fmu_derivatives=True),
     "pid": Kind({**{k: ParamSpec("number", None, f"cascade PID gain {k} (default: the baseline tuning)")
                     for k in ("kp_theta", "ki_theta", "kd_theta", "kp_x", "ki_x", "kd_x")},
                  "tf": ParamSpec("positive", None, "derivative filter time constant [s] (default 0.01)"),

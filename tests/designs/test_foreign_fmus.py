@@ -173,3 +173,57 @@ def test_the_first_error_is_the_one_raised(cartpole_fmu, caplog):
         linearize_fmu(cartpole_fmu, states=("x", "v", "theta", "omega"), inputs=("F",),
                       x_op=[0.0, 1e308, 1.0, 1e308], method="finite-difference")
     assert any("Terminate" in r.getMessage() for r in caplog.records)
+
+
+def test_casadi_fmu_import_gives_the_fmu_derivatives_in_design_order(motor_fmu):
+    """designs.fmu_casadi: CasADi's DaeBuilder on the unzipped FMU, states in the order asked."""
+    from designs.fmu_casadi import fmu_model
+
+    order = ("revolute.phi", "prismatic.s", "motor.i", "revolute.w", "prismatic.v")
+    model = fmu_model(motor_fmu, order, ("u",))
+    perm = [STATES.index(n) for n in order]
+    rng = np.random.default_rng(3)
+    with _Me(motor_fmu) as f:
+        for _ in range(5):
+            x = UPRIGHT + rng.uniform(-0.5, 0.5, 5)
+            u = rng.uniform(-12, 12)
+            np.testing.assert_allclose(model.rhs(x[perm], [u]), f(x, u)[perm], rtol=1e-12, atol=1e-12)
+    A, B = model.jacobians(UPRIGHT[perm], [0.0])
+    A_hand, B_hand = upright_jacobian()
+    np.testing.assert_allclose(A, A_hand[np.ix_(perm, perm)], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(B, B_hand[perm], rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match="continuous states"):
+        fmu_model(motor_fmu, ("prismatic.s",), ("u",))
+
+
+class _Me:
+    """f(x, u) of the motor FMU through fmpy's Model Exchange calls (independent of designs)."""
+
+    def __init__(self, fmu_path):
+        self.path = fmu_path
+
+    def __enter__(self):
+        md = read_model_description(str(self.path))
+        self.workdir = tempfile.mkdtemp()
+        self.fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(self.path), unzipdir=self.workdir),
+                             modelIdentifier=md.modelExchange.modelIdentifier, instanceName="me")
+        self.vr_u = next(v.valueReference for v in md.modelVariables if v.name == "u")
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        self.fmu.enterContinuousTimeMode()
+        self.xs, self.dxs = (ctypes.c_double * 5)(), (ctypes.c_double * 5)()
+        return self
+
+    def __call__(self, x, u):
+        self.xs[:] = [float(v) for v in x]
+        self.fmu.setContinuousStates(self.xs, 5)
+        self.fmu.setReal([self.vr_u], [float(u)])
+        self.fmu.getDerivatives(self.dxs, 5)
+        return np.array(self.dxs[:])
+
+    def __exit__(self, *exc):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+        shutil.rmtree(self.workdir, ignore_errors=True)

@@ -47,14 +47,15 @@ EXPECTED = {
                        "allowed: M, m, l, J, b_cart, b_pole, g, h_int"),
     "unknown_disturbance_input": ("scenarios[0].disturbances[0].input", "'F' is not one of "
                                   "plant.disturbance_inputs; allowed: F_dist, tau_dist"),
-    "nmpc_needs_casadi_model": ("controllers[0].kind", "needs the CasADi twin of the plant (design.model = "
-                                "'casadi'); allowed: design.model = 'casadi', or a linear kind"),
+    "nmpc_needs_directional_derivatives": (
+        "controllers[0].kind", "needs the CasADi twin (design.model = 'casadi') or an FMU with directional "
+        "derivatives for CasADi's FMU import; RodCart has none; allowed: design.model = 'casadi', or a linear kind"),
 }
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _fmus(cartpole_fmu):
-    return cartpole_fmu
+def _fmus(cartpole_fmu, rod_fmu):
+    return cartpole_fmu, rod_fmu
 
 
 def test_every_bad_file_is_listed():

@@ -23,7 +23,7 @@ from experiments.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
 MOTOR_FILE = REPO / "tests" / "fixtures" / "experiments" / "motor_cartpole.toml"
-FEEDBACK = ("LQR", "pole placement", "LQI", "LQG on y[1], y[2]", "MPC (OSQP)")
+FEEDBACK = ("LQR", "pole placement", "LQI", "LQG on y[1], y[2]", "MPC (OSQP)", "NMPC (CasADi, FMU import)")
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +42,8 @@ def test_every_kind_balances_the_motor_cartpole(motor_results):
         assert r["success"] == "true", (name, r["failure_reason"])
         assert float(r["u_peak"]) <= 12.0 + 1e-9, name
         # settled: the angle about upright and the cart position both inside their bands
-        assert math.isfinite(float(r["settling_time_theta"])) and float(r["settling_time_theta"]) < 6.0, name
-        assert math.isfinite(float(r["settling_time_x"])) and float(r["settling_time_x"]) < 7.0, name
+        assert math.isfinite(float(r["settling_time_theta"])) and float(r["settling_time_theta"]) < 4.0, name
+        assert math.isfinite(float(r["settling_time_x"])) and float(r["settling_time_x"]) < 5.0, name
         assert float(r["viol_track_max"]) == 0.0, name
         traj = Trajectory.load(motor_results / "runs" / r["key"] / "trajectory")
         phi = traj.state("revolute.phi")
@@ -79,6 +79,7 @@ def test_designs_record_the_five_state_gains(motor_results):
     # the unconstrained MPC move is the LQR move
     np.testing.assert_allclose(np.asarray(designs["MPC (OSQP)"]["gains"]["K_unconstrained"]), K, rtol=1e-9)
     assert len(designs["pole placement"]["poles"]) == 5
+    assert designs["NMPC (CasADi, FMU import)"]["solver"]
 
 
 VDP = """
