@@ -224,7 +224,7 @@ class _MeSession:
     def _start(self, parameters: Mapping[str, float]) -> None:
         """Instantiate, set parameters, initialize and enter continuous-time mode."""
         for n in parameters:
-            if n not in self.vars:
+            if n not in self.elements:
                 raise ValueError(f"parameters: the FMU has no variable {n!r}")
         self.fmu.instantiate()
         try:

@@ -89,3 +89,10 @@ def motor_fmu() -> Path:
 def vanderpol_fmu() -> Path:
     """FMI 2.0 Van der Pol oscillator (ME + CS) without inputs: states x1, x2 (outputs), parameter mu."""
     return _ensure_small("vanderpol")
+
+
+@pytest.fixture(scope="session")
+def array_fmu() -> Path:
+    """FMI 3.0 Model Exchange FMU with an array state x[3] and an array input u[2]:
+    der(x) = A x + B u (A, B array parameters), y = x[1] + 2 x[3]."""
+    return _ensure_small("fmi3_arrays")
