@@ -82,6 +82,8 @@ class PlantConfig:
     trim_residual : max |ẋ| at the operating point (None when the FMU has no Model Exchange)
     fmu_outputs : the FMU's real outputs (what ``measured`` may name besides states)
     fmu_directional : whether the FMU's Model Exchange provides directional derivatives
+    fmu_model_exchange, fmu_continuous_states : whether the FMU has Model Exchange (to
+        linearize and trim) and its continuous states
     """
 
     fmu: Path
@@ -99,6 +101,8 @@ class PlantConfig:
     trim_residual: float | None = None
     fmu_outputs: tuple[str, ...] = ()
     fmu_directional: bool = False
+    fmu_model_exchange: bool = False
+    fmu_continuous_states: tuple[str, ...] = ()
 
     def op(self, state: str) -> float:
         """Operating value of ``state``."""
@@ -489,7 +493,8 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
                        safe_set=freeze(safe), position=roles["position"], angle=roles["angle"],
                        measured=tuple(measured), operating_point=freeze({s: op.get(s, 0.0) for s in states}),
                        u_op=u_given if u_given is not None else (() if inp is None else (0.0,)),
-                       trim_residual=None, fmu_outputs=fv.outputs, fmu_directional=fv.directional), fv
+                       trim_residual=None, fmu_outputs=fv.outputs, fmu_directional=fv.directional,
+                       fmu_model_exchange=fv.model_exchange, fmu_continuous_states=fv.continuous_states), fv
 
 
 def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantConfig:
@@ -528,12 +533,6 @@ def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignCon
     if model == "casadi" and len(plant.states) != 4:
         t.fail(t.key("model"), f"the CasADi twin has the cart-pole's 4 states, plant.states has {len(plant.states)}",
                "design.model = 'fmu' (linearize the FMU itself)")
-    if model == "fmu" and not fv.model_exchange:
-        t.fail(t.key("model"), f"{fv.model_identifier} has no Model Exchange interface to linearize",
-               "an FMU with Model Exchange, or design.model = 'casadi' for the cart-pole")
-    if model == "fmu" and sorted(plant.states) != sorted(fv.continuous_states):
-        t.fail("plant.states", f"{list(plant.states)} are not the FMU's continuous states, which design.model = "
-               "'fmu' linearizes", "the names " + ", ".join(fv.continuous_states) + " in design order")
     if model == "casadi":
         for k in plant.parameters:
             if k not in CARTPOLE_PARAMS and k != "h_int":

@@ -84,8 +84,9 @@ def reference_function(setpoints, before: float = 0.0):
     return reference
 
 
-def design_context(run: dict, fmu_path: str) -> DesignContext:
-    """Linearize the design model at the operating point and discretize it at the control period."""
+def design_context(run: dict, fmu_path: str, linear: bool = True) -> DesignContext:
+    """Linearize the design model at the operating point and discretize it at the control period
+    (with ``linear=False``, for a kind that needs no model, only where the FMU allows it)."""
     from dataclasses import replace
 
     from designs import discretize, linearize, linearize_fmu
@@ -103,11 +104,16 @@ def design_context(run: dict, fmu_path: str) -> DesignContext:
         lin = replace(lin, state_names=iface.states, input_names=iface.inputs, output_names=iface.states)
     else:
         extra = tuple(m for m in iface.measured if m not in iface.states)
-        lin = linearize_fmu(fmu_path, states=iface.states, inputs=iface.inputs, outputs=iface.states + extra,
-                            parameters=design["parameters"], x_op=iface.x_op, u_op=iface.u_op)
+        try:
+            lin = linearize_fmu(fmu_path, states=iface.states, inputs=iface.inputs, outputs=iface.states + extra,
+                                parameters=design["parameters"], x_op=iface.x_op, u_op=iface.u_op)
+        except ValueError:
+            if linear:
+                raise
+            lin = None   # no Model Exchange, or states that are not the FMU's: nothing to design on
     c = run["constraints"]
     return DesignContext(
-        linear=lin, linear_d=discretize(lin, run["control_period"]), nonlinear=nonlinear,
+        linear=lin, linear_d=None if lin is None else discretize(lin, run["control_period"]), nonlinear=nonlinear,
         control_period=run["control_period"], Q=np.asarray(run["cost"]["Q"], dtype=float),
         R=np.asarray(run["cost"]["R"], dtype=float), force=c["force"], track=c["track"],
         angle=c["angle"], rate=c["rate"], plant=iface, fmu_path=fmu_path,
@@ -170,8 +176,8 @@ def execute_run(task: dict) -> dict:
     try:
         iface = plant_interface(run, task["fmu_path"])
         roles = {r: iface.deviation_label(getattr(iface, r)) for r in ("position", "angle") if getattr(iface, r)}
-        ctx = design_context(run, task["fmu_path"])
         ctl = run["controller"]
+        ctx = design_context(run, task["fmu_path"], linear=KINDS[ctl["kind"]].linear_model)
         built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
         design_info = {"kind": ctl["kind"], **built.design}
         iface = ctx.plant

@@ -186,6 +186,7 @@ class Kind:
     roles: tuple[str, ...] = ()      # plant roles it reads ("position", "angle")
     cartpole_only: bool = False      # assumes the cart-pole's 4-state layout (cascade PID)
     fmu_derivatives: bool = False    # on design.model = "fmu": needs the FMU's directional derivatives
+    linear_model: bool = True        # designs on the linearization (all kinds but open-loop)
 
     def check(self, params, *, plant, design, constraints):
         """None if consistent with the rest of the file, else (key, problem, allowed)."""
@@ -207,6 +208,14 @@ class Kind:
         if self.casadi_only and design.model != "casadi":
             return ("kind", "needs the CasADi twin of the plant (design.model = 'casadi')",
                     "design.model = 'casadi', or a linear kind")
+        if self.linear_model and design.model == "fmu" and plant is not None and hasattr(plant, "fmu_model_exchange"):
+            if not plant.fmu_model_exchange:
+                return ("kind", f"designs on a linearization, but {plant.fmu.stem} has no Model Exchange interface",
+                        "an FMU with Model Exchange, design.model = 'casadi' for the cart-pole, or kind = 'open-loop'")
+            if sorted(plant.states) != sorted(plant.fmu_continuous_states):
+                return ("kind", f"designs on the linearization in plant.states {list(plant.states)}, which are not the "
+                        "FMU's continuous states", "plant.states = the names "
+                        + ", ".join(plant.fmu_continuous_states) + " in design order, or kind = 'open-loop'")
         if self.fmu_derivatives and design.model == "fmu" and not getattr(plant, "fmu_directional", True):
             return ("kind", "needs the CasADi twin (design.model = 'casadi') or an FMU with directional derivatives "
                     f"for CasADi's FMU import; {plant.fmu.stem} has none",
@@ -434,7 +443,7 @@ def build_open_loop(ctx: DesignContext, params) -> Built:
     from designs.controllers import OpenLoopController
 
     ctrl = OpenLoopController(np.asarray(ctx.plant.u_op, dtype=float))
-    poles = np.linalg.eigvals(ctx.linear_d.A) if ctx.linear_d is not None else []
+    poles = np.linalg.eigvals(ctx.linear_d.A) if ctx.linear_d is not None else []   # the plant's own
     return Built(ctrl, (), {"gains": {}, "poles": _poles(poles) if len(poles) else [],
                             "u_op": list(ctx.plant.u_op), "margins": {}})
 
@@ -516,7 +525,7 @@ KINDS: dict[str, Kind] = {
                  "tf": ParamSpec("positive", None, "derivative filter time constant [s] (default 0.01)"),
                  "theta_ref_max": ParamSpec("positive", None, "limit of the angle setpoint [rad] (default 0.3)")},
                 build_pid, build_pid.__doc__, roles=("position", "angle"), cartpole_only=True),
-    "open-loop": Kind({}, build_open_loop, build_open_loop.__doc__, needs_input=False),
+    "open-loop": Kind({}, build_open_loop, build_open_loop.__doc__, needs_input=False, linear_model=False),
 }
 
 #: Kinds that apply no feedback (baselines); every other kind is a feedback controller.

@@ -166,3 +166,48 @@ def test_lqr_on_a_plant_without_inputs_is_rejected(vanderpol_fmu, tmp_path, caps
     assert main(["validate", str(path)]) != 0
     assert (f"{path}: controllers[0].kind: needs a control input; the plant has none; allowed: kind = 'open-loop' "
             "for a plant without inputs") in capsys.readouterr().err
+
+
+SUBSET = """
+name = "subset"
+duration = 0.5
+control_period = 0.02
+
+[plant]
+fmu = "{fmu}"
+states = ["prismatic.s", "prismatic.v", "revolute.phi", "revolute.w"]
+input = "u"
+
+[plant.operating_point]
+"revolute.phi" = 3.141592653589793
+
+[[controllers]]
+name = "open loop"
+kind = "open-loop"
+
+[[controllers]]
+name = "LQR"
+kind = "lqr"
+
+[[scenarios]]
+name = "at rest"
+x0 = {{}}
+"""
+
+
+def test_states_that_are_not_the_fmus_run_open_loop_but_cannot_be_designed_on(motor_fmu, tmp_path, capsys):
+    """Four of the five states: Co-Simulation can read them, a linearization cannot be made."""
+    text = SUBSET.format(fmu=motor_fmu)
+    path = _write(tmp_path, "subset", text)
+    assert main(["validate", str(path)]) != 0
+    assert (f"{path}: controllers[1].kind: designs on the linearization in plant.states ['prismatic.s', "
+            "'prismatic.v', 'revolute.phi', 'revolute.w'], which are not the FMU's continuous states; allowed: "
+            "plant.states = the names prismatic.s, prismatic.v, revolute.phi, revolute.w, motor.i in design "
+            "order, or kind = 'open-loop'") in capsys.readouterr().err
+    path = _write(tmp_path, "subset_open", text.split("[[controllers]]\nname = \"LQR\"")[0]
+                  + '[[scenarios]]\nname = "at rest"\nx0 = {}\n')
+    assert main(["run", str(path), "--jobs", "1", "--out", str(tmp_path / "out")]) == 0
+    row, = csv.DictReader((tmp_path / "out" / "subset" / "metrics.csv").open())
+    assert row["success"] == "true"   # at rest upright with u = 0: it stays there
+    traj = Trajectory.load(tmp_path / "out" / "subset" / "runs" / row["key"] / "trajectory")
+    np.testing.assert_allclose(traj.state("revolute.phi"), np.pi, atol=1e-12)
