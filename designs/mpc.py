@@ -24,11 +24,14 @@ Q_θ = 100 against R = 1/400 becomes Q̃ = I, R̃ = 1.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
 
+from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, ControlStep
 from designs.linear_model import LinearModel
 from designs.lqr import LQRDesign, dlqr
 from designs.validation import check_cost_weights
@@ -478,3 +481,224 @@ def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
     u = np.concatenate(u_parts)
     assert A.shape == (L.n_rows, L.n_z), (A.shape, L.n_rows, L.n_z)
     return ScaledQP(P=P, A=A, l=l, u=u, q0=q0, q_ref=q_ref, layout=L, cost_scale=cost_scale)
+
+
+# ============================================================================================
+# Shared by the MPC controllers: failure policy, the Clarabel retry, the LQR rollout, and the
+# step protocol (state scaling, reference, last input, soft-bound measures, ControlStep).
+# ============================================================================================
+
+#: What a controller does when its solver does not return a solution.
+FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
+
+#: Bounds beyond this magnitude mean "no bound" (OSQP_INFTY; Clarabel gets no row for them).
+QP_INFTY = 1e30
+
+
+class MPCSolverError(RuntimeError):
+    """The MPC solver returned no usable solution and the failure policy is ``raise``."""
+
+
+def check_failure_policy(on_failure: str) -> str:
+    if on_failure not in FAILURE_POLICIES:
+        raise ValueError(f"on_failure must be one of {FAILURE_POLICIES}, got {on_failure!r}")
+    return on_failure
+
+
+def apply_failure_policy(policy: str, solver_status: str, x0: np.ndarray, K: np.ndarray,
+                         u_op: np.ndarray, F_min: float, F_max: float, u_last: np.ndarray | None,
+                         extras: dict, t0: float) -> ControlStep:
+    """The ControlStep for a failed solve under ``policy`` (shared by the MPC controllers).
+
+    ``fallback_lqr`` applies u = u_op − K x0 clipped to [F_min, F_max]; if x0 is not finite it
+    cannot, and holds the last input instead (status ``hold_last``, extras["fallback"] says why).
+    ``hold_last`` repeats ``u_last`` (u_op before the first move).
+    """
+    if policy == "raise":
+        raise MPCSolverError(f"MPC solver failed: {solver_status}")
+    hold = u_op.copy() if u_last is None else np.asarray(u_last, float).copy()
+    if policy == "fallback_lqr":
+        u = np.clip(u_op - K @ x0, F_min, F_max)
+        if np.all(np.isfinite(u)):
+            return ControlStep(u=u, status=STATUS_FALLBACK_LQR, solve_time=time.perf_counter() - t0, extras=extras)
+        extras = dict(extras, fallback="state not finite: LQR move undefined, held last input")
+    return ControlStep(u=hold, status=STATUS_HOLD_LAST, solve_time=time.perf_counter() - t0, extras=extras)
+
+
+class ClarabelRetry:
+    """The scaled sparse QP of :func:`build_qp` solved by Clarabel (interior point): slower,
+    but it converges where a first-order or active-set solver gives up — typically far outside
+    a soft bound, where many slacks are active (LP-like). l ≤ Az ≤ u becomes Az + s = b with s
+    in {0} (equality rows) or s ≥ 0.
+
+    The Clarabel solver is set up once per pattern of equality / finite-bound rows (the
+    pattern changes only when a rate row gets its first bounds) and then only ``q`` and ``b``
+    are updated, which skips the symbolic factorization on every retry."""
+
+    def __init__(self, P, A, settings: dict | None = None) -> None:
+        import clarabel
+
+        self._clarabel = clarabel
+        self.P = sp.triu(P, format="csc")
+        self.A = A.tocsr()
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self.settings.presolve_enable = False     # keeps every row, so b can be updated
+        for k, v in (settings or {}).items():
+            setattr(self.settings, k, v)
+        self._pattern: bytes | None = None
+        self._solver = None
+
+    def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray):
+        """Returns (solved, status, iterations, z, y) with y in OSQP's sign convention."""
+        clarabel = self._clarabel
+        eq = l == u
+        up = ~eq & (u < QP_INFTY)
+        lo = ~eq & (l > -QP_INFTY)
+        b = np.concatenate([u[eq], u[up], -l[lo]])
+        pattern = np.packbits(np.concatenate([eq, up, lo])).tobytes()
+        if pattern != self._pattern:
+            A = sp.vstack([self.A[eq], self.A[up], -self.A[lo]], format="csc")
+            cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
+            self._solver = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings)
+            self._pattern = pattern
+        else:
+            self._solver.update(q=q, b=b)
+        sol = self._solver.solve()
+        status = str(sol.status)
+        solved = status == "Solved"
+        zd = np.asarray(sol.z)
+        y = np.zeros(l.size)
+        n_eq, n_up = int(eq.sum()), int(up.sum())
+        y[eq] = zd[:n_eq]
+        y[up] += zd[n_eq:n_eq + n_up]
+        y[lo] -= zd[n_eq + n_up:]
+        return solved, status, int(sol.iterations), np.asarray(sol.x), y
+
+
+@dataclass(frozen=True)
+class LQRRollout:
+    """The unconstrained solution of the scaled sparse QP as an affine map of x̃(t).
+
+    With the DARE terminal cost the LQR rollout x̃_{k+1} = (Ã − B̃K̃) x̃_k, ũ_k = −K̃ x̃_k is the
+    QP's exact optimum whenever it violates no inequality row and the reference is at the
+    operating point: z = Φ x̃(t), y = Ψ x̃(t) + y_c (dynamics multipliers = costates −2 S̃ x̃_{k+1},
+    slack rows −ρ₁). ``PhiPsiA`` = [Φ; Ψ; A_ineq Φ] gives the rollout, its duals and its
+    inequality rows (``rows_ineq``) in one product. ``tail_*`` extend a shifted solution by one
+    LQR move from x̃_{N−1}: ũ_{N−1}, x̃_N and the costate of x̃_N.
+    """
+
+    Phi: np.ndarray
+    Psi: np.ndarray
+    y_c: np.ndarray
+    PhiPsiA: np.ndarray
+    rows_ineq: slice
+    tail_u: np.ndarray
+    tail_x: np.ndarray
+    tail_y: np.ndarray
+
+
+def lqr_rollout(design: MPCDesign, qp: ScaledQP) -> LQRRollout:
+    """The :class:`LQRRollout` of ``design`` in the layout and scaling of ``qp``."""
+    L = qp.layout
+    Dx, Du = design.x_scale, design.u_scale
+    K_t = design.lqr.K * (1.0 / Du)[:, None] * Dx[None, :]
+    A_t = design.model.A * (1.0 / Dx)[:, None] * Dx[None, :]
+    B_t = design.model.B * (1.0 / Dx)[:, None] * Du[None, :]
+    costate = -2.0 * (design.S * np.outer(Dx, Dx)) / qp.cost_scale
+
+    def rollout(xt0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = np.zeros(L.n_z)
+        y = np.zeros(L.n_rows)
+        x = xt0
+        y[L.row_initial()] = costate @ x
+        for k in range(L.horizon):
+            z[L.x(k)] = x
+            u = -K_t @ x
+            z[L.u(k)] = u
+            x = A_t @ x + B_t @ u
+            y[L.row_dynamics(k)] = costate @ x
+            if L.n_soft:
+                y[L.row_slack(k + 1)] = -qp.q0[L.slack(k + 1)]
+        z[L.x(L.horizon)] = x
+        return z, y
+
+    z_c, y_c = rollout(np.zeros(design.n_x))
+    cols = [rollout(e) for e in np.eye(design.n_x)]
+    Phi = np.column_stack([c[0] - z_c for c in cols])
+    Psi = np.column_stack([c[1] - y_c for c in cols])
+    rows_ineq = slice(L.row_input(0).start, L.n_rows)
+    A_ineq_Phi = qp.A.tocsr()[rows_ineq] @ Phi
+    tail_x = A_t - B_t @ K_t
+    return LQRRollout(Phi=Phi, Psi=Psi, y_c=y_c, PhiPsiA=np.vstack([Phi, Psi, A_ineq_Phi]),
+                      rows_ineq=rows_ineq, tail_u=-K_t, tail_x=tail_x, tail_y=costate @ tail_x)
+
+
+class LinearMPCController:
+    """The step protocol shared by the linear MPC controllers (one :class:`MPCDesign`).
+
+    A subclass solves; this class owns what is not the solver: the failure policy, the
+    scaling of the measured state, the reference, the last applied input (for the rate
+    bound), the soft-bound measures and the ControlStep with its extras (``iterations``,
+    ``solver_status``, ``solver``, ``x_pred`` (N+1, n_x) [absolute state units], ``slack_max``
+    (largest predicted σ), ``violation_now`` (σ of the measured state), ``reference``).
+    """
+
+    def __init__(self, design: MPCDesign, reference: Callable[[float], float] | None,
+                 on_failure: str) -> None:
+        self.design = design
+        self.reference = reference
+        self.on_failure = check_failure_policy(on_failure)
+        self._inv_xs = 1.0 / design.x_scale
+        self._x_op = np.asarray(design.model.x_op, float)
+        self._u_op = np.asarray(design.model.u_op, float)
+        self._ipos = design.position_index
+        self._soft_pairs = [(int(i), float(1.0 / b)) for i, b in zip(design.soft_index, design.soft_bound)]
+        self._K = design.lqr.K
+        self._u_applied: np.ndarray | None = None
+        self._u_cmd_last: np.ndarray | None = None
+
+    def observe_applied(self, t: float, u_applied) -> None:
+        self._u_applied = np.asarray(u_applied, float).reshape(-1)[: self.design.n_u].copy()
+
+    def _forget_inputs(self) -> None:
+        self._u_applied = None
+        self._u_cmd_last = None
+
+    def _last_input(self) -> np.ndarray | None:
+        """The force the rate bound is measured from: the applied one if known, else the last
+        command (None before the first move)."""
+        return self._u_applied if self._u_applied is not None else self._u_cmd_last
+
+    def _reference_dev(self, t: float) -> tuple[float, float]:
+        """(absolute setpoint [m], its deviation from the operating point) at time t."""
+        if self.reference is None:
+            return float(self._x_op[self._ipos]), 0.0
+        r_abs = float(self.reference(t))
+        return r_abs, r_abs - float(self._x_op[self._ipos])
+
+    def _violation(self, y: np.ndarray) -> float:
+        """σ of the measured state: the largest |x_j| / b_j − 1 over the soft states, ≥ 0."""
+        worst = 1.0
+        for i, inv_b in self._soft_pairs:
+            v = abs(y.item(i)) * inv_b
+            if v > worst:
+                worst = v
+        return worst - 1.0
+
+    def _solved(self, t0: float, u_cmd: np.ndarray, status: str, extras: dict, r_abs: float) -> ControlStep:
+        self._u_cmd_last = u_cmd
+        if self.reference is not None:
+            extras["reference"] = np.array([r_abs])
+        return ControlStep(u=u_cmd, status=status, solve_time=time.perf_counter() - t0, extras=extras)
+
+    def _failure(self, t0: float, x0: np.ndarray, solver_status: str, iterations: int) -> ControlStep:
+        extras = {
+            "iterations": int(iterations), "solver_status": solver_status, "solver": "none",
+            "x_pred": np.full((self.design.horizon + 1, self.design.n_x), np.nan),
+            "slack_max": float("nan"), "violation_now": float("nan"),
+        }
+        return apply_failure_policy(
+            self.on_failure, solver_status, x0, self._K, self._u_op, self.design.F_min,
+            self.design.F_max, self._last_input(), extras, t0,
+        )

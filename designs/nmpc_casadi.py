@@ -32,10 +32,7 @@ import numpy as np
 from cosim.protocol import STATUS_OK, STATUS_OK_RETRY, ControlStep
 from designs.linear_model import discretize
 from designs.linearize import linearize
-from designs.lqr import dlqr
-from designs.mpc import ANGLE_STATE, TRACK_STATE, _positive_or_none
-from designs.mpc_osqp import apply_failure_policy, check_failure_policy
-from designs.validation import check_cost_weights
+from designs.mpc import TRACK_STATE, MPCDesign, apply_failure_policy, check_failure_policy, mpc_design
 from plants.casadi_model import NonlinearModel, rk4
 
 #: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
@@ -149,8 +146,31 @@ class NonlinearMPC:
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
         if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        lin_d = discretize(linearize(model, inputs=(model.control_input,)), float(dt))
+        design = mpc_design(lin_d, horizon, Q, R, F_max, x_max, theta_max, dF_max,
+                            control_input=model.control_input, slack_l1=slack_l1, slack_l2=slack_l2)
+        self._init_from_design(model, design, solver, on_failure, reference, substeps, hessian,
+                               retry_solver, solver_options)
+
+    @classmethod
+    def from_design(cls, model: NonlinearModel, design: MPCDesign, *, solver: str = DEFAULT_SOLVER,
+                    on_failure: str = "fallback_lqr", reference: Callable[[float], float] | None = None,
+                    substeps: int = 1, hessian: str = "exact", retry_solver: str | None = "sqp-osqp",
+                    solver_options: dict | None = None) -> "NonlinearMPC":
+        """The NMPC of a linear :class:`~designs.mpc.MPCDesign`: the same horizon, period, weights,
+        terminal cost S, force, rate and soft bounds, slack penalty and Bryson scaling, with the
+        dynamics of the nonlinear ``model`` instead of the design's linear model."""
+        if not isinstance(model, NonlinearModel):
+            raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
+        if not isinstance(design, MPCDesign):
+            raise ValueError("design must be an MPCDesign (designs.mpc.mpc_design)")
+        self = cls.__new__(cls)
+        self._init_from_design(model, design, solver, on_failure, reference, substeps, hessian,
+                               retry_solver, solver_options)
+        return self
+
+    def _init_from_design(self, model, design: MPCDesign, solver, on_failure, reference, substeps,
+                          hessian, retry_solver, solver_options) -> None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if solver not in SOLVERS:
@@ -159,42 +179,28 @@ class NonlinearMPC:
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {hessian!r}")
         if retry_solver is not None and retry_solver not in SOLVERS:
             raise ValueError(f"retry_solver must be None or one of {SOLVERS}, got {retry_solver!r}")
+        if tuple(design.model.state_names) != tuple(model.state_names):
+            raise ValueError(f"design states {design.model.state_names} differ from the model's {model.state_names}")
+        if np.any(np.asarray(design.model.x_op) != 0.0) or np.any(np.asarray(design.model.u_op) != 0.0):
+            raise ValueError("design: the NMPC works in absolute states; its design must be linearized at upright rest")
+        self.design = design
         self.hessian = hessian
         self.retry_solver = None if retry_solver == solver else retry_solver
         self.on_failure = check_failure_policy(on_failure)
         n_x = model.n_x
-        Q, R = check_cost_weights(Q, R, model.state_names, model.control_input)
-        F_max_v = _positive_or_none("F_max", F_max)
-        if F_max_v is None:
-            raise ValueError("F_max must be a positive finite number [N], got None")
-        self.dF_max = _positive_or_none("dF_max", dF_max)
-        soft_index, soft_bound = [], []
-        for name, state, value in (("x_max", TRACK_STATE, x_max), ("theta_max", ANGLE_STATE, theta_max)):
-            v = _positive_or_none(name, value)
-            if v is not None:
-                soft_index.append(model.state_names.index(state))
-                soft_bound.append(v)
-        for name, value, strict in (("slack_l1", slack_l1, True), ("slack_l2", slack_l2, False)):
-            v = float(value)
-            if not np.isfinite(v) or v < 0 or (strict and v == 0):
-                raise ValueError(f"{name} must be a finite number {'> 0' if strict else '>= 0'}, got {value!r}")
-
-        self.model, self.dt, self.horizon = model, float(dt), int(horizon)
-        self.Q, self.R, self.F_max = Q, R, F_max_v
-        self.soft_index, self.soft_bound = tuple(soft_index), np.array(soft_bound, float)
+        self.model, self.dt, self.horizon = model, design.dt, design.horizon
+        self.Q, self.R, self.F_max, self.F_min = design.Q, design.R, design.F_max, design.F_min
+        self.dF_max = design.dF_max
+        self.soft_index, self.soft_bound = design.soft_index, design.soft_bound
         self.solver_name, self.reference, self.substeps = solver, reference, int(substeps)
-        lin_d = discretize(linearize(model, inputs=(model.control_input,)), self.dt)
-        self.lqr = dlqr(lin_d.A, lin_d.B, Q, R, dt=self.dt)
-        self.S = self.lqr.S
-        diag = np.diag(Q)
-        xs = np.ones(n_x)
-        for i, b in zip(soft_index, soft_bound):
-            xs[i] = b
-        self.x_scale = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), xs)
-        self.u_scale = float(1.0 / np.sqrt(R[0, 0]))
+        self.lqr = design.lqr
+        self.S = design.S
+        self.x_scale = np.asarray(design.x_scale, float)
+        self.u_scale = float(design.u_scale[0])
+        slack_l1, slack_l2 = design.slack_l1, design.slack_l2
         self._n_plant = n_x
         n_xa = n_x + (1 if self.dF_max is not None else 0)   # + previous force, scaled
-        self.layout = StageLayout(self.horizon, n_xa, 1, len(soft_index))
+        self.layout = StageLayout(self.horizon, n_xa, 1, len(self.soft_index))
         self._build(float(slack_l1), float(slack_l2), solver_options or {})
         self._shift = self.layout.shift()
         self._x_idx = self.layout.all_x()
@@ -279,7 +285,7 @@ class NonlinearMPC:
         lbw = np.full(L.n_w, -np.inf)
         ubw = np.full(L.n_w, np.inf)
         for k in range(N):
-            lbw[L.u(k)] = -self.F_max / us
+            lbw[L.u(k)] = self.F_min / us
             ubw[L.u(k)] = self.F_max / us
             if n_s:
                 lbw[L.slack(k + 1)] = 0.0
@@ -351,7 +357,7 @@ class NonlinearMPC:
             known = last is not None
             xt0 = np.append(xt0, last[0] / self.u_scale if known else 0.0)
             # no previous force yet: a window the force bounds already imply (finite, inactive)
-            window = self._dFt if known else 2.0 * self.F_max / self.u_scale
+            window = self._dFt if known else (self.F_max - self.F_min) / self.u_scale
             lbg[self._row_rate0] = -window
             ubg[self._row_rate0] = window
         r = 0.0 if self.reference is None else float(self.reference(t))
@@ -450,7 +456,7 @@ class NonlinearMPC:
                   "slack_max": float("nan"), "violation_now": float("nan")}
         x0 = x if x.shape == (self._n_plant,) else np.full(self._n_plant, np.nan)
         return apply_failure_policy(
-            self.on_failure, status, x0, self.lqr.K, np.zeros(1), -self.F_max, self.F_max,
+            self.on_failure, status, x0, self.lqr.K, np.zeros(1), self.F_min, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
 
 

@@ -346,17 +346,15 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
 
 
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
-    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4)."""
+    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4), on the linear MPC's design."""
+    from designs.mpc import mpc_design
     from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
-    lim = _mpc_limits(ctx)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
     kwargs = {} if params["solver"] is None else {"solver": params["solver"]}
-    if lim["dF_max"] is not None:
-        kwargs["dF_max"] = lim["dF_max"]
-    ctrl = NonlinearMPC(ctx.nonlinear, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
-                        lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
-                        reference=ctx.reference, **kwargs)
+    ctrl = NonlinearMPC.from_design(ctx.nonlinear, d, on_failure=params["on_failure"],
+                                    reference=ctx.reference, **kwargs)
     return Built(ctrl, DESIGN_STATES, {"gains": {}, "poles": [], "horizon": params["horizon"],
                                        "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
                                        "margins": {}})
