@@ -22,8 +22,9 @@ __all__ += [
 
 from designs.mpc import MPCDesign, QPLayout, mpc_design
 from designs.mpc_osqp import MPCSolverError, OsqpMPC
+from designs.mpc_active_set import ActiveSetMPC
 from designs.mpc_cvxpy import CvxpyMPC, cvxpy_first_move
 from designs.nmpc_casadi import NonlinearMPC
 
-__all__ += ["MPCDesign", "QPLayout", "mpc_design", "MPCSolverError", "OsqpMPC", "CvxpyMPC", "cvxpy_first_move",
+__all__ += ["MPCDesign", "QPLayout", "mpc_design", "MPCSolverError", "OsqpMPC", "ActiveSetMPC", "CvxpyMPC", "cvxpy_first_move",
             "NonlinearMPC"]

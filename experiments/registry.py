@@ -345,6 +345,20 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
     return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
+def build_mpc_active_set(ctx: DesignContext, params) -> Built:
+    """Constrained linear MPC (the mpc-osqp problem) on a dual active-set solver of the condensed
+    QP, factorized at design time and warm started from the shifted previous multipliers."""
+    from designs.mpc import mpc_design
+    from designs.mpc_active_set import ActiveSetMPC
+
+    Q, R = _weights(ctx, params)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
+    ctrl = ActiveSetMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
+    summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
+               "margins": _margins(ctx, d.lqr.K)}
+    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
+
+
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
     """Nonlinear MPC on the CasADi twin (multiple shooting, RK4), on the linear MPC's design."""
     from designs.mpc import mpc_design
@@ -427,6 +441,9 @@ KINDS: dict[str, Kind] = {
     "mpc-osqp": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
                       "on_failure": _ON_FAILURE},
                      build_mpc_osqp, build_mpc_osqp.__doc__, needs=("force",)),
+    "mpc-active-set": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
+                            "on_failure": _ON_FAILURE},
+                           build_mpc_active_set, build_mpc_active_set.__doc__, needs=("force",)),
     "nmpc-casadi": Kind({**_QR, "horizon": ParamSpec("int", 15, "prediction horizon N [samples]"),
                          "solver": ParamSpec("string", None, "CasADi solver (default: the MPC module's)"),
                          "on_failure": _ON_FAILURE},

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cosim import FmuPlant, Schedule, run_closed_loop
-from designs import (LQGController, LQIController, NonlinearMPC, OsqpMPC, PIDController, StateFeedbackController,
+from designs import (ActiveSetMPC, LQGController, LQIController, NonlinearMPC, OsqpMPC, PIDController, StateFeedbackController,
                      default_cascade_tuning, discretize, dlqr, kalman, lqi, mpc_design)
 from plants import cartpole_model
 
@@ -31,6 +31,7 @@ def _controllers(lin, reference):
         "pid": (PIDController(default_cascade_tuning(), DT, u_max=20.0, reference=reference,
                               y_names=("x", "theta")), ("x", "theta")),
         "mpc-osqp": (OsqpMPC(mpc_design(md, 20, Q, R, F_max=20.0, x_max=1.0), reference=reference), None),
+        "mpc-active-set": (ActiveSetMPC(mpc_design(md, 20, Q, R, F_max=20.0, x_max=1.0), reference=reference), None),
         "nmpc-casadi": (NonlinearMPC(cartpole_model(), DT, 10, Q, R, F_max=20.0, x_max=1.0,
                                      reference=reference), None),
     }
@@ -42,7 +43,7 @@ def plants(cartpole_fmu):
         yield {None: full, ("x", "theta"): partial}
 
 
-@pytest.mark.parametrize("name", ["state-feedback", "lqi", "lqg", "pid", "mpc-osqp", "nmpc-casadi"])
+@pytest.mark.parametrize("name", ["state-feedback", "lqi", "lqg", "pid", "mpc-osqp", "mpc-active-set", "nmpc-casadi"])
 def test_setpoint_step_is_recorded(plants, lin, name):
     ctrl, outputs = _controllers(lin, setpoint)[name]
     traj = run_closed_loop(plants[outputs], ctrl, Schedule(duration=1.0, control_period=DT, comm_step=0.01))

@@ -21,7 +21,7 @@ EXPECTED = {
                         "comm_step, delay_periods, on_controller_error, seeds, plant, design, constraints, cost, settling, "
                         "controllers, scenarios, sweep"),
     "unknown_kind": ("controllers[0].kind", "unknown value 'lqr2'; allowed: lqr, pole-placement, lqi, "
-                     "lqg, mpc-osqp, nmpc-casadi, pid"),
+                     "lqg, mpc-osqp, mpc-active-set, nmpc-casadi, pid"),
     "unknown_state_in_x0": ("scenarios[0].x0.phi", "'phi' is not one of plant.states; allowed: x, v, theta, omega"),
     "wrong_type_duration": ("duration", "must be a number, got string '1.0'; allowed: a finite number"),
     "negative_duration": ("duration", "must be > 0, got -1.0; allowed: a number > 0"),
