@@ -702,3 +702,67 @@ class LinearMPCController:
             self.on_failure, solver_status, x0, self._K, self._u_op, self.design.F_min,
             self.design.F_max, self._last_input(), extras, t0,
         )
+
+
+#: Clarabel settings of the reference solution (benchmarks, tests): gaps and feasibility 1e-12.
+CLARABEL_REFERENCE: dict = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, tol_ktratio=1e-10,
+                                max_iter=400)
+
+
+class ClarabelReference:
+    """The reference solution of a design: its scaled sparse QP (:func:`build_qp`) solved by
+    Clarabel at :data:`CLARABEL_REFERENCE`, independent of any warm start. ``solve(x, u_prev,
+    reference)`` takes the absolute state (n_x,), the last applied force [N] (None: no rate
+    window on the first move) and the absolute cart setpoint [m] (None: the operating point);
+    it returns (first move [N], status, z). "AlmostSolved" (Clarabel's reduced accuracy,
+    reached at 1e-12 on some states) is accepted; any other status raises."""
+
+    def __init__(self, design: MPCDesign, settings: dict | None = None) -> None:
+        self.design = design
+        self.qp = build_qp(design)
+        self._solver = ClarabelRetry(self.qp.P, self.qp.A, {**CLARABEL_REFERENCE, **(settings or {})})
+
+    def solve(self, x, u_prev=None, reference: float | None = None) -> tuple[float, str, np.ndarray]:
+        d, qp, L = self.design, self.qp, self.qp.layout
+        l = np.clip(qp.l, -QP_INFTY, QP_INFTY)
+        u = np.clip(qp.u, -QP_INFTY, QP_INFTY)
+        xt = (np.asarray(x, float) - d.model.x_op) / d.x_scale
+        l[L.row_initial()] = xt
+        u[L.row_initial()] = xt
+        if L.has_rate and u_prev is not None:
+            c = (np.atleast_1d(np.asarray(u_prev, float)) - d.model.u_op) / d.u_scale
+            lim = d.dF_max / d.u_scale
+            l[L.row_rate(0)] = c - lim
+            u[L.row_rate(0)] = c + lim
+        r = 0.0 if reference is None else float(reference) - float(d.model.x_op[d.position_index])
+        q = qp.q0 + qp.q_ref.sum(axis=1) * r
+        solved, status, _, z, _ = self._solver.solve(q, l, u)
+        if not solved and status != "AlmostSolved":
+            raise RuntimeError(f"Clarabel reference: {status}")
+        return float(d.model.u_op[0] + z[L.u(0)][0] * d.u_scale[0]), status, z
+
+    def active(self, z: np.ndarray, x, u_prev=None, tol: float = 1e-7) -> dict[str, bool]:
+        """Which inequalities hold with equality (or are violated, for soft bounds) at the
+        reference optimum z: {"force", "rate", "track", "angle"} (tol in scaled units)."""
+        d, L = self.design, self.qp.layout
+        Du = float(d.u_scale[0])
+        u = d.model.u_op[0] + np.array([z[L.u(k)][0] for k in range(L.horizon)]) * Du
+        out = {"force": bool(np.any(u >= d.F_max - tol * Du) or np.any(u <= d.F_min + tol * Du))}
+        out["rate"] = False
+        if d.dF_max is not None:
+            prev = np.concatenate([[np.nan if u_prev is None else float(np.atleast_1d(u_prev)[0])], u[:-1]])
+            du = np.abs(u - prev)
+            out["rate"] = bool(np.nanmax(du) >= d.dF_max - tol * Du) if np.any(np.isfinite(du)) else False
+        xs = z[L.x_all()].reshape(L.horizon + 1, d.n_x) * d.x_scale + d.model.x_op
+        for name, state in (("track", TRACK_STATE), ("angle", ANGLE_STATE)):
+            out[name] = False
+            if state in d.model.state_names:
+                i = d.model.state_names.index(state)
+                if i in d.soft_index:
+                    b = d.soft_bound[d.soft_index.index(i)]
+                    out[name] = bool(np.any(np.abs(xs[1:, i]) >= b - tol * d.x_scale[i]))
+        return out
+
+    def is_hard(self, z: np.ndarray, x, u_prev=None, tol: float = 1e-7) -> bool:
+        """A step is hard when any inequality is active at the reference optimum."""
+        return any(self.active(z, x, u_prev, tol).values())
