@@ -1,4 +1,5 @@
-"""``python -m benchmarks [OUT_DIR]``: the MPC benchmark, then the co-simulation one if present."""
+"""``python -m benchmarks [OUT_DIR]``: the MPC benchmark, the hard-step MPC benchmark, then the
+co-simulation one if present."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ import sys
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     out_dir = args[0] if args else "build/bench"
-    from benchmarks import mpc
+    from benchmarks import mpc, mpc_hard
 
     mpc.main(out_dir)
+    print()
+    mpc_hard.main(out_dir)
     if importlib.util.find_spec("benchmarks.cosim") is not None:
         from benchmarks import cosim
 

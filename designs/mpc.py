@@ -705,8 +705,12 @@ class LinearMPCController:
 
 
 #: Clarabel settings of the reference solution (benchmarks, tests): gaps and feasibility 1e-12.
+#: The QP is Bryson-scaled already; Clarabel's own equilibration on top of it left the first
+#: move up to 3.6e-6 N off the exact (LQR) solution at an unconstrained state far from
+#: upright (v = −2.3 m/s, ω = 2.3 rad/s), 2e-8 N without it and with tight iterative refinement.
 CLARABEL_REFERENCE: dict = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, tol_ktratio=1e-10,
-                                max_iter=400)
+                                max_iter=400, equilibrate_enable=False, iterative_refinement_reltol=1e-16,
+                                iterative_refinement_abstol=1e-16, iterative_refinement_max_iter=50)
 
 
 class ClarabelReference:

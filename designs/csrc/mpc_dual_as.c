@@ -39,12 +39,6 @@
  */
 #include <math.h>
 #include <string.h>
-#ifdef DAS_DEBUG
-#include <stdio.h>
-#define DBG(...) fprintf(stderr, __VA_ARGS__)
-#else
-#define DBG(...)
-#endif
 
 typedef struct {
     int n, m, n_p, n_xp, max_iter;
@@ -241,13 +235,17 @@ int mpc_das_solve(mpc_das *s, const double *p, const double *w_add, int warm,
                 continue;
             }
         }
-        /* Newton point on F: K_FF y = −w_F − Σ_{v at upper} K_{F,v} ub_v */
+        /* Newton point on F: K_FF y = −w_F − Σ_{v at upper} K_{F,v} ub_v (the upper-bound
+         * set listed after F in free_idx, which has room for all n_v variables) */
+        int nu = 0;
+        for (int u = 0; u < nv; ++u) if (s->where[u] == AT_UPPER) s->free_idx[nf + nu++] = u;
         for (int q = 0; q < nf; ++q) {
             const int v = s->free_idx[q];
             double r = -w[s->vrow[v]];
             const double *Gr = s->G + (long)s->vrow[v] * m;
-            for (int u = 0; u < nv; ++u) {
-                if (s->where[u] == AT_UPPER) r -= Gr[s->vrow[u]] * x[u];
+            for (int c = 0; c < nu; ++c) {
+                const int u = s->free_idx[nf + c];
+                r -= Gr[s->vrow[u]] * x[u];
             }
             s->y[q] = r;
         }
