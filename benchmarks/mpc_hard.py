@@ -155,7 +155,7 @@ class OursOsqp:
 
     def move(self, x):
         s = self.c.step(0.0, x)
-        return float(s.u[0]), s.extras["iterations"], s.extras["solver"] != "osqp"
+        return float(s.u[0]), s.extras["iterations"], s.extras["solver"] not in ("osqp", "osqp+polish")
 
 
 class _CondensedSlacks:

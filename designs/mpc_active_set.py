@@ -332,6 +332,22 @@ class ActiveSetMPC(LinearMPCController):
         self._forget_inputs()
 
     def step(self, t: float, y) -> ControlStep:
+        return self._step(t, y, self._warm)
+
+    def set_multipliers(self, lam: np.ndarray) -> None:
+        """Start the next step from the row multipliers ``lam`` (m,) ≥ 0 of the condensed rows
+        (:attr:`CondensedQP.blocks` order), unshifted: how another solver's approximate duals
+        seed an exact active-set solve."""
+        lam = np.maximum(np.asarray(lam, float).reshape(-1), 0.0)
+        xp = self._work["x_prev"]
+        m = self.cq.m
+        alpha = np.minimum(lam, self.dual.brk)
+        xp[:m] = alpha
+        beta_rows = self._vrow[m:]
+        xp[m:] = lam[beta_rows] - alpha[beta_rows]
+        self._warm = 2
+
+    def _step(self, t: float, y, warm: int) -> ControlStep:
         t0 = time.perf_counter()
         y = np.asarray(y, dtype=float)
         x0 = y - self._x_op
@@ -351,7 +367,7 @@ class ActiveSetMPC(LinearMPCController):
             else:
                 p[n_x + 1] = (last.item(0) - self._u_op.item(0)) * self._ut_scale
         x_pred = np.empty(self._xp_shape)
-        code = self._fn(self._kernel_ptr, self._ptr["p"], w_add, self._warm, self._ptr["z"],
+        code = self._fn(self._kernel_ptr, self._ptr["p"], w_add, warm, self._ptr["z"],
                         x_pred.ctypes.data, self._ptr["info"])
         info = self._info
         iterations = int(info[0])

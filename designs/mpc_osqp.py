@@ -35,7 +35,7 @@ from designs.mpc import (  # noqa: F401 -- FAILURE_POLICIES, MPCSolverError, app
 #: (polishing costs one more sparse factorization, ~110 µs, per step).
 DEFAULT_OSQP_SETTINGS: dict = dict(
     eps_abs=1e-7, eps_rel=1e-7, rho=0.1, scaling=0, polishing=False, check_termination=5,
-    adaptive_rho=True, warm_starting=True, max_iter=250, verbose=False,
+    adaptive_rho=True, warm_starting=True, max_iter=50, verbose=False,
 )
 
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
@@ -124,7 +124,7 @@ class OsqpMPC(LinearMPCController):
 
     def __init__(self, design: MPCDesign, reference: Callable[[float], float] | None = None,
                  on_failure: str = "fallback_lqr", settings: dict | None = None,
-                 retry: bool = True, normalize_cost: bool = False) -> None:
+                 retry: bool = True, normalize_cost: bool = False, polish: bool = True) -> None:
         super().__init__(design, reference, on_failure)
         opts = dict(DEFAULT_OSQP_SETTINGS)
         opts.update(settings or {})
@@ -137,6 +137,12 @@ class OsqpMPC(LinearMPCController):
         problem.setup(qp.P, qp.q0.copy(), qp.A, self._l0.copy(), self._u0.copy(), **opts)
         self._solver = _OsqpHandle(problem)
         self._retry = ClarabelRetry(qp.P, qp.A) if retry else None
+        self._polisher = None
+        if polish and not normalize_cost:
+            from designs.mpc_active_set import ActiveSetMPC
+
+            self._polisher = ActiveSetMPC(design, reference=reference, on_failure=on_failure, retry=False)
+            self._polish_map = _dual_map(self._polisher.cq.blocks, L)
         # index arrays and buffers for the hot path
         self._rows_x0 = L.row_initial()
         self._z_u0 = L.u(0)
@@ -235,6 +241,17 @@ class OsqpMPC(LinearMPCController):
         except Exception as exc:   # noqa: BLE001 -- a solver fault is a failed solve, not a crash
             status_val, status, iterations = -1, f"exception: {exc}", -1
         used = "osqp"
+        if status_val != _SOLVED and self._polisher is not None and status_val != -1:
+            polished = self._polish(t, y, y_dual)
+            if polished is not None:
+                self._z_prev = z
+                self._y_prev = y_dual
+                extras = polished.extras
+                extras["iterations"] = int(iterations)
+                extras["solver_status"] = f"osqp: {status}; active-set polish: solved"
+                extras["solver"] = "osqp+polish"
+                return ControlStep(u=polished.u, status=STATUS_OK, solve_time=time.perf_counter() - t0,
+                                   extras=extras)
         if status_val != _SOLVED:
             if self._retry is None:
                 self._z_prev = None
@@ -264,3 +281,38 @@ class OsqpMPC(LinearMPCController):
             "violation_now": self._violation(y),
         }
         return self._solved(t0, u_cmd, STATUS_OK if used == "osqp" else STATUS_OK_RETRY, extras, r_abs)
+
+    def _polish(self, t: float, y_state: np.ndarray, y_dual: np.ndarray) -> ControlStep | None:
+        """The exact optimum from OSQP's unfinished iterate: its inequality multipliers seed the
+        dual active-set kernel on the condensed QP (designs.mpc_active_set), which finishes the
+        active set; None if the kernel gives up too."""
+        rows, sign = self._polish_map
+        self._polisher.set_multipliers(sign * y_dual[rows])
+        self._polisher._u_applied = self._u_applied
+        self._polisher._u_cmd_last = self._u_cmd_last
+        step = self._polisher._step(t, y_state, 2)
+        if step.extras.get("solver") != "active-set":
+            return None
+        step.extras["polish_iterations"] = step.extras.pop("iterations")
+        step.extras.pop("active_rows", None)
+        self._u_cmd_last = step.u
+        return step
+
+
+def _dual_map(blocks: dict, L) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of the condensed QP, the sparse QP row with the same constraint and the sign
+    that turns OSQP's multiplier into the condensed row's (upper rows +y, lower rows −y)."""
+    rows, sign = [], []
+    for name, sl in blocks.items():
+        count = sl.stop - sl.start
+        if name.startswith("input"):
+            idx = [L.row_input(k).start for k in range(count)]
+        elif name.startswith("rate"):
+            idx = [L.row_rate(k).start for k in range(count)]
+        else:
+            n_s = L.n_soft
+            acc = L.row_soft_upper if name == "soft_upper" else L.row_soft_lower
+            idx = [acc(i // n_s + 1).start + i % n_s for i in range(count)]
+        rows += idx
+        sign += [1.0 if name.endswith("upper") else -1.0] * count
+    return np.array(rows, dtype=int), np.array(sign)

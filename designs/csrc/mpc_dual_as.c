@@ -160,7 +160,9 @@ static void row_gradient(mpc_das *s) {
 }
 
 /*
- * Solve for parameter p. warm != 0 starts from the previous variables shifted; w_add is added
+ * Solve for parameter p. warm = 1 starts from the previous variables shifted one stage, warm = 2
+ * from x_prev as it is (a point given by the caller, e.g. another solver's multipliers), warm = 0
+ * cold; w_add is added
  * to w (a huge value switches a row off). Writes z (n), x_pred (n_xp) and info[0] =
  * iterations, info[1] = largest σ, info[2] = size of the final free set + upper-bound set.
  * Returns a DAS_* status.
@@ -183,7 +185,7 @@ int mpc_das_solve(mpc_das *s, const double *p, const double *w_add, int warm,
     for (int v = 0; v < nv; ++v) { x[v] = 0.0; s->where[v] = AT_LOWER; }
     if (warm && any_violated) {
         for (int i = 0; i < m; ++i) {
-            const int src = s->shift[i];
+            const int src = warm == 2 ? i : s->shift[i];
             if (src < 0 || w_add[i] >= 1e29) continue;
             x[i] = s->x_prev[src];
             if (s->vbeta[i] >= 0) x[s->vbeta[i]] = s->x_prev[s->vbeta[src]];

@@ -47,9 +47,10 @@ def random_feasible_states(n: int, seed: int, oracle: CvxpyMPC) -> list[np.ndarr
 
 
 def solved_status(step) -> str:
-    """The status a solved step must carry: "ok" from OSQP, "ok_retry" from the Clarabel retry."""
-    assert step.extras["solver"] in ("osqp", "clarabel"), step.extras
-    return STATUS_OK if step.extras["solver"] == "osqp" else STATUS_OK_RETRY
+    """The status a solved step must carry: "ok" from OSQP (alone or finished by the active-set
+    polish), "ok_retry" from the Clarabel retry."""
+    assert step.extras["solver"] in ("osqp", "osqp+polish", "clarabel"), step.extras
+    return STATUS_OK if step.extras["solver"] != "clarabel" else STATUS_OK_RETRY
 
 
 def test_layout_blocks_partition_vector_and_rows():
@@ -169,9 +170,9 @@ def test_state_outside_the_bounds_is_handled_by_the_slack(design, oracle, x, vio
 
 def test_cart_riding_the_track_bound_is_solved_in_every_step(model_d):
     """large_tilt's setting (N = 40, |F| ≤ 15 N, |x| ≤ 0.3 m, |θ| ≤ 0.5 rad soft): with the cart
-    on the track end ADMM needs 1e4–1e5 iterations, so OSQP stops at max_iter and the step is
-    solved by the Clarabel retry, whose solver is set up once and then only updated. Every step
-    of a walk along the bound must return the Clarabel/cvxpy move, never a fallback."""
+    on the track end ADMM needs 1e4–1e5 iterations, so OSQP stops at max_iter and its
+    multipliers seed the active-set polish, which finishes the step exactly. Every step of a
+    walk along the bound must return the Clarabel/cvxpy move, never a retry or a fallback."""
     d = mpc_design(model_d, 40, Q, R, 15.0, x_max=0.3, theta_max=0.5)
     ctrl = OsqpMPC(d, on_failure="raise")
     solvers = set()
@@ -179,9 +180,14 @@ def test_cart_riding_the_track_bound_is_solved_in_every_step(model_d):
         x = np.array([xp, 0.01, -0.074, 0.247])
         step = ctrl.step(0.0, x)
         solvers.add(step.extras["solver"])
-        assert step.status == solved_status(step)
+        assert step.status == STATUS_OK, step.extras["solver_status"]
         assert abs(step.u[0] - cvxpy_solve(d, x).u[0]) <= 1e-4, xp
-    assert "clarabel" in solvers
+    assert "osqp+polish" in solvers and "clarabel" not in solvers
+    # without the polish the same walk is solved by the Clarabel retry
+    plain = OsqpMPC(d, on_failure="raise", polish=False)
+    x = np.array([0.3, 0.01, -0.074, 0.247])
+    step = plain.step(0.0, x)
+    assert step.extras["solver"] == "clarabel" and abs(step.u[0] - cvxpy_solve(d, x).u[0]) <= 1e-4
 
 
 def test_l1_penalty_is_exact(model_d):
@@ -215,20 +221,23 @@ def test_reference_and_rate_bound_equal_clarabel(model_d):
 def test_forced_failure_triggers_each_policy(design):
     x = np.array([0.2, 0.0, 0.25, 0.5])
     few = {"max_iter": 1}
-    rescued = OsqpMPC(design, on_failure="raise", settings=few).step(0.0, x)   # Clarabel retry
+    polished = OsqpMPC(design, on_failure="raise", settings=few).step(0.0, x)  # active-set polish
+    assert polished.status == STATUS_OK and polished.extras["solver"] == "osqp+polish"
+    assert abs(polished.u[0] - CvxpyMPC(design).solve(x).u[0]) <= 1e-4
+    rescued = OsqpMPC(design, on_failure="raise", settings=few, polish=False).step(0.0, x)   # Clarabel retry
     assert rescued.status == STATUS_OK_RETRY and rescued.extras["solver"] == "clarabel"
     assert rescued.extras["solver_status"].startswith("osqp: maximum iterations reached; clarabel: Solved")
     assert abs(rescued.u[0] - CvxpyMPC(design).solve(x).u[0]) <= 1e-4
-    fb = OsqpMPC(design, on_failure="fallback_lqr", settings=few, retry=False).step(0.0, x)
+    fb = OsqpMPC(design, on_failure="fallback_lqr", settings=few, retry=False, polish=False).step(0.0, x)
     assert fb.status == STATUS_FALLBACK_LQR
     assert fb.extras["solver_status"] == "maximum iterations reached"
     assert fb.u[0] == pytest.approx(np.clip(-(design.lqr.K @ x)[0], -F_MAX, F_MAX))
-    hold = OsqpMPC(design, on_failure="hold_last", settings=few, retry=False)
+    hold = OsqpMPC(design, on_failure="hold_last", settings=few, retry=False, polish=False)
     hold.observe_applied(0.0, np.array([1.25]))
     st = hold.step(0.0, x)
     assert st.status == STATUS_HOLD_LAST and st.u[0] == 1.25
     with pytest.raises(MPCSolverError, match="maximum iterations"):
-        OsqpMPC(design, on_failure="raise", settings=few, retry=False).step(0.0, x)
+        OsqpMPC(design, on_failure="raise", settings=few, retry=False, polish=False).step(0.0, x)
 
 
 def test_nan_state_is_a_failure_not_a_crash(design):

@@ -114,12 +114,13 @@ def test_closed_loop_from_a_large_tilt_equals_clarabel(model_d):
 
 
 def test_osqp_first_move_equals_clarabel_cold_and_warm(design, constrained_states):
+    """mpc-osqp, never retried: where ADMM stops at max_iter its multipliers seed the polish."""
     cold, warm = OsqpMPC(design), OsqpMPC(design)
     for x, u_prev, u_ref in constrained_states:
         cold.reset()
         for ctrl in (cold, warm):
             s = _step(ctrl, x, u_prev)
-            assert s.extras["solver"] in ("osqp", "clarabel"), s.extras["solver_status"]
+            assert s.extras["solver"] in ("osqp", "osqp+polish"), s.extras["solver_status"]
             assert abs(s.u[0] - u_ref) <= TOL_OSQP_N, (x, u_prev, s.u[0], u_ref, s.extras["solver"])
 
 
