@@ -373,7 +373,8 @@ class ActiveSetMPC(LinearMPCController):
         iterations = int(info[0])
         if code == 0:
             self._warm = 1
-            u_cmd = self._u_op + self._z[0] * self._u_scale
+            # the force bound holds exactly at the optimum; the clip removes rounding (~1e-15 N)
+            u_cmd = np.clip(self._u_op + self._z[0] * self._u_scale, self.design.F_min, self.design.F_max)
             extras = {"iterations": iterations, "solver_status": "solved", "solver": self.solver_label,
                       "x_pred": x_pred, "slack_max": info.item(1), "violation_now": self._violation(y),
                       "active_rows": int(info[2])}

@@ -92,3 +92,30 @@ def main() -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+class quiet_c_output:
+    """Context manager: whatever C or C++ code writes to the process's stdout and stderr (file
+    descriptors 1 and 2) inside it is discarded — CasADi's dump of a failing QP's matrices,
+    OSQP's or HPIPM's own error lines — while Python's own streams are untouched. The C stdio
+    buffers are flushed before the descriptors are restored, so nothing leaks out later.
+    Process-wide: meant around one solver call of a single-threaded controller."""
+
+    _libc = None
+
+    def __enter__(self):
+        if quiet_c_output._libc is None:
+            quiet_c_output._libc = ctypes.CDLL(None)
+        self._saved = [os.dup(1), os.dup(2)]
+        self._null = os.open(os.devnull, os.O_WRONLY)
+        self._libc.fflush(None)
+        os.dup2(self._null, 1)
+        os.dup2(self._null, 2)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._libc.fflush(None)
+        for fd, saved in zip((1, 2), self._saved):
+            os.dup2(saved, fd)
+            os.close(saved)
+        os.close(self._null)

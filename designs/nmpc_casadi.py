@@ -32,6 +32,7 @@ import numpy as np
 from cosim.protocol import STATUS_OK, STATUS_OK_RETRY, ControlStep
 from designs.linear_model import discretize
 from designs.linearize import linearize
+from designs.native import quiet_c_output
 from designs.mpc import TRACK_STATE, MPCDesign, apply_failure_policy, check_failure_policy, mpc_design
 from plants.casadi_model import NonlinearModel, rk4
 
@@ -414,7 +415,8 @@ class NonlinearMPC:
         the KKT matrix of an indefinite QP far from upright) is a failed solve, not an
         exception of ``step``: its status is "exception: <last line of the message>"."""
         try:
-            sol = solver(**args)
+            with quiet_c_output():     # CasADi dumps a failing QP's matrices on stdout
+                sol = solver(**args)
         except Exception as exc:   # noqa: BLE001 -- any solver fault is data, see docstring
             return False, f"exception: {_last_line(exc)}", _iter_count(solver), None
         stats = solver.stats()

@@ -32,6 +32,10 @@ name = "mpc-osqp"
 kind = "mpc-osqp"
 horizon = 20
 [[controllers]]
+name = "mpc-active-set"
+kind = "mpc-active-set"
+horizon = 20
+[[controllers]]
 name = "nmpc-casadi"
 kind = "nmpc-casadi"
 horizon = 15
@@ -53,6 +57,7 @@ def batch(tmp_path_factory, cartpole_fmu, experiment_file, run_files) -> Path:
         experiment_file(d, "tilt", cartpole_fmu,
                         '[[controllers]]\nname = "lqr"\nkind = "lqr"\n'
                         '[[controllers]]\nname = "mpc-osqp"\nkind = "mpc-osqp"\nhorizon = 40\n'
+                        '[[controllers]]\nname = "mpc-active-set"\nkind = "mpc-active-set"\nhorizon = 40\n'
                         '[[controllers]]\nname = "nmpc-casadi"\nkind = "nmpc-casadi"\nhorizon = 25\n'
                         '[[scenarios]]\nname = "tilt 0.3"\nx0 = { theta = 0.3 }\n',
                         duration=3.0, constraints="force = 15.0\ntrack = 0.3\nangle = 0.5"),
@@ -95,7 +100,7 @@ def test_clipped_lqr_leaves_the_track(results):
     assert float(lqr["saturation_frac"]) > 0               # the clipped LQR hits the 15 N bound
 
 
-@pytest.mark.parametrize("mpc", ["mpc-osqp", "nmpc-casadi"])
+@pytest.mark.parametrize("mpc", ["mpc-osqp", "mpc-active-set", "nmpc-casadi"])
 def test_mpc_violates_the_track_less_than_clipped_lqr(results, mpc):
     lqr, r = results["tilt"]["lqr"], results["tilt"][mpc]
     assert r["success"] == "true", (mpc, r["failure_reason"])
