@@ -23,15 +23,17 @@ from typing import Any, Mapping, NoReturn
 
 import numpy as np
 
+from experiments.metrics import VIOLATION_RTOL
 from experiments.registry import KINDS, ParamSpec
+from experiments.requirements import Requirements, parse_requirements
 
 #: Keys allowed at each level of an experiment file.
 TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "delay_periods",
             "on_controller_error", "seeds", "plant", "design", "constraints", "cost", "settling", "controllers",
-            "scenarios", "sweep")
+            "scenarios", "sweep", "requirements")
 PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set")
 DESIGN_KEYS = ("model", "parameters")
-CONSTRAINT_KEYS = ("force", "track", "angle", "rate")
+CONSTRAINT_KEYS = ("force", "track", "angle", "rate", "violation_tolerance")
 COST_KEYS = ("Q", "R")
 SETTLING_KEYS = ("band", "x_abs", "theta_abs", "final_window")
 SCENARIO_KEYS = ("name", "x0", "setpoints", "disturbances", "noise", "plant_parameters")
@@ -120,12 +122,14 @@ class DesignConfig:
 @dataclass(frozen=True)
 class Constraints:
     """Limits (None = none). force [N]: actuator saturation and the MPC bound; track [m]: |x|;
-    angle [rad]: |theta|; rate [N/s]: actuator rate limit."""
+    angle [rad]: |theta|; rate [N/s]: actuator rate limit; violation_tolerance: relative
+    tolerance of the violation metrics (|s| > (1 + tol) · limit violates)."""
 
     force: float | None = None
     track: float | None = None
     angle: float | None = None
     rate: float | None = None
+    violation_tolerance: float = VIOLATION_RTOL
 
 
 @dataclass(frozen=True)
@@ -224,6 +228,7 @@ class ExperimentConfig:
     controllers: tuple[ControllerConfig, ...]
     scenarios: tuple[Scenario, ...]
     sweep: SweepConfig | None
+    requirements: Requirements = Requirements()
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-serializable data (for experiment.json)."""
@@ -247,6 +252,7 @@ class ExperimentConfig:
             "sweep": None if self.sweep is None else {
                 "kind": self.sweep.kind, "draws": self.sweep.draws, "seed": self.sweep.seed,
                 "parameters": thaw(self.sweep.parameters)},
+            "requirements": {**self.requirements.to_dict(), "objective": self.requirements.objective},
         }
 
 
@@ -257,7 +263,8 @@ def _plant_dict(p: PlantConfig) -> dict:
 
 
 def _constraints_dict(c: Constraints) -> dict:
-    return {"force": c.force, "track": c.track, "angle": c.angle, "rate": c.rate}
+    return {"force": c.force, "track": c.track, "angle": c.angle, "rate": c.rate,
+            "violation_tolerance": c.violation_tolerance}
 
 
 def _settling_dict(s: SettlingConfig) -> dict:
@@ -505,6 +512,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
         comm_step=comm, delay_periods=delay, on_controller_error=on_error, seeds=tuple(seeds), plant=plant, design=design,
         constraints=constraints, cost=cost, settling=settling, controllers=controllers,
         scenarios=scenarios, sweep=sweep,
+        requirements=parse_requirements(top.table("requirements"), _constraints_dict(constraints)),
     )
     if sweep is not None:
         _check_sweep_paths(top, config)
@@ -590,7 +598,8 @@ def _parse_design(top: _Table, plant: PlantConfig, fv: FmuVariables) -> DesignCo
 def _parse_constraints(top: _Table) -> Constraints:
     t = top.table("constraints")
     t.check_keys(CONSTRAINT_KEYS)
-    return Constraints(**{k: t.number(k, None, positive=True) for k in CONSTRAINT_KEYS})
+    limits = {k: t.number(k, None, positive=True) for k in CONSTRAINT_KEYS if k != "violation_tolerance"}
+    return Constraints(**limits, violation_tolerance=t.number("violation_tolerance", VIOLATION_RTOL, nonneg=True))
 
 
 def _parse_cost(top: _Table) -> CostConfig:

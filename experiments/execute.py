@@ -16,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
+from experiments.capture import captured_output
+from experiments.metrics import (
+    VIOLATION_RTOL, MetricSettings, compute_metrics, failed_metrics, setpoint_values,
+)
 from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignContext
 
 #: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
@@ -49,6 +52,7 @@ def metric_settings(run: dict) -> MetricSettings:
         R=float(run["cost"]["R"][0][0]),
         setpoints=tuple((float(a), float(b)) for a, b in run["scenario"]["setpoints"]),
         band=st["band"], x_abs=st["x_abs"], theta_abs=st["theta_abs"], final_window=st["final_window"],
+        violation_tolerance=c.get("violation_tolerance", VIOLATION_RTOL),
     )
 
 
@@ -133,8 +137,17 @@ def execute_run(task: dict) -> dict:
     """Run one task ``{"key", "run", "fmu_path", "fmu_sha256"}``; never raises.
 
     Returns ``{"key", "metrics": {metric column: value}, "success", "failure_reason",
-    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s"}``.
+    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s",
+    "output"}``; ``output`` is whatever the run printed on file descriptors 1 and 2 (solver
+    messages), captured (:mod:`experiments.capture`) instead of reaching the terminal.
     """
+    with captured_output() as out:
+        result = _execute_run(task)
+    result["output"] = out.text
+    return result
+
+
+def _execute_run(task: dict) -> dict:
     from cosim import Schedule, run_closed_loop
 
     wall = time.perf_counter()

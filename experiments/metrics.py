@@ -14,6 +14,12 @@ Conventions shared by all metrics
   step), so every controller is judged against the same reference.
 * Behaviour metrics (settling times, overshoot, steady-state error, cost) are NaN for a run
   that failed (``success`` false): a truncated run must not look cheap or settled.
+* An undefined (NaN) value always has one reason (:func:`undefined_reason`): ``not settled``
+  (a settling time whose error is still outside its band at the end), ``not configured``
+  (a violation metric of a limit the experiment does not set) or ``run failed``.
+* A bound is violated only beyond a tolerance: |s| > (1 + tol) · limit with
+  tol = ``violation_tolerance`` (default 1e-6, ``[constraints] violation_tolerance``), so a
+  solver that meets a hard bound to its own tolerance is not counted as violating it.
 """
 
 from __future__ import annotations
@@ -39,6 +45,14 @@ CONSTRAINTS = {"force": "N", "track": "m", "angle": "rad"}
 SATURATION_RTOL = 1e-6
 #: A setpoint step at time T applies from t ≥ T − SETPOINT_TIME_TOL [s].
 SETPOINT_TIME_TOL = 1e-12
+#: Default relative tolerance of the violation metrics: |s| > (1 + tol) · limit violates.
+VIOLATION_RTOL = 1e-6
+
+#: Why a metric can be undefined (NaN), as written into the results and shown by the reports.
+NOT_SETTLED = "not settled"
+NOT_CONFIGURED = "not configured"
+RUN_FAILED = "run failed"
+UNDEFINED_REASONS = (NOT_SETTLED, NOT_CONFIGURED, RUN_FAILED)
 
 
 @dataclass(frozen=True)
@@ -57,6 +71,7 @@ class MetricSettings:
     band : relative settling band (fraction of the peak error), e.g. 0.02
     x_abs, theta_abs : absolute floors of the settling bands [m], [rad]
     final_window : fraction of the run at its end over which ``ss_error_x`` averages
+    violation_tolerance : relative tolerance of the violation metrics (|s| > (1 + tol) · limit)
     """
 
     states: tuple[str, ...] = ("x", "v", "theta", "omega")
@@ -72,6 +87,7 @@ class MetricSettings:
     x_abs: float = 0.005
     theta_abs: float = 0.002
     final_window: float = 0.1
+    violation_tolerance: float = VIOLATION_RTOL
 
     @property
     def position(self) -> str:
@@ -120,17 +136,20 @@ def settling_time(t: np.ndarray, e: np.ndarray, band: float, band_abs: float,
     return float(t[last + 1] - t0)
 
 
-def violation_stats(t: np.ndarray, s: np.ndarray, limit: float | None) -> tuple[float, float, float, float]:
-    """(count, time [s], max, integral) of the excess ``max(0, |s_k| − limit)`` of samples ``s``.
+def violation_stats(t: np.ndarray, s: np.ndarray, limit: float | None,
+                    rtol: float = VIOLATION_RTOL) -> tuple[float, float, float, float]:
+    """(count, time [s], max, integral) of the excess of samples ``s`` over ``limit``.
 
-    count: samples with excess > 0; time: Σ Δt over intervals whose left sample is in
-    excess; max: largest excess (0 if none); integral: rectangle-rule ∫ excess dt.
-    All NaN when ``limit`` is None (no such constraint configured).
+    A sample violates the bound when |s_k| > (1 + rtol) · limit; its excess is then
+    |s_k| − limit (measured from the bound itself), else 0. count: violating samples; time:
+    Σ Δt over intervals whose left sample violates; max: largest excess (0 if none);
+    integral: rectangle-rule ∫ excess dt. All NaN when ``limit`` is None (not configured).
     """
     if limit is None:
         return (math.nan,) * 4
-    excess = np.maximum(np.abs(np.asarray(s, dtype=float)) - limit, 0.0)
-    over = excess > 0
+    mag = np.abs(np.asarray(s, dtype=float))
+    over = mag > (1.0 + rtol) * limit
+    excess = np.where(over, mag - limit, 0.0)
     count = float(np.count_nonzero(over))
     time = rect_integral(t, over.astype(float))
     peak = float(excess.max()) if excess.size else 0.0
@@ -300,26 +319,35 @@ def _constraint_signal(traj: Trajectory, s: MetricSettings, c: str) -> tuple[np.
     return traj.state(s.angle), s.angle_limit
 
 
+def _violations(traj: Trajectory, s: MetricSettings, c: str) -> tuple[float, float, float, float]:
+    return violation_stats(traj.t, *_constraint_signal(traj, s, c), rtol=s.violation_tolerance)
+
+
 def viol_count(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """Number of samples where |signal| exceeds its limit (force: the *commanded* force
-    against F_max; track: |x| against the track limit; angle: |θ| against the angle limit).
-    NaN when the limit is not configured."""
-    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[0]
+    """Number of samples where |signal| exceeds its limit beyond the tolerance,
+    |signal| > (1 + tol) · limit with tol = ``violation_tolerance`` (1e-6 unless
+    ``[constraints]`` sets it; a hard bound met to the solver's tolerance is no violation).
+    Force: the *commanded* force against F_max; track: |x| against the track limit;
+    angle: |θ| against the angle limit. NaN (not configured) when the limit is not set."""
+    return _violations(traj, s, c)[0]
 
 
 def viol_time(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """Time spent beyond the limit, Σ Δt over intervals whose left sample exceeds it."""
-    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[1]
+    """Time spent beyond the limit, Σ Δt over intervals whose left sample violates it
+    (|signal| > (1 + tol) · limit, tol = ``violation_tolerance``)."""
+    return _violations(traj, s, c)[1]
 
 
 def viol_max(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """Largest excess max_k (|signal_k| − limit), 0 if never exceeded."""
-    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[2]
+    """Largest excess max_k (|signal_k| − limit) over the violating samples
+    (|signal| > (1 + tol) · limit, tol = ``violation_tolerance``), 0 if never violated."""
+    return _violations(traj, s, c)[2]
 
 
 def viol_integral(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """∫ max(0, |signal| − limit) dt (rectangle rule)."""
-    return violation_stats(traj.t, *_constraint_signal(traj, s, c))[3]
+    """∫ (|signal| − limit) dt over the violating samples (|signal| > (1 + tol) · limit,
+    tol = ``violation_tolerance``; rectangle rule)."""
+    return _violations(traj, s, c)[3]
 
 
 def _solve_ms(traj: Trajectory) -> np.ndarray:
@@ -435,15 +463,66 @@ for _c in CONSTRAINTS:
 METRIC_COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in _TABLE)
 
 
-def metric_definitions() -> dict[str, dict[str, str]]:
-    """{column: {"unit": str, "doc": str}} for every metric column, docs from the docstrings."""
+def undefined_reasons(row: dict, limits: dict[str, float | None]) -> dict[str, str]:
+    """{column: reason} of the undefined metric columns of one metrics.csv row."""
+    out = {}
+    for name in METRIC_COLUMNS:
+        reason = undefined_reason(name, float(row.get(name, math.nan)), success=bool(row["success"]),
+                                  limits=limits)
+        if reason is not None:
+            out[name] = reason
+    return out
+
+
+#: Metrics that a run may leave undefined, and why (besides ``run failed``).
+_CAN_BE_UNSETTLED = ("settling_time_x", "settling_time_theta")
+
+
+def constraint_of(column: str) -> str | None:
+    """The constrained signal (``force``, ``track``, ``angle``) of a ``viol_*`` column, else None."""
+    parts = column.split("_")
+    if len(parts) >= 3 and parts[0] == "viol" and parts[1] in CONSTRAINTS:
+        return parts[1]
+    return None
+
+
+def undefined_reason(column: str, value: float, *, success: bool,
+                     limits: dict[str, float | None]) -> str | None:
+    """Why ``value`` of ``column`` is undefined, or None when it is a number.
+
+    ``not configured`` for a violation metric whose limit (``limits[force|track|angle]``) is
+    not set; ``run failed`` for any other undefined value of a failed run; ``not settled``
+    for a settling time of a successful run whose error is still outside its band at the end.
+    """
+    if not (isinstance(value, float) and math.isnan(value)):
+        return None
+    c = constraint_of(column)
+    if c is not None and limits.get(c) is None:
+        return NOT_CONFIGURED
+    if not success:
+        return RUN_FAILED
+    if column in _CAN_BE_UNSETTLED:
+        return NOT_SETTLED
+    return "no samples"
+
+
+def metric_definitions() -> dict[str, dict[str, object]]:
+    """{column: {"unit", "doc", "better", "undefined"}} for every metric column: the docs are
+    the functions' docstrings, ``better`` is ``"lower"`` (every metric is a cost), and
+    ``undefined`` lists the reasons the column can be NaN (see :func:`undefined_reason`)."""
     out = {}
     for name, unit, _ in _TABLE:
         doc = " ".join(inspect.getdoc(_DOC_FN[name]).split())
         if name.startswith("viol_"):
             c = name.split("_")[1]
             doc = f"[{c}] {doc}"
-        out[name] = {"unit": unit, "doc": doc}
+        reasons = []
+        if constraint_of(name):
+            reasons.append(NOT_CONFIGURED)
+        if name in _CAN_BE_UNSETTLED:
+            reasons.append(NOT_SETTLED)
+        reasons.append(RUN_FAILED)
+        out[name] = {"unit": unit, "doc": doc, "better": "lower", "undefined": reasons}
     return out
 
 

@@ -45,7 +45,9 @@ from cosim.fmu_plant import file_sha256
 from cosim.trajectory import atomic_write_bytes as _atomic_write_file, json_default
 from experiments.config import ExperimentConfig, expand_runs, load_experiment
 from experiments.execute import close_plants, execute_run
-from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS
+from experiments.capture import record_text
+from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS, metric_definitions, undefined_reasons
+from experiments.verdicts import verdicts_of
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Packages whose sources define the code version of a result.
@@ -174,9 +176,13 @@ def store_result(p: Planned, result: dict) -> dict:
     traj = result.get("trajectory")
     if traj is not None:
         traj.save(p.run_dir / "trajectory")
+    output = result.get("output") or ""
+    if output:
+        atomic_write_bytes(p.run_dir / "output.log", output.encode())
     record = {
         "key": p.key, "run": p.run, "row": _row(p, result), "design": result["design"],
         "wall_time_s": result["wall_time_s"], "has_trajectory": traj is not None,
+        "output": record_text(output),
     }
     atomic_write_json(p.result_path, _nan_to_none(record))
     return record
@@ -270,6 +276,7 @@ def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_ti
     cfg = plan.config
     atomic_write_json(plan.out_dir / "experiment.json", cfg.to_dict())
     rows, runs, designs = [], [], {}
+    limits = {"force": cfg.constraints.force, "track": cfg.constraints.track, "angle": cfg.constraints.angle}
     for p in plan.runs:
         rec = records[p.key]
         row = rec["row"]
@@ -278,12 +285,15 @@ def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_ti
                      "scenario": row["scenario"], "seed": row["seed"],
                      "sweep_index": row["sweep_index"], "sweep": p.run["sweep"]["values"],
                      "success": row["success"], "failure_reason": row["failure_reason"],
-                     "trajectory": f"runs/{p.key}/trajectory" if rec.get("has_trajectory") else None})
+                     "trajectory": f"runs/{p.key}/trajectory" if rec.get("has_trajectory") else None,
+                     "undefined": undefined_reasons(row, limits)})
         name = row["controller"]
         if name not in designs or (not designs[name].get("gains") and rec["design"].get("gains")):
             designs[name] = {"kind": row["kind"], "gains": {}, "poles": [], "margins": {},
                              **rec["design"]}
     atomic_write_bytes(plan.out_dir / "metrics.csv", metrics_csv(rows).encode())
+    atomic_write_json(plan.out_dir / "definitions.json", metric_definitions())
+    atomic_write_json(plan.out_dir / "verdicts.json", _nan_to_none(verdicts_of(cfg, rows)))
     manifest = {
         "experiment": cfg.name, "question": cfg.question, "runs": runs, "designs": designs,
         "provenance": provenance(cfg.plant.fmu, plan.fmu_sha256, command, wall_time_s),
@@ -322,6 +332,7 @@ def _lost(p: Planned, reason: str) -> dict:
 def _progress(total: int, enabled: bool):
     from tqdm import tqdm
 
+    tqdm.monitor_interval = 0  # no refresh thread: nothing writes to the terminal during a run
     return tqdm(total=total, unit="run", desc="runs", disable=not enabled or total == 0,
                 dynamic_ncols=True, smoothing=0.1)
 
