@@ -507,11 +507,12 @@ def undefined_reason(column: str, value: float, *, success: bool,
 
 
 def metric_definitions() -> dict[str, dict[str, object]]:
-    """{column: {"unit", "doc", "better", "undefined"}} for every metric column: the docs are
-    the functions' docstrings, ``better`` is ``"lower"`` (every metric is a cost), and
-    ``undefined`` lists the reasons the column can be NaN (see :func:`undefined_reason`)."""
+    """{column: {"unit", "doc", "better", "undefined", "order"}} for every metric column: the
+    docs are the functions' docstrings, ``better`` is ``"lower"`` (every metric is a cost),
+    ``undefined`` lists the reasons the column can be NaN (see :func:`undefined_reason`) and
+    ``order`` is the column's position in metrics.csv (JSON readers may sort the keys)."""
     out = {}
-    for name, unit, _ in _TABLE:
+    for order, (name, unit, _) in enumerate(_TABLE):
         doc = " ".join(inspect.getdoc(_DOC_FN[name]).split())
         if name.startswith("viol_"):
             c = name.split("_")[1]
@@ -522,7 +523,7 @@ def metric_definitions() -> dict[str, dict[str, object]]:
         if name in _CAN_BE_UNSETTLED:
             reasons.append(NOT_SETTLED)
         reasons.append(RUN_FAILED)
-        out[name] = {"unit": unit, "doc": doc, "better": "lower", "undefined": reasons}
+        out[name] = {"unit": unit, "doc": doc, "better": "lower", "undefined": reasons, "order": order}
     return out
 
 

@@ -1,9 +1,13 @@
 """Render results folders into self-contained HTML reports and an index.
 
 ``build_reports(paths, out_dir)`` reads each experiment folder (:mod:`reports.results`),
-builds the seven sections (:mod:`reports.sections`: aggregation over seeds and figures) and
+builds the sections (:mod:`reports.sections`: aggregation over seeds and figures) and
 fills the Jinja2 templates of ``reports/templates/``. The plotly.js bundle of the installed
 plotly package is embedded once per file, so a report opens from the file system offline.
+
+A report is a pure view of its results folder: the metric definitions come from the folder's
+``definitions.json`` and the verdicts from its ``verdicts.json``, both written by the
+experiments runner; nothing of the experiments package is imported.
 """
 
 from __future__ import annotations
@@ -16,26 +20,23 @@ from typing import Any, Sequence
 import jinja2
 from markupsafe import Markup, escape
 
+from reports import figures as fig
 from reports import sections
-from reports.display import fmt, json_script
+from reports.display import UNDEFINED_MARKS, fmt, json_script
 from reports.results import ExperimentResults, find_experiment_dirs, load_experiment
 
 TEMPLATES = Path(__file__).parent / "templates"
 
 
-def metric_definitions() -> dict[str, dict[str, str]]:
-    """Metric name -> {"unit", "doc"} from :func:`experiments.metrics.metric_definitions`,
-    or an empty dict when the experiments package does not provide it (the report then says
-    "n/a" where the definitions would be)."""
-    try:
-        from experiments.metrics import metric_definitions as definitions
-    except ImportError:
+def metric_definitions(results: ExperimentResults) -> dict[str, dict[str, Any]]:
+    """Metric name -> {"unit", "doc", ...} from the results' ``definitions.json``; an empty
+    dict when the folder has none (the report then says "n/a" where they would be)."""
+    table = results.definitions
+    if not isinstance(table, dict):
         return {}
-    try:
-        table = definitions()
-    except Exception:  # a broken definition table must not stop the reports
-        return {}
-    return {str(k): dict(v) for k, v in table.items()}
+    defs = {str(k): dict(v) for k, v in table.items() if isinstance(v, dict)}
+    position = {k: (v.get("order") if isinstance(v.get("order"), int) else len(defs)) for k, v in defs.items()}
+    return dict(sorted(defs.items(), key=lambda kv: position[kv[0]]))
 
 
 def code_spans(text: str) -> Markup:
@@ -55,13 +56,14 @@ def environment() -> jinja2.Environment:
 
 
 def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js: str,
-                  defs: dict[str, dict[str, str]]) -> str:
-    """The HTML text of one experiment's report."""
-    ctx = sections.make_context(results, defs)
+                  defs: dict[str, dict[str, str]] | None = None, index_href: str = "index.html") -> str:
+    """The HTML text of one experiment's report (``defs`` default: the results' own)."""
+    ctx = sections.make_context(results, metric_definitions(results) if defs is None else defs)
     figures = sections.FigureBag()
     table = sections.metrics_table(ctx)
     scenario_views, bounds, drawn = sections.trajectories(ctx, figures)
     charts = sections.charts(ctx, figures)
+    tradeoffs = sections.tradeoffs(ctx, figures)
     solver = sections.solver(ctx, figures, drawn)
     designs = sections.designs(ctx, figures)
     return env.get_template("report.html").render(
@@ -69,27 +71,38 @@ def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js
         n_runs=len(results.runs), n_failed=sum(not r.success for r in results.runs),
         controllers=results.controllers, scenarios=results.scenarios,
         kinds={c: results.kind_of(c) for c in results.controllers}, colors=ctx.colors,
-        headline=sections.headline(ctx),
+        headline=sections.headline(ctx), index_href=index_href, tradeoffs=tradeoffs,
+        undefined_marks=UNDEFINED_MARKS,
         metric_heads=table["heads"], table_rows=table["rows"], failures=table["failures"],
         failures_have_sweep=table["failures_have_sweep"],
         all_runs=table["all_runs"], metrics=ctx.metrics,
-        scenario_views=scenario_views, bounds=bounds,
+        scenario_views=scenario_views, bounds=bounds, shading=fig.VIOLATION_COLOR,
         charts=charts["ids"], quiet=charts["quiet"], distributions=charts["distributions"], envelopes=charts["envelopes"],
         box=charts["box"], max_seeds=charts["max_seeds"],
         solve_id=solver["id"], solve_rows=solver["rows"], period_ms=solver["period_ms"],
         designs=designs["cards"], pole_figs=designs["pole_ids"],
         provenance=sections.provenance(results),
-        figures=[(fid, json_script(f)) for fid, f in figures.items],
+        figures=[(fid, json_script(f), fid in figures.lazy) for fid, f in figures.items],
         plotly_js=plotly_js, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
         script=(TEMPLATES / "report.js").read_text(encoding="utf-8"), fmt=fmt,
     )
 
 
 def _index_row(results: ExperimentResults, report: Path, defs: dict) -> dict[str, Any]:
-    metric, bests = sections.index_summary(results, defs)
     return {"name": results.name, "href": report.name, "question": results.question or "n/a",
             "n_runs": len(results.runs), "n_failed": sum(not r.success for r in results.runs),
-            "metric": metric, "bests": bests, "date": results.provenance.get("date") or "n/a"}
+            "objective": str(results.verdicts.get("objective", "n/a")) if results.verdicts else "n/a",
+            "cells": sections.index_cells(results, report.name, defs), "controllers": results.controllers,
+            "date": results.provenance.get("date") or "n/a"}
+
+
+def verdict_matrix(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Controllers (in order of first appearance) × experiments: one row per controller with
+    its cell in each experiment (None where the experiment does not run it)."""
+    names: list[str] = []
+    for r in rows:
+        names += [c for c in r["controllers"] if c not in names]
+    return [{"controller": c, "cells": [r["cells"].get(c) for r in rows]} for c in names]
 
 
 def _safe_name(name: str) -> str:
@@ -126,11 +139,11 @@ def build_reports(paths: Sequence[str | Path], out_dir: str | Path) -> BuildResu
     out.mkdir(parents=True, exist_ok=True)
     env = environment()
     plotly_js = get_plotlyjs()
-    defs = metric_definitions()
     reports, seconds, rows = [], [], []
     for d in dirs:
         t0 = time.perf_counter()
         results = load_experiment(d)
+        defs = metric_definitions(results)
         path = out / f"{_safe_name(results.name)}.html"
         _write_atomic(path, render_report(results, env, plotly_js, defs))
         seconds.append(time.perf_counter() - t0)
@@ -138,6 +151,6 @@ def build_reports(paths: Sequence[str | Path], out_dir: str | Path) -> BuildResu
         rows.append(_index_row(results, path, defs))
     index = out / "index.html"
     _write_atomic(index, env.get_template("index.html").render(
-        rows=rows, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
+        rows=rows, matrix=verdict_matrix(rows), css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
         generated=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())))
     return BuildResult(index=index, reports=tuple(reports), seconds=tuple(seconds))

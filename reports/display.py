@@ -13,6 +13,11 @@ from typing import Any
 import numpy as np
 
 
+#: The mark of each reason an undefined metric has (reports.aggregate): distinct, so a reader
+#: never takes "never settled" for "no limit configured".
+UNDEFINED_MARKS = {"not settled": "∞", "not configured": "—", "run failed": "✕"}
+
+
 def fmt(value: Any, digits: int = 4) -> str:
     """A number with ``digits`` significant digits, or "n/a" when it is not a finite number."""
     try:

@@ -25,8 +25,13 @@ MAX_POINTS = 2000
 
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
            "#17becf", "#7f7f7f", "#bcbd22")
-VIOLATION_COLOR = "#c00000"
+#: Highlighter yellow of the stretches outside a bound: far from every colour of PALETTE (which
+#: the controllers use) and from the black of references, so a stretch never reads as a trace.
+VIOLATION_COLOR = "#ffd400"
+#: The deadline line of the solve-time histogram and the crosses where failed runs stopped.
+DEADLINE_COLOR = "#000000"
 BOUND_COLOR = "#555555"
+PARETO_COLOR = "#000000"
 FONT = {"family": "system-ui, -apple-system, Segoe UI, Helvetica, Arial, sans-serif", "size": 12}
 
 
@@ -94,7 +99,7 @@ def _line(t, y, name, color, *, dash="solid", width=1.6, group=None, showlegend=
     }
 
 
-def _markers(t, y, name, *, group, xaxis, yaxis, symbol="x", color=VIOLATION_COLOR, size=6,
+def _markers(t, y, name, *, group, xaxis, yaxis, symbol="x", color=DEADLINE_COLOR, size=6,
              hover="") -> dict[str, Any]:
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -121,7 +126,7 @@ def _violations(t, y, outside, name, *, group, xaxis, yaxis, hover) -> dict[str,
     td, yd = decimate(t, y_out)
     return {
         "type": "scatter", "mode": "lines", "name": f"{name} outside bound", "x": typed(td), "y": typed(yd),
-        "line": {"color": VIOLATION_COLOR, "width": 6}, "opacity": 0.35, "legendgroup": group,
+        "line": {"color": VIOLATION_COLOR, "width": 9}, "opacity": 0.75, "legendgroup": group,
         "showlegend": False, "xaxis": xaxis, "yaxis": yaxis, "connectgaps": False,
         "hovertemplate": f"{hover}<br>t=%{{x:.3f}} s<br>%{{y:.4g}}<extra></extra>",
     }
@@ -198,6 +203,12 @@ class Bounds:
     force: float | None = None
     track: float | None = None
     angle: float | None = None
+    tolerance: float = 1e-6
+
+    def outside(self, y: np.ndarray, bound: float) -> np.ndarray:
+        """Samples beyond ``bound`` by more than the results' violation tolerance
+        (|y| > (1 + tolerance) · bound, as the violation metrics count them)."""
+        return np.abs(np.asarray(y, dtype=float)) > bound * (1 + self.tolerance)
 
 
 @dataclass(frozen=True)
@@ -285,7 +296,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
                               xaxis=f"x{row}", yaxis=f"y{row}", hover_unit=unit))
             first = False
             if bound is not None:
-                out = np.abs(y) > bound
+                out = bounds.outside(y, bound)
                 if np.any(out):
                     data.append(_violations(t, y, out, label, group=group, xaxis=f"x{row}", yaxis=f"y{row}",
                                             hover=f"{label}: outside ±{bound:g} {unit}"))
@@ -298,7 +309,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
             data.append(_line(t, u, label, color, group=group, showlegend=first, xaxis="x3", yaxis="y3",
                               hover_unit="N (applied)"))
             if bounds.force is not None:
-                out = np.abs(u) > bounds.force * (1 + 1e-9)
+                out = bounds.outside(u, bounds.force)
                 if np.any(out):
                     data.append(_violations(t, u, out, label, group=group, xaxis="x3", yaxis="y3",
                                             hover=f"{label}: applied force outside ±{bounds.force:g} N"))
@@ -337,6 +348,183 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
     return _fit_legend({"data": data, "layout": layout}, 1100)
+
+
+def _stack(trajs: Sequence[Trajectory], column) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t of the longest run (K,), values (n_runs, K) with NaN after a run's end) of
+    ``column(traj)``; None when no run has the signal or the grids differ."""
+    trajs = [t for t in trajs if t is not None and len(t.t)]
+    if not trajs:
+        return None
+    longest = max(trajs, key=lambda t: len(t.t))
+    k = len(longest.t)
+    stack = np.full((len(trajs), k), np.nan)
+    for i, traj in enumerate(trajs):
+        y = column(traj)
+        if y is None or not np.allclose(traj.t, longest.t[:len(traj.t)]):
+            continue
+        stack[i, :len(y)] = y
+    if np.all(np.isnan(stack)):
+        return None
+    return np.asarray(longest.t, dtype=float), stack
+
+
+def _band(t, stack, name, color, *, group, xaxis, yaxis) -> list[dict[str, Any]]:
+    """The min–max band over the rows of ``stack`` as two traces (the upper one filled)."""
+    import warnings
+
+    with warnings.catch_warnings():  # columns where every run had stopped stay NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanmin(stack, axis=0), np.nanmax(stack, axis=0)
+    common = {"legendgroup": group, "xaxis": xaxis, "yaxis": yaxis, "hoverinfo": "skip", "showlegend": False}
+    td, lo_d = decimate(t, lo)
+    th, hi_d = decimate(t, hi)
+    return [{"type": "scatter", "mode": "lines", "name": f"{name} min", "x": typed(td), "y": typed(lo_d),
+             "line": {"width": 0, "color": color}, **common},
+            {"type": "scatter", "mode": "lines", "name": f"{name} max", "x": typed(th), "y": typed(hi_d),
+             "line": {"width": 0, "color": color}, "fill": "tonexty", "fillcolor": _rgba(color, 0.2), **common}]
+
+
+def trajectory_summary_figure(scenario: str, runs: dict[str, Sequence[ShownRun]], colors: dict[str, str],
+                              bounds: Bounds, setpoints: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
+    """One line per controller: the median over its seeds of cart position, pole angle and
+    applied force, in a band from the smallest to the largest seed (``runs[controller]``: the
+    runs of one sweep point). Stretches where the median is outside a bound are highlighted
+    in :data:`VIOLATION_COLOR` under the line; a cross marks where a failed run stopped; the
+    scenario's setpoint is the dashed black line. Every seed, the commanded force and MPC
+    horizons are in :func:`trajectory_figure` (drawn on demand)."""
+    import warnings
+
+    n_max = max((len(r) for r in runs.values()), default=0)
+    layout = _base_layout(f"Trajectories — {scenario}" + (f": median over {n_max} seeds, band min–max"
+                                                          if n_max > 1 else ""), 720)
+    layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]", "force F [N]"]))
+    data: list[dict] = []
+    rows = (("", "position", bounds.track, "m", lambda tr: _state(tr, "position")),
+            ("2", "angle", bounds.angle, "rad", lambda tr: _state(tr, "angle")),
+            ("3", "force", bounds.force, "N", lambda tr: _force(tr, "u")))
+    t_end = None
+    for c, shown in runs.items():
+        trajs = [r.trajectory for r in shown if r.trajectory is not None]
+        if not trajs:
+            continue
+        color = colors.get(c, PALETTE[0])
+        failed = sum(not r.success for r in shown)
+        label = c + (f" ({failed}/{len(shown)} failed)" if failed else "")
+        first = True
+        for row, role, bound, unit, column in rows:
+            stacked = _stack(trajs, column)
+            if stacked is None:
+                continue
+            t, stack = stacked
+            t_end = max(t_end or 0.0, float(t[-1]))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(stack, axis=0)
+            if stack.shape[0] > 1:
+                data.extend(_band(t, stack, c, color, group=c, xaxis=f"x{row}", yaxis=f"y{row}"))
+            if bound is not None:
+                out = bounds.outside(med, bound) & np.isfinite(med)
+                if np.any(out):
+                    data.append(_violations(t, med, out, label, group=c, xaxis=f"x{row}", yaxis=f"y{row}",
+                                            hover=f"{label}: median outside ±{bound:g} {unit}"))
+            data.append(_line(t, med, label, color, group=c, showlegend=first, xaxis=f"x{row}", yaxis=f"y{row}",
+                              hover_unit=f"{unit} (median)"))
+            first = False
+        for r in shown:
+            if r.success or r.trajectory is None or not len(r.trajectory.t):
+                continue
+            for role, row in (("position", ""), ("angle", "2")):
+                y = _state(r.trajectory, role)
+                if y is not None and len(y):
+                    data.append(_markers([r.trajectory.t[-1]], [y[-1]], label, group=c, xaxis=f"x{row}",
+                                         yaxis=f"y{row}", symbol="x-thin", color=DEADLINE_COLOR, size=12,
+                                         hover=f"{c} (failed, seed {r.seed}) stopped: {r.failure_reason or 'failed'}"))
+    if setpoints and t_end is not None:
+        ts, xs = [0.0], [0.0]
+        for t_step, x_ref in sorted(setpoints):
+            ts += [float(t_step), float(t_step)]
+            xs += [xs[-1], float(x_ref)]
+        ts.append(max(t_end, ts[-1]))
+        xs.append(xs[-1])
+        data.append(_line(np.array(ts), np.array(xs), "setpoint x", "#000000", dash="dash", width=1.2,
+                          group="reference", hover_unit="m (setpoint)"))
+    shapes = []
+    for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.force, "3")):
+        if bound is not None and math.isfinite(bound):
+            shapes += [_hline(bound, row), _hline(-bound, row)]
+    layout["shapes"] = shapes
+    return _fit_legend({"data": data, "layout": layout}, 1100)
+
+
+@dataclass(frozen=True)
+class TradeoffPoint:
+    """One run in a trade-off plot: its two metric values (+∞ = never settled) and label."""
+
+    x: float
+    y: float
+    label: str
+
+
+def pareto_front(points: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The points no other point beats on both coordinates (lower is better on both), sorted
+    by x. Points with a non-finite coordinate are never on the front."""
+    finite = sorted((float(x), float(y)) for x, y in points if math.isfinite(x) and math.isfinite(y))
+    front: list[tuple[float, float]] = []
+    for x, y in finite:
+        if not front or y < front[-1][1]:
+            if front and x == front[-1][0]:
+                front[-1] = (x, y)
+            else:
+                front.append((x, y))
+    return front
+
+
+def tradeoff_figure(title: str, x_metric: str, x_unit: str, y_metric: str, y_unit: str,
+                    points: dict[str, Sequence[TradeoffPoint]], medians: dict[str, tuple[float, float]],
+                    colors: dict[str, str], x_cap: float | None = None) -> dict[str, Any]:
+    """One small dot per run and a large diamond at each controller's median, y against x
+    (lower is better on both), with the Pareto front of the medians as a black step line. A
+    run with x = +∞ (never settled) is drawn at ``x_cap`` (the run's end) as an open
+    triangle pointing right; so is a median that is +∞."""
+    data = []
+
+    def cap(v):
+        return (x_cap if x_cap is not None else None) if v == math.inf else v
+
+    for c, pts in points.items():
+        color = colors.get(c, PALETTE[0])
+        settled = [p for p in pts if math.isfinite(p.x) and math.isfinite(p.y)]
+        unsettled = [p for p in pts if p.x == math.inf and math.isfinite(p.y)]
+        common = {"type": "scatter", "mode": "markers", "legendgroup": c, "showlegend": False}
+        if settled:
+            data.append({**common, "name": f"{c} runs", "x": [p.x for p in settled], "y": [p.y for p in settled],
+                         "text": [p.label for p in settled], "marker": {"color": color, "size": 6, "opacity": 0.5},
+                         "hovertemplate": f"{c} %{{text}}<br>{x_metric} %{{x:.4g}}<br>{y_metric} %{{y:.4g}}<extra></extra>"})
+        if unsettled and x_cap is not None:
+            data.append({**common, "name": f"{c} never settled", "x": [x_cap] * len(unsettled),
+                         "y": [p.y for p in unsettled], "text": [p.label for p in unsettled],
+                         "marker": {"color": color, "size": 8, "symbol": "triangle-right-open", "opacity": 0.7},
+                         "hovertemplate": f"{c} %{{text}}: never settled<br>{y_metric} %{{y:.4g}}<extra></extra>"})
+        if c in medians:
+            mx, my = medians[c]
+            if cap(mx) is not None and math.isfinite(my):
+                data.append({"type": "scatter", "mode": "markers", "name": c, "legendgroup": c, "x": [cap(mx)],
+                             "y": [my], "marker": {"color": color, "size": 14, "symbol": "diamond",
+                                                   "line": {"color": "#000", "width": 1}},
+                             "hovertemplate": f"{c} median<br>{x_metric} " + ("never settled" if mx == math.inf
+                                                                             else "%{x:.4g}")
+                             + f"<br>{y_metric} %{{y:.4g}}<extra></extra>"})
+    front = pareto_front(list(medians.values()))
+    if front:
+        xs, ys = zip(*front)
+        data.append({"type": "scatter", "mode": "lines", "name": "Pareto front (medians)", "x": list(xs),
+                     "y": list(ys), "line": {"color": PARETO_COLOR, "dash": "dot", "width": 1.5, "shape": "hv"},
+                     "hoverinfo": "skip"})
+    layout = _base_layout(title, 420)
+    layout.update({"xaxis": {"title": {"text": f"{x_metric} [{x_unit}]" if x_unit else x_metric}, "gridcolor": "#eee"},
+                   "yaxis": {"title": {"text": f"{y_metric} [{y_unit}]" if y_unit else y_metric}, "gridcolor": "#eee"}})
+    return _fit_legend({"data": data, "layout": layout}, 560)
 
 
 def _disturbance_traces(traj: Trajectory) -> list[dict]:
@@ -510,10 +698,10 @@ def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
                    "yaxis": {"title": {"text": "fraction of steps"}, "gridcolor": "#eee", "rangemode": "tozero"}})
     if period_ms:
         layout["shapes"] = [{"type": "line", "xref": "x", "yref": "paper", "x0": period_ms, "x1": period_ms,
-                             "y0": 0, "y1": 1, "line": {"color": VIOLATION_COLOR, "width": 2, "dash": "dash"}}]
+                             "y0": 0, "y1": 1, "line": {"color": DEADLINE_COLOR, "width": 2, "dash": "dash"}}]
         layout["annotations"] = [{"x": math.log10(period_ms), "xref": "x", "y": 1, "yref": "paper",
                                   "text": f"deadline = period {period_ms:g} ms", "showarrow": False,
-                                  "xanchor": "right", "yanchor": "top", "font": {"color": VIOLATION_COLOR}}]
+                                  "xanchor": "right", "yanchor": "top", "font": {"color": DEADLINE_COLOR}}]
     return _fit_legend({"data": data, "layout": layout}, 1100)
 
 
@@ -544,7 +732,27 @@ def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete:
         layout["shapes"] = [{"type": "line", "xref": "x", "yref": "paper", "x0": 0, "x1": 0, "y0": 0, "y1": 1,
                              "line": {"color": BOUND_COLOR, "dash": "dash", "width": 1}}]
     layout["yaxis"] = {k: v for k, v in layout["yaxis"].items() if v is not None}
+    if discrete and poles:
+        (x0, x1), (y0, y1) = pole_window(np.concatenate([np.asarray(p, dtype=complex) for p in poles.values()]))
+        layout["xaxis"]["range"] = [x0, x1]
+        layout["yaxis"]["range"] = [y0, y1]
+        layout["xaxis"].pop("constrain", None)
+        layout["yaxis"].pop("scaleanchor", None)  # zoomed in, equal scales would undo the zoom
     return _fit_legend({"data": data, "layout": layout}, 560)
+
+
+def pole_window(poles: np.ndarray, pad: float = 0.15) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Axis ranges (re, im) that hold every pole with ``pad`` of the spread on each side
+    (at least 0.02 wide, so a cluster near z = 1 is not squeezed into a point)."""
+    p = np.asarray(poles, dtype=complex)
+    p = p[np.isfinite(p)]
+    if p.size == 0:
+        return (-1.1, 1.1), (-1.1, 1.1)
+    lo_r, hi_r = float(p.real.min()), float(p.real.max())
+    lo_i, hi_i = float(p.imag.min()), float(p.imag.max())
+    span = max(hi_r - lo_r, hi_i - lo_i, 0.02)
+    m = pad * span
+    return (lo_r - m, hi_r + m), (min(lo_i, -hi_i) - m, max(hi_i, -lo_i) + m)
 
 
 def _rgba(color: str, alpha: float) -> str:

@@ -5,7 +5,9 @@ Layout (see the experiments README)::
     <experiment>/
       experiment.json   resolved config + "question" + "source"
       metrics.csv       one row per run
-      manifest.json     runs, designs, provenance
+      manifest.json     runs (with the reason of each undefined metric), designs, provenance
+      definitions.json  metric definitions {column: {unit, doc, better, undefined}}
+      verdicts.json     requirements checked per scenario and controller, ranking
       runs/<key>/trajectory.npz + trajectory.json
 
 Everything optional is read leniently: a missing manifest, design or trajectory leaves an
@@ -53,6 +55,7 @@ class Run:
     trajectory_path: Path | None
     sweep_index: int = 0
     sweep: dict[str, Any] = field(default_factory=dict)
+    undefined: dict[str, str] = field(default_factory=dict)
 
     @property
     def order(self) -> tuple:
@@ -86,6 +89,8 @@ class ExperimentResults:
     designs: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     manifest: dict[str, Any] = field(default_factory=dict)
+    definitions: dict[str, Any] = field(default_factory=dict)
+    verdicts: dict[str, Any] = field(default_factory=dict)
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -233,6 +238,8 @@ def load_experiment(path) -> ExperimentResults:
         designs=manifest.get("designs") or {},
         provenance=manifest.get("provenance") or {},
         manifest=manifest,
+        definitions=_read_json(path / "definitions.json"),
+        verdicts=_read_json(path / "verdicts.json"),
     )
 
 
@@ -275,4 +282,6 @@ def _make_run(root: Path, entry: dict, row: dict, metric_columns) -> Run:
         trajectory_path=traj_path,
         sweep_index=sweep_index,
         sweep=dict(sweep),
+        undefined={str(k): str(v) for k, v in (entry.get("undefined") or {}).items()}
+        if isinstance(entry.get("undefined"), dict) else {},
     )

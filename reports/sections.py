@@ -18,8 +18,9 @@ import numpy as np
 
 from cosim.protocol import STATUS_OK, STATUS_OK_RETRY
 from reports import figures as fig
-from reports.aggregate import KEY_METRICS, CellSummary, ranking, score, summarize, verdict
-from reports.display import complex_text, flatten, fmt, margin_table, matrix_text, percent, poles_array
+from reports import verdict_view
+from reports.aggregate import NOT_CONFIGURED, NOT_SETTLED, RUN_FAILED, CellSummary, leader, summarize
+from reports.display import UNDEFINED_MARKS, complex_text, flatten, fmt, margin_table, matrix_text, poles_array
 from reports.results import ExperimentResults, Run
 
 #: Metrics drawn as bar/box charts (section 4), when present in metrics.csv.
@@ -40,12 +41,16 @@ class FigureBag:
 
     def __init__(self) -> None:
         self.items: list[tuple[str, dict]] = []
+        self.lazy: set[str] = set()
 
-    def add(self, figure: dict | None) -> str | None:
+    def add(self, figure: dict | None, lazy: bool = False) -> str | None:
+        """Add ``figure``; a ``lazy`` one is drawn only when its ``<details>`` is opened."""
         if figure is None:
             return None
         fid = f"fig-{len(self.items)}"
         self.items.append((fid, figure))
+        if lazy:
+            self.lazy.add(fid)
         return fid
 
 
@@ -82,83 +87,71 @@ def make_context(results: ExperimentResults, defs: dict[str, dict[str, str]]) ->
 # ----------------------------------------------------------------------------- 1 headline
 
 def headline(ctx: Context) -> dict[str, Any]:
-    """Per scenario and key metric: the best controller, its value and its margin."""
+    """The answer from the results' verdicts.json (:func:`reports.verdict_view.headline`)."""
     res = ctx.results
-    metrics = [m for m in KEY_METRICS if m in res.metric_columns
-               and any(math.isfinite(r.metrics.get(m, math.nan)) for r in res.runs)]
-    rows = []
-    for s in res.scenarios:
-        runs = res.runs_of(scenario=s)
-        failures = [r for r in runs if not r.success]
-        if runs and len(failures) == len(runs):
-            reasons = list(dict.fromkeys(r.failure_reason or "no reason recorded" for r in failures))
-            rows.append({"scenario": s, "cells": [], "n_failed": len(failures), "failed_by": "",
-                         "all_failed": "every run failed: " + "; ".join(reasons[:3])
-                         + (f" (+{len(reasons) - 3} more)" if len(reasons) > 3 else "")})
-            continue
-        cells = [_headline_cell(ctx, m, s, runs) for m in metrics]
-        failed_by = [f"{c} {sum(not r.success for r in res.runs_of(c, s))}/{len(res.runs_of(c, s))}"
-                     for c in res.controllers if any(not r.success for r in res.runs_of(c, s))]
-        rows.append({"scenario": s, "cells": cells, "n_failed": len(failures), "all_failed": "",
-                     "failed_by": ", ".join(failed_by)})
-    return {"metrics": metrics, "rows": rows}
+    means = {(m, c, s): cell.mean for m in ("viol_track_time", "viol_angle_time", "viol_force_time")
+             if m in ctx.cells for (c, s), cell in ctx.cells[m].items()}
+    units = {m: ctx.unit(m) for m in ctx.metrics}
+    return verdict_view.headline(res.verdicts, units, ctx.colors, means)
 
 
-def _headline_cell(ctx: Context, m: str, s: str, runs: Sequence[Run]) -> dict[str, Any]:
-    unit = ctx.unit(m)
-    ranked = ranking(ctx.results, m, s, ctx.defs.get(m))
-    v = verdict(ctx.results, m, s, ctx.defs.get(m))
-    if v is None:
-        return {"best": None, "detail": "no successful run with a value"}
-    present = {r.controller for r in runs}
-    if len(ranked) > 1 and len(ranked) == len(present) and all(
-            score(m, x) == score(m, ranked[0][1]) for _, x in ranked):
-        return {"best": None, "text": "all equal", "detail": f"{fmt(v.best_value)} {unit}".strip()}
-    if v.runner_up is None:
-        others_failed = any(r.controller != v.best and not r.success for r in runs)
-        detail = "the only controller without a failed run" if others_failed else "only controller with a value"
-    elif v.tie:
-        detail = f"tied with {v.runner_up} ({fmt(v.runner_up_value)})"
-    elif math.isfinite(v.relative):
-        detail = f"{percent(v.relative)} better than {v.runner_up} ({fmt(v.runner_up_value)})"
-    else:
-        detail = f"next: {v.runner_up} ({fmt(v.runner_up_value)})"
-    return {"best": v.best, "value": fmt(v.best_value), "unit": unit, "detail": detail, "tie": v.tie}
-
-
-def index_summary(results: ExperimentResults, defs: dict) -> tuple[str, list[str]]:
-    """The index's headline: the first key metric and, per scenario, who is best by how much."""
-    metric = next((m for m in KEY_METRICS if m in results.metric_columns), None)
-    bests: list[str] = []
-    for s in results.scenarios if metric else ():
-        v = verdict(results, metric, s, defs.get(metric))
-        if v is None:
-            bests.append(f"{s}: n/a")
-        elif v.runner_up is None or v.tie or not math.isfinite(v.relative):
-            bests.append(f"{s}: {v.best}" + (f" (tied with {v.runner_up})" if v.tie else ""))
-        else:
-            bests.append(f"{s}: {v.best} ({percent(v.relative)} below {v.runner_up})")
-    return metric or "n/a", bests
+def index_cells(results: ExperimentResults, href: str, defs: dict) -> dict[str, dict[str, Any]]:
+    """The index matrix column of one experiment: controller -> verdict cell (see
+    :func:`reports.verdict_view.index_cell`)."""
+    units = {m: ("" if d.get("unit") in DIMENSIONLESS else str(d.get("unit", ""))) for m, d in defs.items()}
+    out = {}
+    for c in results.controllers:
+        cell = verdict_view.index_cell(results.verdicts, c, href, units)
+        if cell is not None:
+            out[c] = cell
+    return out
 
 
 # ----------------------------------------------------------------------------- 2 metrics
 
-def _table_cell(cell: CellSummary, best: bool) -> dict[str, Any]:
-    """Text, sort value (NaN sorts last), flags and tooltip of one metrics-table cell."""
+def _table_cell(cell: CellSummary, best: bool, quantiles: bool = False) -> dict[str, Any]:
+    """Text, sort value (NaN sorts last), flags and tooltip of one metrics-table cell.
+
+    An undefined value shows its reason's mark (:data:`reports.display.UNDEFINED_MARKS`):
+    "∞" never settled ("k/n settled" when some did), "—" limit not configured, "✕" run
+    failed. With ``quantiles`` (a sweep, many runs per cell) the median and the 5–95 %
+    range follow the mean, a never-settled run counting as +∞."""
     if cell.n_runs == 0:
-        return {"text": "—", "value": math.nan, "best": False, "failed": False, "title": "no run"}
+        return {"text": "no run", "value": math.nan, "best": False, "failed": False, "title": "no run", "sub": ""}
     if cell.all_failed:
-        return {"text": "failed", "value": math.nan, "best": False, "failed": True, "title": "; ".join(cell.reasons)}
-    text = fmt(cell.mean)
-    if math.isfinite(cell.spread) and text != "n/a":
-        text += f" ± {fmt(cell.spread, 2)}"
-    notes = [f"{len(cell.values)} seed(s)"]
-    if cell.n_nan:
-        notes.append(f"{cell.n_nan} n/a")
+        return {"text": f"{UNDEFINED_MARKS[RUN_FAILED]} failed", "value": math.nan, "best": False, "failed": True,
+                "title": "; ".join(cell.reasons), "sub": ""}
+    notes = [f"{len(cell.values)} of {cell.n_runs} run(s) with a value"]
+    sub = ""
+    if not cell.values:
+        reasons = sorted(cell.undefined, key=lambda k: -cell.undefined[k])
+        why = reasons[0] if reasons else "n/a"
+        mark = UNDEFINED_MARKS.get(why, "n/a")
+        text = f"{mark} {why}" if why != "n/a" else "n/a"
+        if why == NOT_SETTLED:
+            text = f"{mark} 0/{cell.n_ok} settled"
+        if why == NOT_CONFIGURED:
+            text = f"{mark} no limit"
+    else:
+        text = fmt(cell.mean)
+        if math.isfinite(cell.spread) and text != "n/a":
+            text += f" ± {fmt(cell.spread, 2)}"
+        if cell.n_unsettled:
+            sub = f"{UNDEFINED_MARKS[NOT_SETTLED]} {cell.n_ok - cell.n_unsettled}/{cell.n_ok} settled"
+        if quantiles:
+            q = f"med {_q(cell.median)} [{_q(cell.q05)}–{_q(cell.q95)}]"
+            sub = f"{q} · {sub}" if sub else q
+    for why, k in cell.undefined.items():
+        notes.append(f"{k} {why}")
     if cell.n_failed:
         notes.append(f"{cell.n_failed} failed: " + "; ".join(cell.reasons))
-        text += f" ⚠{cell.n_failed}"
-    return {"text": text, "value": cell.mean, "best": best, "failed": cell.n_failed > 0, "title": ", ".join(notes)}
+        text += f" {UNDEFINED_MARKS[RUN_FAILED]}{cell.n_failed}"
+    return {"text": text, "value": cell.mean, "best": best, "failed": cell.n_failed > 0, "title": ", ".join(notes),
+            "sub": sub}
+
+
+def _q(v: float) -> str:
+    return "∞" if v == math.inf else fmt(v, 3)
 
 
 def metrics_table(ctx: Context) -> dict[str, Any]:
@@ -167,7 +160,7 @@ def metrics_table(ctx: Context) -> dict[str, Any]:
     best: dict[tuple[str, str], str] = {}
     for m in ctx.metrics:
         for s in res.scenarios:
-            v = verdict(res, m, s, ctx.defs.get(m))
+            v = leader(res, m, s, ctx.defs.get(m))
             if v is not None and not v.tie and v.runner_up is not None:
                 best[(m, s)] = v.best
     rows = []
@@ -179,7 +172,8 @@ def metrics_table(ctx: Context) -> dict[str, Any]:
             n_ok = sum(r.success for r in runs)
             rows.append({"scenario": s, "controller": c, "runs": f"{n_ok}/{len(runs)}", "runs_value": n_ok,
                          "failed": n_ok < len(runs),
-                         "cells": [_table_cell(ctx.cells[m][(c, s)], best.get((m, s)) == c) for m in ctx.metrics]})
+                         "cells": [_table_cell(ctx.cells[m][(c, s)], best.get((m, s)) == c,
+                                               quantiles=len(runs) >= DISTRIBUTION_MIN_SEEDS) for m in ctx.metrics]})
     heads = [{"name": m, "unit": ctx.unit(m), "doc": ctx.defs.get(m, {}).get("doc", "")} for m in ctx.metrics]
     failures = [{"scenario": r.scenario, "controller": r.controller, "seed": r.seed,
                  "sweep": _sweep_text(r), "reason": r.failure_reason or "no reason recorded"}
@@ -188,10 +182,20 @@ def metrics_table(ctx: Context) -> dict[str, Any]:
     for r in sorted(res.runs, key=lambda r: (r.scenario, r.controller, r.order)):
         all_runs.append({"scenario": r.scenario, "controller": r.controller, "seed": r.seed, "success": r.success,
                          "sweep": _sweep_text(r), "reason": r.failure_reason,
-                         "metric_cells": [(fmt(r.metrics.get(m, math.nan), 6), r.metrics.get(m, math.nan))
-                                          for m in ctx.metrics]})
+                         "metric_cells": [(_run_text(r, m), r.metrics.get(m, math.nan)) for m in ctx.metrics]})
     return {"heads": heads, "rows": rows, "failures": failures, "all_runs": all_runs,
             "failures_have_sweep": any(f["sweep"] for f in failures)}
+
+
+def _run_text(run: Run, metric: str) -> str:
+    """One run's value, or the mark and reason of an undefined one."""
+    v = run.metrics.get(metric, math.nan)
+    if math.isfinite(v):
+        return fmt(v, 6)
+    from reports.aggregate import undefined_reason
+
+    why = undefined_reason(run, metric)
+    return f"{UNDEFINED_MARKS.get(why, '')} {why}".strip()
 
 
 def _sweep_text(run) -> str:
@@ -212,19 +216,30 @@ def constraint_bounds(results: ExperimentResults) -> fig.Bounds:
         v = c.get(key) if isinstance(c, dict) else None
         return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
-    return fig.Bounds(force=num("force"), track=num("track"), angle=num("angle"))
+    tol = num("violation_tolerance")
+    return fig.Bounds(force=num("force"), track=num("track"), angle=num("angle"),
+                      tolerance=1e-6 if tol is None else tol)
 
 
 def shown_runs(results: ExperimentResults, scenario: str) -> list[fig.ShownRun]:
     """The first run (sweep draw 0, lowest seed) of each controller in ``scenario``."""
-    shown = []
+    return [runs[0] for runs in seed_runs(results, scenario).values() if runs]
+
+
+def seed_runs(results: ExperimentResults, scenario: str) -> dict[str, list[fig.ShownRun]]:
+    """Every seed of the first sweep draw of each controller in ``scenario``, seed order."""
+    out: dict[str, list[fig.ShownRun]] = {}
     for c in results.controllers:
         runs = sorted(results.runs_of(c, scenario), key=lambda r: r.order)
-        if runs:
-            run = runs[0]
+        if not runs:
+            continue
+        first = runs[0].sweep_index
+        shown = []
+        for run in (r for r in runs if r.sweep_index == first):
             label = run.seed if not run.sweep else f"{run.seed}, sweep draw {run.sweep_index}"
             shown.append(fig.ShownRun(c, label, run.load_trajectory(), run.success, run.failure_reason))
-    return shown
+        out[c] = shown
+    return out
 
 
 def _scenario_setpoints(results: ExperimentResults, scenario: str) -> list[tuple[float, float]]:
@@ -247,15 +262,21 @@ def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]]
     bounds = constraint_bounds(ctx.results)
     views, drawn = [], []
     for s in ctx.results.scenarios:
-        shown = shown_runs(ctx.results, s)
+        per_controller = seed_runs(ctx.results, s)
+        shown = [runs[0] for runs in per_controller.values() if runs]
         drawn += [r.trajectory for r in shown if r.trajectory is not None]
         missing = [r.controller for r in shown if r.trajectory is None]
         setpoints = _scenario_setpoints(ctx.results, s)
-        traj_id = figures.add(fig.trajectory_figure(s, shown, ctx.colors, bounds, setpoints=setpoints)) \
+        summary_id = figures.add(fig.trajectory_summary_figure(s, per_controller, ctx.colors, bounds, setpoints)) \
+            if len(missing) < len(shown) else None
+        every = [r for runs in per_controller.values() for r in runs]
+        traj_id = figures.add(fig.trajectory_figure(f"every seed, {s}", every, ctx.colors, bounds,
+                                                    setpoints=setpoints), lazy=True) \
             if len(missing) < len(shown) else None
         has_pred = any(r.trajectory is not None and isinstance(r.trajectory.meta.get("predictions"), list)
                        for r in shown)
-        views.append({"name": s, "traj": traj_id, "est": figures.add(fig.estimate_figure(s, shown, ctx.colors)),
+        views.append({"name": s, "summary": summary_id, "traj": traj_id,
+                      "n_every": len(every), "est": figures.add(fig.estimate_figure(s, shown, ctx.colors)),
                       "missing": missing, "seeds": sorted({r.seed for r in shown}), "has_pred": has_pred})
     return views, bounds, drawn
 
@@ -294,6 +315,73 @@ def charts(ctx: Context, figures: FigureBag) -> dict[str, Any]:
                     envelope_ids.append(figures.add(fig.envelope_figure(s, envelopes, ctx.colors, ENVELOPE_BAND)))
     return {"ids": ids, "quiet": quiet, "distributions": distributions, "envelopes": envelope_ids, "box": box,
             "max_seeds": max_seeds}
+
+
+#: The trade-off plots: (y metric, x metric candidates, first present wins), lower is better.
+TRADEOFFS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("effort_u2", ("settling_time_x", "settling_time_theta")),
+    ("cost_J", ("viol_track_max", "viol_angle_max", "viol_force_max")),
+)
+
+
+def _tradeoff_x(ctx: Context, candidates: tuple[str, ...]) -> str | None:
+    """The x metric of a trade-off: the first candidate a requirement bounds, else the first
+    with a defined value in some run (a settling time that never settles counts as defined)."""
+    reqs = ctx.results.verdicts.get("requirements") or {} if ctx.results.verdicts else {}
+    present = [m for m in candidates if m in ctx.cells]
+    for m in present:
+        if m in reqs:
+            return m
+    for m in present:
+        if any(cell.values or cell.n_unsettled for cell in ctx.cells[m].values()):
+            return m
+    return None
+
+
+def tradeoffs(ctx: Context, figures: FigureBag) -> list[dict[str, Any]]:
+    """Per scenario, effort against settling time and cost against the worst violation: a
+    dot per successful run, each controller's median (never-settled as +∞) and the Pareto
+    front of the medians."""
+    res = ctx.results
+    duration = res.config.get("duration")
+    cap = float(duration) if isinstance(duration, (int, float)) and not isinstance(duration, bool) else None
+    out = []
+    for s in res.scenarios:
+        ids = []
+        for y_metric, candidates in TRADEOFFS:
+            x_metric = _tradeoff_x(ctx, candidates)
+            if x_metric is None or y_metric not in ctx.cells:
+                continue
+            points, medians = {}, {}
+            for c in res.controllers:
+                pts = []
+                for r in sorted(res.runs_of(c, s), key=lambda r: r.order):
+                    if not r.success:
+                        continue
+                    x, y = r.metrics.get(x_metric, math.nan), r.metrics.get(y_metric, math.nan)
+                    if math.isnan(x) and NOT_SETTLED == _why(r, x_metric):
+                        x = math.inf
+                    label = f"seed {r.seed}" + (f", draw {r.sweep_index}" if r.sweep else "")
+                    pts.append(fig.TradeoffPoint(float(x), float(y), label))
+                if pts:
+                    points[c] = pts
+                    mx, my = ctx.cells[x_metric][(c, s)].median, ctx.cells[y_metric][(c, s)].median
+                    if not math.isnan(mx) and not math.isnan(my):
+                        medians[c] = (mx, my)
+            if not points:
+                continue
+            ids.append(figures.add(fig.tradeoff_figure(f"{y_metric} against {x_metric} — {s}", x_metric,
+                                                       ctx.unit(x_metric), y_metric, ctx.unit(y_metric),
+                                                       points, medians, ctx.colors, x_cap=cap)))
+        if ids:
+            out.append({"scenario": s, "ids": ids})
+    return out
+
+
+def _why(run: Run, metric: str) -> str:
+    from reports.aggregate import undefined_reason
+
+    return undefined_reason(run, metric)
 
 
 def _envelopes(runs: Sequence[Run]) -> dict[str, fig.Envelope]:

@@ -6,22 +6,50 @@
     if (box) { box.textContent += message + "\n"; }
   }
 
+  var config = { responsive: true, displaylogo: false, scrollZoom: false,
+                 modeBarButtonsToRemove: ["lasso2d", "select2d"] };
+
+  /* The container takes the figure's height; the plot fills the container's width, so a
+     resized window (or a printed page) resizes every plot instead of overlapping them. */
+  function draw(spec) {
+    var target = document.getElementById(spec.getAttribute("data-figure"));
+    if (!target) { recordError("no element for figure " + spec.getAttribute("data-figure")); return; }
+    if (target.getAttribute("data-rendered") === "true") { return; }
+    try {
+      var figure = JSON.parse(spec.textContent);
+      var height = figure.layout.height || 400;
+      target.style.height = height + "px";
+      delete figure.layout.width;
+      figure.layout.autosize = true;
+      Plotly.newPlot(target, figure.data, figure.layout, config);
+      target.setAttribute("data-rendered", "true");
+    } catch (err) {
+      recordError("figure " + target.id + ": " + (err && err.stack ? err.stack : err));
+    }
+  }
+
   function drawFigures() {
-    var config = { responsive: true, displaylogo: false, scrollZoom: false,
-                   modeBarButtonsToRemove: ["lasso2d", "select2d"] };
     var specs = document.querySelectorAll("script[data-figure]");
     for (var i = 0; i < specs.length; i++) {
-      var spec = specs[i];
-      var target = document.getElementById(spec.getAttribute("data-figure"));
-      if (!target) { recordError("no element for figure " + spec.getAttribute("data-figure")); continue; }
-      try {
-        var figure = JSON.parse(spec.textContent);
-        Plotly.newPlot(target, figure.data, figure.layout, config);
-        target.setAttribute("data-rendered", "true");
-      } catch (err) {
-        recordError("figure " + target.id + ": " + (err && err.stack ? err.stack : err));
-      }
+      if (specs[i].getAttribute("data-lazy") === "true") { continue; }
+      draw(specs[i]);
     }
+    /* Figures in a closed <details> are drawn when it opens (at its real width). */
+    Array.prototype.forEach.call(document.querySelectorAll("details.lazy-figure"), function (d) {
+      d.addEventListener("toggle", function () {
+        if (!d.open) { return; }
+        Array.prototype.forEach.call(d.querySelectorAll(".figure"), function (div) {
+          var spec = document.querySelector('script[data-figure="' + div.id + '"]');
+          if (spec) { draw(spec); }
+        });
+      });
+    });
+  }
+
+  function resizeAll() {
+    Array.prototype.forEach.call(document.querySelectorAll('.figure[data-rendered="true"]'), function (div) {
+      try { Plotly.Plots.resize(div); } catch (err) { recordError("resize " + div.id + ": " + err); }
+    });
   }
 
   function sortKey(cell) {
@@ -61,7 +89,17 @@
     Array.prototype.forEach.call(document.querySelectorAll("table.sortable"), makeSortable);
   } catch (err) { recordError("sortable tables: " + err); }
   var started = performance.now();
-  if (typeof Plotly === "undefined") { recordError("plotly.js did not load"); } else { drawFigures(); }
+  if (typeof Plotly === "undefined") { recordError("plotly.js did not load"); } else {
+    drawFigures();
+    window.addEventListener("resize", resizeAll);
+    window.addEventListener("beforeprint", resizeAll);
+    window.addEventListener("afterprint", resizeAll);
+    if (window.matchMedia) {
+      var mq = window.matchMedia("print");
+      var onPrint = function () { resizeAll(); };
+      if (mq.addEventListener) { mq.addEventListener("change", onPrint); } else if (mq.addListener) { mq.addListener(onPrint); }
+    }
+  }
   document.body.setAttribute("data-draw-ms", String(Math.round(performance.now() - started)));
   document.body.setAttribute("data-ready", "true");
 })();
