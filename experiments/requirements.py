@@ -68,12 +68,13 @@ class Requirements:
     """What every run of a controller must achieve, and how passing controllers are ranked.
 
     bounds : metric bounds, in the order of the file
-    success : every run must succeed (``success = true``)
+    success : every run must succeed (``success = true``, the default: a run whose pole fell or
+        whose controller could not be built passes nothing; ``success = false`` waives it)
     objective : metric column ranked among the passing controllers (lower is better)
     """
 
     bounds: tuple[Bound, ...] = ()
-    success: bool = False
+    success: bool = True
     objective: str = DEFAULT_OBJECTIVE
 
     @property
@@ -99,7 +100,7 @@ def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> R
     data = table.data
     allowed = ("success", "objective") + METRIC_COLUMNS
     bounds = []
-    success = False
+    success = True
     objective = DEFAULT_OBJECTIVE
     for key, value in data.items():
         path = table.key(key)

@@ -279,15 +279,18 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
     data: list[dict] = []
     ref_drawn = False
     dist_traces: list[dict] = []
+    seen: set[str] = set()  # controllers already in the legend (each seed is one more run of it)
     for run in runs:
         traj = run.trajectory
         if traj is None or len(traj.t) == 0:
             continue
+        repeat = run.controller in seen
+        seen.add(run.controller)
         label = run.controller + ("" if run.success else " (failed)")
         color = colors.get(run.controller, PALETTE[0])
         group = run.controller
         t = np.asarray(traj.t, dtype=float)
-        first = True
+        first = not repeat
         for row, role, bound, unit in (("", "position", bounds.track, "m"), ("2", "angle", bounds.angle, "rad")):
             y = _state(traj, role)
             if y is None:
@@ -329,7 +332,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
                 ref_drawn = True
         if not dist_traces:
             dist_traces = _disturbance_traces(traj)
-        if predictions:
+        if predictions and not repeat:  # the horizons of the first seed only
             data.extend(_prediction_traces(traj, color, group))
     data.extend(dist_traces)
     t_end = max((float(r.trajectory.t[-1]) for r in runs if r.trajectory is not None and len(r.trajectory.t)),

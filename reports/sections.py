@@ -242,6 +242,13 @@ def seed_runs(results: ExperimentResults, scenario: str) -> dict[str, list[fig.S
     return out
 
 
+def _seed_order(seed: str) -> tuple:
+    try:
+        return (0, float(seed), seed)
+    except ValueError:
+        return (1, 0.0, seed)
+
+
 def _scenario_setpoints(results: ExperimentResults, scenario: str) -> list[tuple[float, float]]:
     """The scenario's cart setpoint steps [(time [s], position [m])] from experiment.json."""
     for sc in results.config.get("scenarios", []) or []:
@@ -277,7 +284,7 @@ def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]]
                        for r in shown)
         views.append({"name": s, "summary": summary_id, "traj": traj_id,
                       "n_every": len(every), "est": figures.add(fig.estimate_figure(s, shown, ctx.colors)),
-                      "missing": missing, "seeds": sorted({r.seed for r in shown}), "has_pred": has_pred})
+                      "missing": missing, "seeds": sorted({r.seed for r in every}, key=_seed_order), "has_pred": has_pred})
     return views, bounds, drawn
 
 

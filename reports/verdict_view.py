@@ -181,21 +181,25 @@ def _answer(sc: Mapping[str, Any], entries: Mapping[str, Any], objective: str, u
 
 
 def index_cell(verdicts: Mapping[str, Any], controller: str, href: str, units: Mapping[str, str]) -> dict[str, Any] | None:
-    """The index matrix cell of ``controller`` in one experiment: its worst verdict over the
-    scenarios, the decisive number of that scenario (the objective's median for a pass, else
-    the worst value of the requirement most runs miss) and the link to its row."""
+    """The index matrix cell of ``controller`` in one experiment: ``pass`` when it passes in
+    every scenario, ``fail`` when it fails in every one, else ``partial``; the decisive number
+    of its worst scenario (the objective's median for a pass, else the worst value of the
+    requirement most runs miss) and the link to that scenario's row."""
     worst = None
+    seen = set()
     for sc in verdicts.get("scenarios") or []:
         for e in sc.get("controllers") or []:
             if e.get("controller") != controller:
                 continue
             v = str(e.get("verdict"))
+            seen.add(v)
             rank = VERDICT_ORDER.index(v) if v in VERDICT_ORDER else -1
             if worst is None or rank < worst[0]:
                 worst = (rank, v, sc, e)
     if worst is None:
         return None
     _, v, sc, e = worst
+    overall = next(iter(seen)) if len(seen) == 1 else "partial"
     d = e.get("decisive") or {}
     name = str(d.get("name", ""))
     if d.get("kind") == "requirement":
@@ -206,4 +210,6 @@ def index_cell(verdicts: Mapping[str, Any], controller: str, href: str, units: M
         text = f"{name} {value_text(d.get('value'), units.get(name, ''))}"
         if e.get("rank") is not None:
             text = f"#{e['rank']} · " + text
-    return {"verdict": v, "text": text, "href": f"{href}#{anchor(str(sc.get('scenario', '')), controller)}"}
+    if len(verdicts.get("scenarios") or []) > 1:
+        text += f" in {sc.get('scenario', '')}"
+    return {"verdict": overall, "text": text, "href": f"{href}#{anchor(str(sc.get('scenario', '')), controller)}"}

@@ -37,6 +37,11 @@ angle = 0.3
 Q = [4.0, 0.25, 100.0, 1.0]
 R = 0.0025
 
+[requirements]
+success = true
+settling_time_theta = {{ max = 1.5 }}
+objective = "effort_u2"
+
 [[controllers]]
 name = "LQR"
 kind = "lqr"

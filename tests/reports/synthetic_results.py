@@ -20,6 +20,8 @@ import scipy.linalg
 
 from cosim.trajectory import Trajectory
 from designs import dlqr
+from experiments.requirements import Bound, Requirements
+from experiments.verdicts import compute_verdicts
 from plants.casadi_model import cartpole_model
 
 STATES = ("x", "v", "theta", "omega")
@@ -151,7 +153,11 @@ METRIC_UNITS = {"effort_u2": "N²·s", "effort_abs": "N·s", "u_peak": "N", "sat
                 "u_variation": "N", "settling_time_x": "s", "settling_time_theta": "s", "ss_error_x": "m",
                 "viol_force_time": "s", "viol_track_time": "s", "viol_track_max": "m", "viol_angle_time": "s",
                 "solve_ms_median": "ms", "solve_ms_p95": "ms", "solve_ms_max": "ms", "deadline_misses": "1",
-                "cost_J": "1"}
+                "cost_J": "s"}
+
+
+def _strict(obj):
+    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
 def make_results(root: Path, *, name: str = "synthetic", seeds=(0, 1, 2), duration: float = 3.0,
@@ -199,6 +205,16 @@ def make_results(root: Path, *, name: str = "synthetic", seeds=(0, 1, 2), durati
     }
     (exp / "experiment.json").write_text(json.dumps(config, indent=1))
     (exp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    # What the runner writes next to metrics.csv: the metric definitions and the verdicts,
+    # here of "never beyond the track, every run succeeds", ranked on effort.
+    definitions = {m: {"unit": u, "doc": f"{m}: a stand-in of the experiments' metric.", "better": "lower",
+                       "order": i} for i, (m, u) in enumerate(METRIC_UNITS.items())}
+    (exp / "definitions.json").write_text(json.dumps(definitions, indent=1))
+    requirements = Requirements(bounds=(Bound("viol_track_max", high=0.0),), success=True, objective="effort_u2")
+    verdicts = compute_verdicts(name, requirements, list(CONTROLLERS), list(SCENARIOS),
+                                [{**r, "sweep_index": 0} for r in rows],
+                                {"force": F_MAX, "track": X_MAX, "angle": THETA_MAX})
+    (exp / "verdicts.json").write_text(json.dumps(verdicts, indent=1, default=_strict))
     columns = ["experiment", "controller", "scenario", "seed", "success", "failure_reason", *METRIC_UNITS]
     with (exp / "metrics.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns)

@@ -62,10 +62,11 @@ def test_table_numbers_equal_metrics_csv(built_reports, real_results, synthetic_
             td = tds[first_metric_col + j]
             vals = [float(r[m]) for r in ok if r[m] not in ("", "nan", "NaN") and math.isfinite(float(r[m]))]
             if not ok:
-                assert td.text_content().strip() == "failed"
+                assert td.text_content().strip() == "✕ failed"
                 continue
-            if not vals:
-                assert td.text_content().strip().startswith("n/a")
+            if not vals:  # the mark of the reason: never settled, else n/a (every limit is set here)
+                mark = "∞" if m.startswith("settling_time") else "n/a"
+                assert td.text_content().strip().split()[0] == mark, (m, td.text_content())
                 continue
             expected = sum(vals) / len(vals)  # independent of numpy's mean
             shown = float(td.get("data-value"))
@@ -109,7 +110,7 @@ def test_failures_shown_with_reasons(built_reports, real_results):
     reasons = {tr.xpath("string(./td[4])") for tr in listed}
     assert reasons == {r["failure_reason"] for r in failed}
     failed_cells = doc.xpath('//table[@id="metrics-table"]//tr[@data-scenario="hopeless tilt"]/td[contains(@class, "failed")]')
-    assert failed_cells and all(td.text_content().strip() == "failed" for td in failed_cells)
+    assert failed_cells and all(td.text_content().strip() == "✕ failed" for td in failed_cells)
 
 
 def test_no_external_urls_and_plotly_embedded_once(built_reports):
@@ -151,8 +152,6 @@ def test_provenance_present(built_reports, real_results):
 
 
 def test_designs_and_definitions_shown(built_reports, real_results):
-    from experiments.metrics import metric_definitions
-
     manifest = json.loads((real_results / "manifest.json").read_text())
     _, doc = _page(built_reports, "tiny_report")
     cards = {d.get("data-design"): d for d in doc.xpath('//div[@data-design]')}
@@ -161,7 +160,7 @@ def test_designs_and_definitions_shown(built_reports, real_results):
     assert f"{k[2]:.4g}" in cards["LQR"].text_content()
     assert "sampled" in cards["LQR"].text_content() and "pm_deg" in cards["LQR"].text_content()
     defs = doc.xpath('//dl[@id="metric-definitions"]')[0].text_content()
-    for name, d in metric_definitions().items():
+    for name, d in json.loads((real_results / "definitions.json").read_text()).items():
         assert name in defs and " ".join(d["doc"].replace("``", "").split())[:40] in " ".join(defs.split())
 
 
@@ -169,10 +168,85 @@ def test_headline_names_question_and_a_winner(built_reports, real_results):
     question = json.loads((real_results / "experiment.json").read_text())["question"]
     _, doc = _page(built_reports, "tiny_report")
     assert question in doc.xpath("string(//header)")
-    rows = doc.xpath('//section[@id="headline"]//table[contains(@class, "headline")]/tbody/tr')
-    assert len(rows) == 2
-    small = next(r for r in rows if "small tilt" in r.text_content())
-    assert small.xpath('.//span[@class="winner"]')
+    assert question in doc.xpath('string(//section[@id="headline"])')
+    blocks = doc.xpath('//section[@id="headline"]//div[@class="answer-block"]')
+    assert [b.get("data-scenario") for b in blocks] == ["small tilt", "hopeless tilt"]
+    hopeless = blocks[1]
+    assert "No controller meets every requirement" in hopeless.xpath('string(.//p[@class="answer"])')
+    assert all(tr.get("data-verdict") == "fail" for tr in hopeless.xpath(".//table/tbody/tr"))
+
+
+def _verdicts_by_hand(exp: Path) -> dict[tuple[str, str], str]:
+    """pass / partial / fail of every (scenario, controller) of the synthetic results, from
+    metrics.csv and its requirements (success, viol_track_max <= 0), without the experiments."""
+    groups: dict[tuple[str, str], list[bool]] = {}
+    for r in _csv_rows(exp):
+        ok = r["success"].lower() == "true" and float(r["viol_track_max"]) <= 0.0
+        groups.setdefault((r["scenario"], r["controller"]), []).append(ok)
+    return {k: "pass" if all(v) else ("fail" if not any(v) else "partial") for k, v in groups.items()}
+
+
+def test_headline_shows_the_verdicts_of_the_results(built_reports, synthetic_results):
+    """Each verdict row shows verdicts.json, and the verdicts agree with a hand count from
+    metrics.csv; the ranking line lists exactly the passing controllers."""
+    verdicts = json.loads((synthetic_results / "verdicts.json").read_text())
+    by_hand = _verdicts_by_hand(synthetic_results)
+    _, doc = _page(built_reports, "synthetic")
+    assert len(set(by_hand.values())) >= 2  # the synthetic set has passing and failing cells
+    for sc in verdicts["scenarios"]:
+        block = doc.xpath(f'//div[@class="answer-block"][@data-scenario="{sc["scenario"]}"]')[0]
+        shown = {tr.get("data-controller"): tr.get("data-verdict") for tr in block.xpath(".//table/tbody/tr")}
+        assert shown == {e["controller"]: e["verdict"] for e in sc["controllers"]}
+        assert shown == {c: v for (s, c), v in by_hand.items() if s == sc["scenario"]}
+        ranked = [c for group in sc["ranking"] for c in group]
+        assert sorted(ranked) == sorted(c for c, v in shown.items() if v == "pass")
+        ranking_text = block.xpath('string(.//p[@class="ranking"])')
+        assert all(c in ranking_text for c in ranked)
+        for c, v in shown.items():
+            if v != "pass":  # every miss is put into words with its count of runs
+                assert any(li.xpath('string(./strong)') == c for li in block.xpath('.//ul[@class="misses"]/li'))
+
+
+def test_index_matrix_links_to_report_rows_and_reports_link_back(built_reports):
+    index = lxml.html.fromstring(built_reports.index.read_text(encoding="utf-8"))
+    cells = index.xpath('//table[@id="verdict-matrix"]//td[@data-verdict]')
+    assert cells
+    pages = {p.name: lxml.html.fromstring(p.read_text(encoding="utf-8")) for p in built_reports.reports}
+    for td in cells:
+        href = td.xpath("./a/@href")[0]
+        page, frag = href.split("#")
+        row = pages[page].xpath(f'//tr[@id="{frag}"]')
+        assert row, href
+        controller = td.getparent().get("data-controller")
+        assert row[0].get("data-controller") == controller
+        assert td.get("data-verdict") in ("pass", "partial", "fail")
+        # pass (fail) when every scenario's row says so, else partial; the link goes to the worst row
+        order = ["fail", "partial", "pass"]
+        rows = pages[page].xpath(f'//table[contains(@class, "verdicts")]//tr[@data-controller="{controller}"]')
+        verdicts = {r.get("data-verdict") for r in rows}
+        assert td.get("data-verdict") == (verdicts.pop() if len(verdicts) == 1 else "partial")
+        assert row[0].get("data-verdict") == min((r.get("data-verdict") for r in rows), key=order.index)
+    for doc in pages.values():
+        assert doc.xpath('//a[@id="back-to-index"]/@href') == ["index.html"]
+
+
+def test_undefined_metrics_are_marked_by_their_reason(built_reports, real_results):
+    """The results record why a metric is undefined; the unaggregated table shows that reason."""
+    manifest = json.loads((real_results / "manifest.json").read_text())
+    _, doc = _page(built_reports, "tiny_report")
+    metrics = [th.get("data-metric") for th in doc.xpath('//table[@id="metrics-table"]/thead//th[@data-metric]')]
+    checked = 0
+    for entry in manifest["runs"]:
+        tr = doc.xpath(f'//table[@id="runs-table"]/tbody/tr[@data-scenario="{entry["scenario"]}"]'
+                       f'[@data-controller="{entry["controller"]}"][@data-seed="{entry["seed"]}"]')[0]
+        cells = tr.xpath("./td[@data-value]")
+        for metric, why in entry["undefined"].items():
+            text = cells[metrics.index(metric)].text_content()
+            assert why in text
+            checked += 1
+    assert checked > 0
+    reasons = {why for e in manifest["runs"] for why in e["undefined"].values()}
+    assert "run failed" in reasons
 
 
 def test_missing_optional_pieces_render_as_na(tmp_path, synthetic_results):
@@ -230,7 +304,8 @@ def test_mpc_predicted_horizons_drawn(built_reports, real_results):
     n_pred = len(mpc.load_trajectory().meta["predictions"])
     assert n_pred > 0
     _, doc = _page(built_reports, "tiny_report")
-    traj_fig = next(s.text for s in doc.xpath("//script[@data-figure]") if "Trajectories — small tilt" in s.text)
+    traj_fig = next(s.text for s in doc.xpath("//script[@data-figure]")
+                    if "Trajectories — every seed, small tilt" in s.text)
     assert traj_fig.count('"name":"MPC predicted at t=') == 2 * min(n_pred, 8)  # position and angle rows
 
 
@@ -239,11 +314,13 @@ def test_truncated_failed_runs_are_drawn_to_where_they_stopped(built_reports, sy
     failed = [r for r in results.runs if not r.success and r.scenario == "extreme-tilt"]
     assert failed
     _, doc = _page(built_reports, "synthetic")
-    fig_text = next(s.text for s in doc.xpath("//script[@data-figure]") if "Trajectories — extreme-tilt" in s.text)
+    fig_text = next(s.text for s in doc.xpath("//script[@data-figure]")
+                    if "Trajectories — every seed, extreme-tilt" in s.text)
     figure = json.loads(fig_text)
     for c in {r.controller for r in failed}:
         ends = [t for t in figure["data"] if t.get("hovertemplate", "").startswith(f"{c} (failed) stopped:")]
-        assert len(ends) == 2  # position and angle rows
+        n_failed = sum(r.controller == c for r in failed)
+        assert len(ends) == 2 * n_failed  # position and angle rows of every failed seed
         reason = next(r.failure_reason for r in failed if r.controller == c and r.seed == "0")
         assert reason in ends[0]["hovertemplate"]
 
@@ -262,7 +339,7 @@ def test_folders_with_almost_nothing_still_render(tmp_path):
     doc = lxml.html.fromstring((tmp_path / "out" / "csv_only.html").read_text(encoding="utf-8"))
     assert "solver diverged" in doc.xpath('string(//table[@id="failures-table"])')
     cells = doc.xpath('//table[@id="metrics-table"]/tbody/tr/td[4]')
-    assert [c.text_content().strip() for c in cells] == ["failed", "n/a"]
+    assert [c.text_content().strip() for c in cells] == ["✕ failed", "n/a"]
 
 
 def test_setpoint_drawn_from_the_scenario(built_reports, real_results):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from reports import figures as fig
-from reports.aggregate import summarize, verdict
+from reports.aggregate import leader, summarize
 from reports.display import fmt, json_script
 from reports.results import load_experiment
 
@@ -53,15 +53,15 @@ def test_summaries_equal_numpy_over_seeds(synthetic_results):
                 assert math.isnan(cell.mean) and cell.reasons
 
 
-def test_verdict_is_best_and_margin_is_relative(synthetic_results):
+def test_leader_is_best_and_margin_is_relative(synthetic_results):
     res = load_experiment(synthetic_results)
-    v = verdict(res, "effort_u2", "large-tilt")
+    v = leader(res, "effort_u2", "large-tilt")
     means = {c: summarize(res, "effort_u2", c, "large-tilt").mean for c in res.controllers}
     ranked = sorted(means, key=means.get)
     assert v.best == ranked[0] and v.runner_up == ranked[1]
     assert v.relative == pytest.approx((means[ranked[1]] - means[ranked[0]]) / means[ranked[1]])
     # Where some controllers failed, only those without a failure are ranked.
-    w = verdict(res, "effort_u2", "extreme-tilt")
+    w = leader(res, "effort_u2", "extreme-tilt")
     clean = [c for c in res.controllers
              if all(r.success for r in res.runs if r.controller == c and r.scenario == "extreme-tilt")]
     assert w.best in clean
