@@ -8,18 +8,20 @@ from pathlib import Path
 import pytest
 
 from experiments.config import ConfigError, expand_runs, load_experiment, sweep_points
+from experiments.metrics import METRIC_COLUMNS
 from experiments.registry import KINDS
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 BAD = HERE / "bad"
+
 SHIPPED = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "experiments" / "large").glob("*.toml"))
 
 #: file -> (key path, message after "<file>: <key path>: ")
 EXPECTED = {
     "unknown_top_key": ("durration", "unknown key; allowed: name, question, duration, control_period, "
                         "comm_step, delay_periods, on_controller_error, seeds, plant, design, constraints, cost, settling, "
-                        "controllers, scenarios, sweep"),
+                        "controllers, scenarios, sweep, requirements"),
     "unknown_kind": ("controllers[0].kind", "unknown value 'lqr2'; allowed: lqr, pole-placement, lqi, "
                      "lqg, mpc-osqp, nmpc-casadi, pid"),
     "unknown_state_in_x0": ("scenarios[0].x0.phi", "'phi' is not one of plant.states; allowed: x, v, theta, omega"),
@@ -49,6 +51,16 @@ EXPECTED = {
                                   "plant.disturbance_inputs; allowed: F_dist, tau_dist"),
     "nmpc_needs_casadi_model": ("controllers[0].kind", "needs the CasADi twin of the plant (design.model = "
                                 "'casadi'); allowed: design.model = 'casadi', or a linear kind"),
+    "requirements_unknown_metric": ("requirements.settling_time", "unknown key (not a metric column); allowed: "
+                                    "success, objective, " + ", ".join(METRIC_COLUMNS)),
+    "requirements_min_above_max": ("requirements.u_peak", "min 5.0 is above max 2.0; allowed: min <= max"),
+    "requirements_unconfigured_limit": ("requirements.viol_track_max", "the track limit is not configured, so "
+                                        "viol_track_max is never defined; allowed: set constraints.track, or "
+                                        "bound another metric"),
+    "requirements_bad_objective": ("requirements.objective", "unknown metric 'effort'; allowed: "
+                                   + ", ".join(METRIC_COLUMNS)),
+    "negative_violation_tolerance": ("constraints.violation_tolerance", "must be >= 0, got -1e-06; "
+                                     "allowed: a number >= 0"),
 }
 
 
@@ -106,6 +118,9 @@ def test_shipped_experiments_load(path):
     kinds = {c.kind for c in cfg.controllers}
     assert kinds == set(KINDS), f"{path.name} lacks kinds {set(KINDS) - kinds}"
     assert len(cfg.seeds) == 3
+    # every shipped file states what its question asks of a controller
+    assert cfg.requirements.success and cfg.requirements.bounds, f"{path.name} states no requirement"
+    assert cfg.requirements.objective in {b.metric for b in cfg.requirements.bounds} | {"effort_u2", "cost_J"}
     # design parameters default to the plant's: mismatch only where the file says so
     runs = expand_runs(cfg)
     assert len(runs) == len(cfg.controllers) * len(cfg.scenarios) * len(sweep_points(cfg.sweep)) * 3
