@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.capture import captured_output, record_text
+from experiments.capture import record_text
 from experiments.config import expand_runs, load_experiment
 from experiments.execute import metric_settings
 from experiments.metrics import (
