@@ -284,7 +284,9 @@ def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]]
                        for r in shown)
         views.append({"name": s, "summary": summary_id, "traj": traj_id,
                       "n_every": len(every), "est": figures.add(fig.estimate_figure(s, shown, ctx.colors)),
-                      "missing": missing, "seeds": sorted({r.seed for r in every}, key=_seed_order), "has_pred": has_pred})
+                      "missing": missing, "has_pred": has_pred,
+                      "seeds": sorted({str(r.seed).split(",")[0] for r in every}, key=_seed_order),
+                      "draw": next((str(r.seed).split(", ", 1)[1] for r in every if ", " in str(r.seed)), "")})
     return views, bounds, drawn
 
 
