@@ -409,29 +409,43 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
     return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
+def build_mpc_active_set(ctx: DesignContext, params) -> Built:
+    """Constrained linear MPC (the mpc-osqp problem) on a dual active-set solver of the condensed
+    QP, factorized at design time and warm started from the shifted previous multipliers."""
+    from designs.mpc import mpc_design
+    from designs.mpc_active_set import ActiveSetMPC
+
+    Q, R = _weights(ctx, params)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx),
+                   control_input=ctx.plant.control_input, track_state=_position(ctx),
+                   angle_state=ctx.plant.angle)
+    ctrl = ActiveSetMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
+    summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
+               "margins": _margins(ctx, d.lqr.K)}
+    return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
+
+
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
-    """Nonlinear MPC (multiple shooting, RK4) on the CasADi twin (design.model = "casadi") or on
-    CasADi's import of the FMU itself (design.model = "fmu": ``casadi.DaeBuilder``, needs Model
-    Exchange with directional derivatives), about the operating point."""
+    """Nonlinear MPC (multiple shooting, RK4) on the linear MPC's design, predicting with the
+    CasADi twin (design.model = "casadi") or with CasADi's import of the FMU itself
+    (design.model = "fmu": ``casadi.DaeBuilder``, needs Model Exchange with directional
+    derivatives), about the operating point."""
+    from designs.mpc import mpc_design
     from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx),
+                   control_input=ctx.plant.control_input, track_state=_position(ctx),
+                   angle_state=ctx.plant.angle)
     model = ctx.nonlinear
     if model is None:
         from designs.fmu_casadi import fmu_model
 
         model = fmu_model(ctx.fmu_path, ctx.plant.states, ctx.plant.inputs, ctx.plant.control_input,
                           parameters=ctx.design_parameters)
-    lim = _mpc_limits(ctx)
     kwargs = {} if params["solver"] is None else {"solver": params["solver"]}
-    if lim["dF_max"] is not None:
-        kwargs["dF_max"] = lim["dF_max"]
-    if ctx.nonlinear is None or any(ctx.plant.x_op) or any(ctx.plant.u_op):
-        kwargs.update(x_op=ctx.plant.x_op, u_op=ctx.plant.u_op, track_state=_position(ctx),
-                      angle_state=ctx.plant.angle)
-    ctrl = NonlinearMPC(model, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
-                        lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
-                        reference=ctx.reference, **kwargs)
+    ctrl = NonlinearMPC.from_design(model, d, on_failure=params["on_failure"],
+                                    reference=ctx.reference, **kwargs)
     return Built(ctrl, ctx.plant.states, {"gains": {}, "poles": [], "horizon": params["horizon"],
                                           "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
                                           "margins": {}})
@@ -516,6 +530,9 @@ KINDS: dict[str, Kind] = {
     "mpc-osqp": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
                       "on_failure": _ON_FAILURE},
                      build_mpc_osqp, build_mpc_osqp.__doc__, needs=("force",)),
+    "mpc-active-set": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
+                            "on_failure": _ON_FAILURE},
+                           build_mpc_active_set, build_mpc_active_set.__doc__, needs=("force",)),
     "nmpc-casadi": Kind({**_QR, "horizon": ParamSpec("int", 15, "prediction horizon N [samples]"),
                          "solver": ParamSpec("string", None, "CasADi solver (default: the MPC module's)"),
                          "on_failure": _ON_FAILURE},
