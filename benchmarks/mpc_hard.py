@@ -85,7 +85,7 @@ def record_segments(root: Path = Path(".")) -> list[Segment]:
     from designs.mpc import mpc_design
     from experiments import execute
     from experiments.config import expand_runs, load_experiment
-    from experiments.registry import DESIGN_STATES, KINDS, _mpc_limits, _weights
+    from experiments.registry import KINDS, _mpc_limits, _weights
 
     segments: list[Segment] = []
     for path, limit in EXPERIMENTS:
@@ -99,12 +99,12 @@ def record_segments(root: Path = Path(".")) -> list[Segment]:
             ctx = execute.design_context(run, fmu)
             built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
             rec = _Recorder(built.controller, limit)
-            states = tuple(run["plant"]["states"])
-            outputs = tuple(states[DESIGN_STATES.index(m)] for m in built.measured)
-            plant = execute._plant(run, fmu, outputs)
+            states = ctx.plant.states
+            outputs = tuple(built.measured)
+            plant = execute._plant(run, fmu, ctx.plant, outputs)
             schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
                                 comm_step=run["comm_step"])
-            run_closed_loop(plant, rec, schedule, execute._signals(run, outputs),
+            run_closed_loop(plant, rec, schedule, execute._signals(run, ctx.plant, outputs),
                             x0=[run["scenario"]["x0"][s] for s in states],
                             parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"])
             Q, R = _weights(ctx, ctl["params"])

@@ -23,7 +23,8 @@ from experiments.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
 MOTOR_FILE = REPO / "tests" / "fixtures" / "experiments" / "motor_cartpole.toml"
-FEEDBACK = ("LQR", "pole placement", "LQI", "LQG on y[1], y[2]", "MPC (OSQP)", "NMPC (CasADi, FMU import)")
+FEEDBACK = ("LQR", "pole placement", "LQI", "LQG on y[1], y[2]", "MPC (OSQP)", "MPC (active set)",
+            "NMPC (CasADi, FMU import)")
 
 
 @pytest.fixture(scope="module")
