@@ -39,6 +39,7 @@ import scipy.sparse as sp
 from designs.mpc import QP_INFTY, ClarabelReference, ClarabelRetry, MPCDesign, build_qp
 from designs.mpc_active_set import ActiveSetMPC, condense
 from designs.mpc_osqp import OsqpMPC
+from designs.native import quiet_c_output
 
 ROUNDS = 3
 EXPERIMENTS = (("experiments/large_tilt.toml", 150), ("experiments/monte_carlo.toml", 100))
@@ -358,8 +359,9 @@ class CasadiConic:
 
     def move(self, x):
         f, bu = self.q.data(x)
-        sol = self.solver(h=self.H, g=f, a=self.A, lba=self.lba, uba=bu, lbx=self.lbx, ubx=self.ubx,
-                          x0=self.x0, lam_x0=self.lam_x0, lam_a0=self.lam_a0)
+        with quiet_c_output():     # qpOASES prints its licence and warnings on stdout
+            sol = self.solver(h=self.H, g=f, a=self.A, lba=self.lba, uba=bu, lbx=self.lbx, ubx=self.ubx,
+                              x0=self.x0, lam_x0=self.lam_x0, lam_a0=self.lam_a0)
         st = self.solver.stats()
         it = int(st.get("iter_count", -1))
         if not st.get("success", False):
@@ -378,10 +380,104 @@ class QpoasesCasadi(CasadiConic):
     options = {"printLevel": "none", "error_on_fail": False}
 
 
-class HpipmCasadi(CasadiConic):
+class HpipmCasadi:
+    """HPIPM (Riccati-based interior point) through CasADi's ``conic``, on the sparse QP in the
+    stage-wise order it needs: w = [x̃_0, ũ_0, σ_1, x̃_1, ũ_1, σ_2, …, x̃_N], per stage the
+    dynamics rows then the soft rows written on Ã x̃_k + B̃ ũ_k (= x̃_{k+1}), so that every row
+    involves one stage; x̃_0 and the force bounds as variable bounds. Warm started from the
+    previous primal and dual solution shifted by one stage."""
+
     name = "hpipm-casadi"
-    plugin = "hpipm"
-    options = {"hpipm": {"warm_start": True, "mode": "robust", "iter_max": 200}, "error_on_fail": False}
+
+    def __init__(self, design: MPCDesign) -> None:
+        import casadi as ca
+
+        d = design
+        if d.dF_max is not None:
+            raise ValueError("the bench's HPIPM peer takes no rate bound")
+        N, n_x = d.horizon, d.n_x
+        si = list(d.soft_index)
+        n_s = len(si)
+        Dx, Du = d.x_scale, float(d.u_scale[0])
+        A_t = d.model.A * (1.0 / Dx)[:, None] * Dx[None, :]
+        B_t = (d.model.B[:, 0] / Dx) * Du
+        Q_t, S_t = d.Q * np.outer(Dx, Dx), d.S * np.outer(Dx, Dx)
+        R_t = float(d.R[0, 0]) * Du**2
+        blk = n_x + 1 + n_s
+        n_w = N * blk + n_x
+        per = n_x + 2 * n_s
+        H = np.zeros((n_w, n_w))
+        g = np.zeros(n_w)
+        A = np.zeros((N * per, n_w))
+        lba, uba = np.zeros(N * per), np.zeros(N * per)
+        b_t = d.soft_bound / Dx[si]
+        xop_t = d.model.x_op[si] / Dx[si]
+        for k in range(N):
+            ix, iu, isg = k * blk, k * blk + n_x, k * blk + n_x + 1
+            H[ix:ix + n_x, ix:ix + n_x] = 2 * Q_t
+            H[iu, iu] = 2 * R_t
+            H[isg:isg + n_s, isg:isg + n_s] = 2 * d.slack_l2 * np.eye(n_s)
+            g[isg:isg + n_s] = d.slack_l1
+            r0 = k * per
+            nxt = (k + 1) * blk
+            A[r0:r0 + n_x, nxt:nxt + n_x] = np.eye(n_x)
+            A[r0:r0 + n_x, ix:ix + n_x] = -A_t
+            A[r0:r0 + n_x, iu] = -B_t
+            for r_, j in enumerate(si):
+                for side, sign in ((0, -1.0), (1, 1.0)):
+                    row = r0 + n_x + 2 * r_ + side
+                    A[row, ix:ix + n_x] = A_t[j]
+                    A[row, iu] = B_t[j]
+                    A[row, isg + r_] = sign * b_t[r_]
+                    if side == 0:
+                        lba[row], uba[row] = -np.inf, b_t[r_] - xop_t[r_]
+                    else:
+                        lba[row], uba[row] = -b_t[r_] - xop_t[r_], np.inf
+        H[N * blk:, N * blk:] = 2 * S_t
+        self.lbx, self.ubx = np.full(n_w, -np.inf), np.full(n_w, np.inf)
+        u_op = float(d.model.u_op[0])
+        for k in range(N):
+            self.lbx[k * blk + n_x] = (d.F_min - u_op) / Du
+            self.ubx[k * blk + n_x] = (d.F_max - u_op) / Du
+            self.lbx[k * blk + n_x + 1:(k + 1) * blk] = 0.0
+        self.H, self.A = ca.DM(sp.csc_matrix(H)), ca.DM(sp.csc_matrix(A))
+        self.g, self.lba, self.uba = g, lba, uba
+        self.solver = ca.conic("bench_hpipm", "hpipm", {"h": self.H.sparsity(), "a": self.A.sparsity()},
+                               {"hpipm": {"warm_start": True, "mode": "robust", "iter_max": 200},
+                                "error_on_fail": False})
+        idx = np.arange(n_w)
+        self.shift_w = idx.copy()           # stage k ← stage k + 1; the last stage and x_N repeated
+        self.shift_w[:(N - 1) * blk] += blk
+        rows = np.arange(N * per)
+        self.shift_a = np.concatenate([rows[per:], rows[(N - 1) * per:]])
+        self.d, self.n_w, self.n_x, self.iu, self.Du = d, n_w, n_x, n_x, Du
+        self.inv_xs = 1.0 / Dx
+        self.reset()
+
+    def reset(self) -> None:
+        self.x0 = np.zeros(self.n_w)
+        self.lam_x0 = np.zeros(self.n_w)
+        self.lam_a0 = np.zeros(self.A.shape[0])
+
+    def move(self, x):
+        xt = (np.asarray(x) - self.d.model.x_op) * self.inv_xs
+        self.lbx[: self.n_x] = xt
+        self.ubx[: self.n_x] = xt
+        x0 = self.x0.copy()
+        x0[: self.n_x] = xt
+        with quiet_c_output():
+            sol = self.solver(h=self.H, g=self.g, a=self.A, lba=self.lba, uba=self.uba, lbx=self.lbx,
+                              ubx=self.ubx, x0=x0, lam_x0=self.lam_x0, lam_a0=self.lam_a0)
+        st = self.solver.stats()
+        it = int(st.get("iter_count", -1))
+        w = np.asarray(sol["x"]).reshape(-1)
+        if not st.get("success", False) and not np.all(np.isfinite(w)):
+            self.reset()
+            return float("nan"), it, False
+        self.x0 = w[self.shift_w]
+        self.lam_x0 = np.asarray(sol["lam_x"]).reshape(-1)[self.shift_w]
+        self.lam_a0 = np.asarray(sol["lam_a"]).reshape(-1)[self.shift_a]
+        return float(self.d.model.u_op[0] + w[self.iu] * self.Du), it, False
 
 
 METHODS = (OursActiveSet, OursOsqp, DaqpWarm, PiqpSparse, ClarabelSparse, OsqpTextbook, QpoasesCasadi,
