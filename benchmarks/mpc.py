@@ -40,6 +40,7 @@ from designs.linear_model import discretize
 from designs.linearize import linearize
 from designs.mpc import MPCDesign, mpc_design
 from designs.mpc_cvxpy import CvxpyMPC, cvxpy_solve
+from designs.mpc_active_set import ActiveSetMPC
 from designs.mpc_osqp import OsqpMPC
 from designs.nmpc_casadi import DEFAULT_SOLVER, NonlinearMPC
 from plants.casadi_model import NonlinearModel, cartpole_model, rk4
@@ -238,7 +239,30 @@ def _osqp_record(method: str, design: MPCDesign, X: np.ndarray, U_ref: np.ndarra
         return move
     t, m = time_sequence(make, X)
     return _record(method, design.horizon, t, m, U_ref, iterations_median=float(np.median(iters)),
-                   iterations_max=int(max(iters)), clarabel_retries=int(sum(u != "osqp" for u in used)))
+                   iterations_max=int(max(iters)), clarabel_retries=int(sum(u == "clarabel" for u in used)),
+                   polished_steps=int(sum(u == "osqp+polish" for u in used)))
+
+
+def _active_set_record(design: MPCDesign, X: np.ndarray, U_ref: np.ndarray, dt: float) -> dict:
+    iters: list[int] = []
+    used: list[str] = []
+
+    def make():
+        ctrl = ActiveSetMPC(design, on_failure="raise")
+        ctrl.step(0.0, X[0])
+        ctrl.reset()
+        iters.clear()
+        used.clear()
+
+        def move(k, x):
+            s = ctrl.step(k * dt, x)
+            iters.append(s.extras["iterations"])
+            used.append(s.extras["solver"])
+            return s.u[0]
+        return move
+    t, m = time_sequence(make, X)
+    return _record("mpc-active-set", design.horizon, t, m, U_ref, iterations_median=float(np.median(iters)),
+                   iterations_max=int(max(iters)), clarabel_retries=int(sum(u == "clarabel" for u in used)))
 
 
 def _nmpc_record(problem: BenchProblem, model: NonlinearModel, X: np.ndarray, U_ref40: np.ndarray, **kwargs) -> dict:
@@ -295,7 +319,8 @@ def run(problem: BenchProblem = BenchProblem(), nmpc_solvers: tuple[str, ...] = 
     dt = problem.dt
     X, U_ref = reference_closed_loop(problem, model)
     design = problem.design(model, problem.horizon)
-    records: list[dict] = [_osqp_record("mpc-osqp", design, X, U_ref, dt)]
+    records: list[dict] = [_osqp_record("mpc-osqp", design, X, U_ref, dt),
+                           _active_set_record(design, X, U_ref, dt)]
 
     statuses: set[str] = set()
     t, m = time_sequence(_textbook_make(design, 1e-5, statuses), X)

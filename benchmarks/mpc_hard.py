@@ -345,8 +345,9 @@ class CasadiConic:
 
         self.q = _CondensedSlacks(design).bind(design)
         q = self.q
-        self.solver = ca.conic(f"bench_{self.plugin}", self.plugin,
-                               {"h": ca.DM(q.H).sparsity(), "a": ca.DM(q.A).sparsity()}, dict(self.options))
+        with quiet_c_output():
+            self.solver = ca.conic(f"bench_{self.plugin}", self.plugin,
+                                   {"h": ca.DM(q.H).sparsity(), "a": ca.DM(q.A).sparsity()}, dict(self.options))
         self.H, self.A = ca.DM(q.H), ca.DM(q.A)
         self.lba = np.full(len(q.rows), -np.inf)
         self.lbx, self.ubx = q.lbx, np.where(q.ubx >= 1e30, np.inf, q.ubx)
