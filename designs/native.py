@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import io
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -95,11 +97,12 @@ if __name__ == "__main__":
 
 
 class quiet_c_output:
-    """Context manager: whatever C or C++ code writes to the process's stdout and stderr (file
-    descriptors 1 and 2) inside it is discarded — CasADi's dump of a failing QP's matrices,
-    OSQP's or HPIPM's own error lines — while Python's own streams are untouched. The C stdio
-    buffers are flushed before the descriptors are restored, so nothing leaks out later.
-    Process-wide: meant around one solver call of a single-threaded controller."""
+    """Context manager: whatever solver code writes to stdout and stderr inside it is
+    discarded — CasADi's dump of a failing QP's matrices (CasADi's Python module sends its
+    output streams to ``sys.stdout``/``sys.stderr``), OSQP's or HPIPM's own C error lines
+    (file descriptors 1 and 2). The C stdio buffers are flushed before the descriptors are
+    restored, so nothing leaks out later. Process-wide: meant around one solver call of a
+    single-threaded controller."""
 
     _libc = None
 
@@ -111,9 +114,12 @@ class quiet_c_output:
         self._libc.fflush(None)
         os.dup2(self._null, 1)
         os.dup2(self._null, 2)
+        self._py = sys.stdout, sys.stderr
+        sys.stdout = sys.stderr = io.StringIO()
         return self
 
     def __exit__(self, *exc) -> None:
+        sys.stdout, sys.stderr = self._py
         self._libc.fflush(None)
         for fd, saved in zip((1, 2), self._saved):
             os.dup2(saved, fd)

@@ -137,7 +137,7 @@ def test_forced_failure_triggers_each_policy(model):
         make("raise").step(0.0, x)
 
 
-def test_solver_exception_is_a_failure_not_a_crash(model):
+def test_solver_exception_is_a_failure_not_a_crash(model, capfd):
     """Monte Carlo sweep point 9 (plant M = 1.50, l = 0.78, m = 0.21, θ0 = −0.295; nominal
     design, N = 15, |F| ≤ 20 N, |x| ≤ 1 m): at t = 1.5 s the pole had swung to 0.64 rad, HPIPM's
     line search stalled and the OSQP retry raised (KKT update of an indefinite exact-Hessian
@@ -150,6 +150,9 @@ def test_solver_exception_is_a_failure_not_a_crash(model):
     assert st.status == STATUS_FALLBACK_LQR, status
     assert "sqp-hpipm:" in status and "sqp-osqp: exception:" in status
     assert st.u[0] == pytest.approx(np.clip(-(c.lqr.K @ x)[0], -20.0, 20.0))
+    # the failing QP's matrices (CasADi) and OSQP's error line are not printed
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out[:200], err[:200])
 
 
 def test_default_solver_converges_from_the_large_tilt_start(model, nmpc):
