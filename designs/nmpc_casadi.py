@@ -367,7 +367,7 @@ class NonlinearMPC:
         lbw[self._x0] = xt0
         ubw[self._x0] = xt0
         if self._have_ws:
-            w0 = self._w[self._shift]
+            w0 = self._shifted_guess(xt0)
             lam_x0 = self._lam_x[self._shift]
             lam_g0 = self._shift_dual(self._lam_g)
         else:
@@ -406,6 +406,10 @@ class NonlinearMPC:
         return ControlStep(u=u, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
+    def _shifted_guess(self, xt0: np.ndarray) -> np.ndarray:
+        """The previous solution one stage on, the last stage repeated."""
+        return self._w[self._shift]
+
     @staticmethod
     def _solve(solver: ca.Function, name: str, args: dict):
         """Call ``solver``; (usable, status, iterations, solution). A real-time iteration that
