@@ -526,8 +526,11 @@ def tradeoff_figure(title: str, x_metric: str, x_unit: str, y_metric: str, y_uni
                      "hoverinfo": "skip"})
     layout = _base_layout(title, 420)
     layout.update({"xaxis": {"title": {"text": f"{x_metric} [{x_unit}]" if x_unit else x_metric}, "gridcolor": "#eee"},
-                   "yaxis": {"title": {"text": f"{y_metric} [{y_unit}]" if y_unit else y_metric}, "gridcolor": "#eee"}})
-    return _fit_legend({"data": data, "layout": layout}, 560)
+                   "yaxis": {"title": {"text": f"{y_metric} [{y_unit}]" if y_unit else y_metric}, "gridcolor": "#eee"},
+                   "margin": {"l": 70, "r": 20, "t": 40, "b": 50},
+                   "legend": {"orientation": "h", "y": -0.18, "yanchor": "top", "x": 0.0, "xanchor": "left",
+                              "font": {"size": 10}}})
+    return _fit_legend({"data": data, "layout": layout}, 560, bottom=True)
 
 
 def _disturbance_traces(traj: Trajectory) -> list[dict]:
@@ -634,7 +637,10 @@ def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: 
                 xs.append(s)
                 ys.append(cell.mean if math.isfinite(cell.mean) else None)
                 errs.append(cell.spread if math.isfinite(cell.spread) else 0.0)
-                texts.append("failed" if cell.all_failed else ("n/a" if not math.isfinite(cell.mean) else ""))
+                texts.append("failed" if cell.all_failed else
+                             ("∞ never settled" if cell.n_unsettled and not cell.values else
+                              ("n/a" if not math.isfinite(cell.mean) else
+                               (f"{cell.n_ok - cell.n_unsettled}/{cell.n_ok} settled" if cell.n_unsettled else ""))))
         if box:
             data.append({"type": "box", "name": c, "x": bx, "y": by, "marker": {"color": colors.get(c)},
                          "boxpoints": "all", "jitter": 0.4, "pointpos": 0, "line": {"width": 1.2},

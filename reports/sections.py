@@ -335,14 +335,15 @@ TRADEOFFS: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 def _tradeoff_x(ctx: Context, candidates: tuple[str, ...]) -> str | None:
     """The x metric of a trade-off: the first candidate a requirement bounds, else the first
-    with a defined value in some run (a settling time that never settles counts as defined)."""
+    that is not 0 in some run (a settling time that never settles counts); None when every
+    candidate is undefined or 0 everywhere (nothing to trade)."""
     reqs = ctx.results.verdicts.get("requirements") or {} if ctx.results.verdicts else {}
     present = [m for m in candidates if m in ctx.cells]
     for m in present:
         if m in reqs:
             return m
     for m in present:
-        if any(cell.values or cell.n_unsettled for cell in ctx.cells[m].values()):
+        if any(any(v != 0 for v in cell.values) or cell.n_unsettled for cell in ctx.cells[m].values()):
             return m
     return None
 
@@ -356,10 +357,11 @@ def tradeoffs(ctx: Context, figures: FigureBag) -> list[dict[str, Any]]:
     cap = float(duration) if isinstance(duration, (int, float)) and not isinstance(duration, bool) else None
     out = []
     for s in res.scenarios:
-        ids = []
+        ids, quiet = [], []
         for y_metric, candidates in TRADEOFFS:
             x_metric = _tradeoff_x(ctx, candidates)
             if x_metric is None or y_metric not in ctx.cells:
+                quiet.append(f"{y_metric} against {' / '.join(candidates)}: 0 or n/a in every run, nothing to trade")
                 continue
             points, medians = {}, {}
             for c in res.controllers:
@@ -382,8 +384,8 @@ def tradeoffs(ctx: Context, figures: FigureBag) -> list[dict[str, Any]]:
             ids.append(figures.add(fig.tradeoff_figure(f"{y_metric} against {x_metric} — {s}", x_metric,
                                                        ctx.unit(x_metric), y_metric, ctx.unit(y_metric),
                                                        points, medians, ctx.colors, x_cap=cap)))
-        if ids:
-            out.append({"scenario": s, "ids": ids})
+        if ids or quiet:
+            out.append({"scenario": s, "ids": ids, "quiet": quiet})
     return out
 
 
