@@ -187,6 +187,17 @@ def _fit_legend(figure: dict[str, Any], width_px: int, bottom: bool = False) -> 
     return figure
 
 
+def _legend_below(figure: dict[str, Any]) -> dict[str, Any]:
+    """A wide figure's legend under the x axis, room reserved for a plot ~700 px wide (a
+    narrow window or a printed page): the legend can wrap without covering the title."""
+    layout = figure["layout"]
+    layout["legend"] = {**layout.get("legend", {}), "y": -0.06, "yanchor": "top", "x": 0.0, "xanchor": "left"}
+    margin = dict(layout.get("margin", {}))
+    margin["t"] = 40
+    layout["margin"] = margin
+    return _fit_legend(figure, 700, bottom=True)
+
+
 def _hline(y: float, axis_suffix: str, color=BOUND_COLOR) -> dict[str, Any]:
     return {"type": "line", "xref": f"x{axis_suffix} domain", "yref": f"y{axis_suffix}",
             "x0": 0, "x1": 1, "y0": y, "y1": y,
@@ -350,7 +361,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 def _stack(trajs: Sequence[Trajectory], column) -> tuple[np.ndarray, np.ndarray] | None:
@@ -457,7 +468,7 @@ def trajectory_summary_figure(scenario: str, runs: dict[str, Sequence[ShownRun]]
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 @dataclass(frozen=True)
@@ -614,7 +625,7 @@ def estimate_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, s
             data.append(_line(t, traj.x_hat[:, i], f"{run.controller} estimate", color, dash="dash", width=1.4,
                               group=f"{run.controller} estimate", showlegend=i == 0, xaxis=f"x{row}",
                               yaxis=f"y{row}", opacity=0.85))
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: Sequence[str],
@@ -711,7 +722,7 @@ def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
         layout["annotations"] = [{"x": math.log10(period_ms), "xref": "x", "y": 1, "yref": "paper",
                                   "text": f"deadline = period {period_ms:g} ms", "showarrow": False,
                                   "xanchor": "right", "yanchor": "top", "font": {"color": DEADLINE_COLOR}}]
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete: bool) -> dict[str, Any]:
@@ -807,4 +818,4 @@ def envelope_figure(scenario: str, envelopes: dict[str, dict[str, Envelope]], co
                          xaxis=f"x{row}", yaxis=f"y{row}", hover_unit=unit)
             data.append(line)
             first = False
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})

@@ -130,3 +130,27 @@ def test_margin_table_puts_the_sample_time_in_the_column_name():
                           "sampled": {"dt": 0.02, "pm_deg": 55.04, "gm_high": 2.826}})
     assert table["columns"] == ["continuous", "sampled, dt = 0.02 s"]
     assert table["rows"] == [("pm_deg", ["74.92", "55.04"]), ("gm_high", ["∞", "2.826"])]
+
+
+def test_reports_import_nothing_from_experiments():
+    """A report is a pure view of the results folder: building one loads no experiments module."""
+    import subprocess
+    import sys
+
+    code = ("import sys, reports.build, reports.__main__; "
+            "print(sorted(m for m in sys.modules if m == 'experiments' or m.startswith('experiments.')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def test_pareto_front_and_pole_window():
+    from reports.figures import pareto_front, pole_window
+
+    pts = [(1.0, 3.0), (2.0, 2.0), (3.0, 2.5), (0.5, 5.0), (2.0, 1.0), (float("inf"), 0.1)]
+    # by hand: (3, 2.5) is beaten by (2, 1); (2, 2) too; +inf is never on the front
+    assert pareto_front(pts) == [(0.5, 5.0), (1.0, 3.0), (2.0, 1.0)]
+    poles = np.array([0.95 + 0.02j, 0.95 - 0.02j, 0.9, 0.99])
+    (x0, x1), (y0, y1) = pole_window(poles)
+    assert x0 < 0.9 and x1 > 0.99 and x1 - x0 < 0.2  # zoomed on the poles, not the unit disc
+    assert y0 < -0.02 and y1 > 0.02 and y0 == pytest.approx(-y1)
