@@ -27,7 +27,7 @@ PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e
            "#17becf", "#7f7f7f", "#bcbd22")
 #: Highlighter yellow of the stretches outside a bound: far from every colour of PALETTE (which
 #: the controllers use) and from the black of references, so a stretch never reads as a trace.
-VIOLATION_COLOR = "#ffd400"
+VIOLATION_COLOR = "#ffff00"
 #: The deadline line of the solve-time histogram and the crosses where failed runs stopped.
 DEADLINE_COLOR = "#000000"
 BOUND_COLOR = "#555555"

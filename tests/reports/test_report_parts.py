@@ -154,3 +154,16 @@ def test_pareto_front_and_pole_window():
     (x0, x1), (y0, y1) = pole_window(poles)
     assert x0 < 0.9 and x1 > 0.99 and x1 - x0 < 0.2  # zoomed on the poles, not the unit disc
     assert y0 < -0.02 and y1 > 0.02 and y0 == pytest.approx(-y1)
+
+
+def test_violation_shading_is_no_controller_colour():
+    """The highlight of out-of-bound stretches is far (in RGB) from every controller colour and
+    from the black of references and crosses, so it never reads as a trace."""
+    from reports.figures import DEADLINE_COLOR, PALETTE, VIOLATION_COLOR
+
+    def rgb(c):
+        return np.array([int(c.lstrip("#")[i:i + 2], 16) for i in (0, 2, 4)], dtype=float)
+
+    shade = rgb(VIOLATION_COLOR)
+    for c in (*PALETTE, DEADLINE_COLOR):
+        assert np.linalg.norm(shade - rgb(c)) > 95, c  # the nearest is the olive of a 10th controller
