@@ -191,7 +191,7 @@ def _legend_below(figure: dict[str, Any]) -> dict[str, Any]:
     """A wide figure's legend under the x axis, room reserved for a plot ~700 px wide (a
     narrow window or a printed page): the legend can wrap without covering the title."""
     layout = figure["layout"]
-    layout["legend"] = {**layout.get("legend", {}), "y": -0.06, "yanchor": "top", "x": 0.0, "xanchor": "left"}
+    layout["legend"] = {**layout.get("legend", {}), "y": -0.085, "yanchor": "top", "x": 0.0, "xanchor": "left"}
     margin = dict(layout.get("margin", {}))
     margin["t"] = 40
     layout["margin"] = margin

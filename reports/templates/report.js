@@ -96,7 +96,16 @@
     window.addEventListener("afterprint", resizeAll);
     if (window.matchMedia) {
       var mq = window.matchMedia("print");
-      var onPrint = function () { resizeAll(); };
+      /* Entering print: redraw every plot at the printed page's width, synchronously (the
+         page is laid out for print by now); leaving it: back to the window's width. */
+      var onPrint = function (e) {
+        Array.prototype.forEach.call(document.querySelectorAll('.figure[data-rendered="true"]'), function (div) {
+          try {
+            if (e.matches) { Plotly.relayout(div, { width: div.clientWidth }); }
+            else { Plotly.relayout(div, { width: null, autosize: true }); }
+          } catch (err) { recordError("print layout " + div.id + ": " + err); }
+        });
+      };
       if (mq.addEventListener) { mq.addEventListener("change", onPrint); } else if (mq.addListener) { mq.addListener(onPrint); }
     }
   }
