@@ -14,10 +14,13 @@ import ctypes
 import os
 import sys
 import tempfile
+import threading
 from typing import Iterator
 
 #: Characters of a run's output kept in result.json (the whole text is in output.log).
 RECORD_CHARS = 20_000
+#: File descriptors belong to the process: one capture at a time (threads of a Dask worker).
+_FD_LOCK = threading.Lock()
 
 
 def _flush_all() -> None:
@@ -41,15 +44,32 @@ class Captured:
 @contextlib.contextmanager
 def captured_output() -> Iterator[Captured]:
     """Redirect file descriptors 1 and 2 (and so ``sys.stdout``/``sys.stderr``) into a
-    temporary file while the block runs; the result's ``text`` holds what was written."""
+    temporary file while the block runs; the result's ``text`` holds what was written.
+
+    The descriptors are shared by every thread of the process: while another thread holds the
+    capture (two runs at once in one Dask worker), the block runs without its own capture and
+    ``text`` says so (what it prints meanwhile lands in the holder's record)."""
     result = Captured()
+    if not _FD_LOCK.acquire(blocking=False):
+        result.text = "[output not captured: another run of this process was being captured]\n"
+        yield result
+        return
+    try:
+        with _redirected(result):
+            yield result
+    finally:
+        _FD_LOCK.release()
+
+
+@contextlib.contextmanager
+def _redirected(result: Captured) -> Iterator[None]:
     _flush_all()
     saved = [os.dup(1), os.dup(2)]
     with tempfile.TemporaryFile(mode="w+b") as sink:
         try:
             os.dup2(sink.fileno(), 1)
             os.dup2(sink.fileno(), 2)
-            yield result
+            yield
         finally:
             _flush_all()
             os.dup2(saved[0], 1)

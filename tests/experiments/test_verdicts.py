@@ -225,6 +225,38 @@ def test_what_a_run_prints_is_captured_not_shown():
     assert captured == sorted(["from C stdout", "from fd 2", "from python", "python stderr"])
 
 
+THREADS_SCRIPT = r'''
+import os, sys, threading
+from experiments.capture import captured_output
+inside, done = threading.Event(), threading.Event()
+texts = {}
+def holder():
+    with captured_output() as out:
+        os.write(1, b"held\n")
+        inside.set()
+        done.wait(10)
+    texts["holder"] = out.text
+t = threading.Thread(target=holder)
+t.start()
+inside.wait(10)
+with captured_output() as second:
+    pass
+done.set()
+t.join()
+os.write(1, ("after " + repr((texts["holder"], second.text)) + "\n").encode())
+'''
+
+
+def test_a_second_thread_never_steals_the_descriptors():
+    """Two captures at once in one process (threads of a Dask worker): the second runs without
+    its own capture and says so, and the descriptors come back to the terminal afterwards."""
+    proc = subprocess.run([sys.executable, "-c", THREADS_SCRIPT], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == 0, proc.stderr
+    holder, second = eval(proc.stdout.strip()[len("after "):])  # noqa: S307 -- our own repr
+    assert holder == "held\n" and "not captured" in second
+
+
 def test_record_keeps_head_and_tail():
     text = "a" * 30 + "b" * 30
     short = record_text(text, limit=20)
