@@ -653,7 +653,10 @@ def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: 
                               ("n/a" if not math.isfinite(cell.mean) else
                                (f"{cell.n_ok - cell.n_unsettled}/{cell.n_ok} settled" if cell.n_unsettled else ""))))
         if box:
-            data.append({"type": "box", "name": c, "x": bx, "y": by, "marker": {"color": colors.get(c)},
+            unsettled = sum(cells[(c, s)].n_unsettled for s in scenarios if (c, s) in cells)
+            n_ok = sum(cells[(c, s)].n_ok for s in scenarios if (c, s) in cells)
+            name = c + (f" ({n_ok - unsettled}/{n_ok} settled)" if unsettled else "")
+            data.append({"type": "box", "name": name, "x": bx, "y": by, "marker": {"color": colors.get(c)},
                          "boxpoints": "all", "jitter": 0.4, "pointpos": 0, "line": {"width": 1.2},
                          "legendgroup": c, "hovertemplate": f"{c}<br>%{{x}}<br>%{{y:.4g}} {unit}<extra></extra>"})
         else:
