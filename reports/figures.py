@@ -27,7 +27,7 @@ PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e
            "#17becf", "#7f7f7f", "#bcbd22")
 #: Highlighter yellow of the stretches outside a bound: far from every colour of PALETTE (which
 #: the controllers use) and from the black of references, so a stretch never reads as a trace.
-VIOLATION_COLOR = "#ffd400"
+VIOLATION_COLOR = "#ffff00"
 #: The deadline line of the solve-time histogram and the crosses where failed runs stopped.
 DEADLINE_COLOR = "#000000"
 BOUND_COLOR = "#555555"
@@ -185,6 +185,17 @@ def _fit_legend(figure: dict[str, Any], width_px: int, bottom: bool = False) -> 
         layout["height"] = layout["height"] + extra
     layout["margin"] = margin
     return figure
+
+
+def _legend_below(figure: dict[str, Any]) -> dict[str, Any]:
+    """A wide figure's legend under the x axis, room reserved for a plot ~700 px wide (a
+    narrow window or a printed page): the legend can wrap without covering the title."""
+    layout = figure["layout"]
+    layout["legend"] = {**layout.get("legend", {}), "y": -0.085, "yanchor": "top", "x": 0.0, "xanchor": "left"}
+    margin = dict(layout.get("margin", {}))
+    margin["t"] = 40
+    layout["margin"] = margin
+    return _fit_legend(figure, 700, bottom=True)
 
 
 def _hline(y: float, axis_suffix: str, color=BOUND_COLOR) -> dict[str, Any]:
@@ -350,7 +361,7 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 def _stack(trajs: Sequence[Trajectory], column) -> tuple[np.ndarray, np.ndarray] | None:
@@ -457,7 +468,7 @@ def trajectory_summary_figure(scenario: str, runs: dict[str, Sequence[ShownRun]]
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 @dataclass(frozen=True)
@@ -526,8 +537,11 @@ def tradeoff_figure(title: str, x_metric: str, x_unit: str, y_metric: str, y_uni
                      "hoverinfo": "skip"})
     layout = _base_layout(title, 420)
     layout.update({"xaxis": {"title": {"text": f"{x_metric} [{x_unit}]" if x_unit else x_metric}, "gridcolor": "#eee"},
-                   "yaxis": {"title": {"text": f"{y_metric} [{y_unit}]" if y_unit else y_metric}, "gridcolor": "#eee"}})
-    return _fit_legend({"data": data, "layout": layout}, 560)
+                   "yaxis": {"title": {"text": f"{y_metric} [{y_unit}]" if y_unit else y_metric}, "gridcolor": "#eee"},
+                   "margin": {"l": 70, "r": 20, "t": 40, "b": 50},
+                   "legend": {"orientation": "h", "y": -0.18, "yanchor": "top", "x": 0.0, "xanchor": "left",
+                              "font": {"size": 10}}})
+    return _fit_legend({"data": data, "layout": layout}, 560, bottom=True)
 
 
 def _disturbance_traces(traj: Trajectory) -> list[dict]:
@@ -611,7 +625,7 @@ def estimate_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, s
             data.append(_line(t, traj.x_hat[:, i], f"{run.controller} estimate", color, dash="dash", width=1.4,
                               group=f"{run.controller} estimate", showlegend=i == 0, xaxis=f"x{row}",
                               yaxis=f"y{row}", opacity=0.85))
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: Sequence[str],
@@ -634,9 +648,15 @@ def metric_chart(metric: str, unit: str, scenarios: Sequence[str], controllers: 
                 xs.append(s)
                 ys.append(cell.mean if math.isfinite(cell.mean) else None)
                 errs.append(cell.spread if math.isfinite(cell.spread) else 0.0)
-                texts.append("failed" if cell.all_failed else ("n/a" if not math.isfinite(cell.mean) else ""))
+                texts.append("failed" if cell.all_failed else
+                             ("∞ never settled" if cell.n_unsettled and not cell.values else
+                              ("n/a" if not math.isfinite(cell.mean) else
+                               (f"{cell.n_ok - cell.n_unsettled}/{cell.n_ok} settled" if cell.n_unsettled else ""))))
         if box:
-            data.append({"type": "box", "name": c, "x": bx, "y": by, "marker": {"color": colors.get(c)},
+            unsettled = sum(cells[(c, s)].n_unsettled for s in scenarios if (c, s) in cells)
+            n_ok = sum(cells[(c, s)].n_ok for s in scenarios if (c, s) in cells)
+            name = c + (f" ({n_ok - unsettled}/{n_ok} settled)" if unsettled else "")
+            data.append({"type": "box", "name": name, "x": bx, "y": by, "marker": {"color": colors.get(c)},
                          "boxpoints": "all", "jitter": 0.4, "pointpos": 0, "line": {"width": 1.2},
                          "legendgroup": c, "hovertemplate": f"{c}<br>%{{x}}<br>%{{y:.4g}} {unit}<extra></extra>"})
         else:
@@ -705,7 +725,7 @@ def solve_time_figure(samples_ms: dict[str, np.ndarray], colors: dict[str, str],
         layout["annotations"] = [{"x": math.log10(period_ms), "xref": "x", "y": 1, "yref": "paper",
                                   "text": f"deadline = period {period_ms:g} ms", "showarrow": False,
                                   "xanchor": "right", "yanchor": "top", "font": {"color": DEADLINE_COLOR}}]
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
 
 
 def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete: bool) -> dict[str, Any]:
@@ -801,4 +821,4 @@ def envelope_figure(scenario: str, envelopes: dict[str, dict[str, Envelope]], co
                          xaxis=f"x{row}", yaxis=f"y{row}", hover_unit=unit)
             data.append(line)
             first = False
-    return _fit_legend({"data": data, "layout": layout}, 1100)
+    return _legend_below({"data": data, "layout": layout})
