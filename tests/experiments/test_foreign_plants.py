@@ -51,6 +51,12 @@ def test_every_kind_balances_the_motor_cartpole(motor_results):
         assert abs(phi[0] - (np.pi - 0.1)) < 1e-12          # x0 is absolute: 0.1 rad from upright
         assert np.max(np.abs(phi[-50:] - np.pi)) < 2e-3, name
         assert np.max(np.abs(traj.u)) <= 12.0 + 1e-9
+    # the LQG reads y[1], y[2], and the scenario's measurement noise (0.5 mm, 0.5 mrad) is on them
+    lqg = Trajectory.load(motor_results / "runs" / rows["LQG on y[1], y[2]"]["key"] / "trajectory")
+    assert lqg.names["output_names"] == ("y[1]", "y[2]")
+    for out, state in (("y[1]", "prismatic.s"), ("y[2]", "revolute.phi")):
+        noise = lqg.output(out) - lqg.state(state)
+        assert 0.0004 < np.std(noise) < 0.0006, out
     # without feedback the pole falls: the safe set is centred on upright (pi ± pi/2)
     assert rows["open loop"]["success"] == "false"
     assert "revolute.phi" in rows["open loop"]["failure_reason"] and "[1.5708, 4.71239]" in rows["open loop"]["failure_reason"]
