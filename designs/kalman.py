@@ -156,7 +156,7 @@ class KalmanFilter:
         self.form = form
         md = design.model_d
         self._x0 = md.x_op.copy() if x0_hat is None else np.asarray(x0_hat, dtype=float).reshape(md.n_x)
-        self._y_op = md.C @ md.x_op
+        self._y_op = md.output_op
         self.reset()
 
     def reset(self) -> None:

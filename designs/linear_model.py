@@ -15,7 +15,9 @@ class LinearModel:
 
     Shapes: A (n_x, n_x), B (n_x, n_u), C (n_y, n_x), D (n_y, n_u), x_op (n_x,), u_op (n_u,).
     ``input_names`` names the columns of B (usually only the control input), ``output_names``
-    the rows of C.
+    the rows of C. ``y_op`` (n_y,) is the outputs' value at the operating point, so that
+    y ≈ y_op + C (x − x_op) + D (u − u_op) also for outputs that are not linear in the states
+    (an FMU's ``y = h(x, u)``); None means y_op = C x_op (outputs that select states).
     """
 
     A: np.ndarray
@@ -28,6 +30,7 @@ class LinearModel:
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     output_names: tuple[str, ...]
+    y_op: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name in ("A", "B", "C", "D", "x_op", "u_op"):
@@ -54,8 +57,18 @@ class LinearModel:
             raise ValueError(
                 f"LinearModel.x_op {self.x_op.shape} / u_op {self.u_op.shape} must have shapes ({n_x},) / ({self.B.shape[1]},)"
             )
+        if self.y_op is not None:
+            y_op = np.asarray(self.y_op, dtype=float).reshape(-1)
+            if y_op.shape != (self.C.shape[0],) or not np.all(np.isfinite(y_op)):
+                raise ValueError(f"LinearModel.y_op must be {self.C.shape[0]} finite values, got {self.y_op!r}")
+            object.__setattr__(self, "y_op", y_op)
         if not np.isfinite(self.dt) or self.dt < 0:
             raise ValueError(f"LinearModel.dt must be >= 0 (0 = continuous), got {self.dt}")
+
+    @property
+    def output_op(self) -> np.ndarray:
+        """The outputs at the operating point: ``y_op``, or C x_op when it is not given."""
+        return self.C @ self.x_op if self.y_op is None else self.y_op
 
     @property
     def n_x(self) -> int:
@@ -76,20 +89,23 @@ class LinearModel:
     def with_outputs(self, names: tuple[str, ...] | list[str]) -> "LinearModel":
         """The same model measuring only the named variables: an output of the model keeps its
         rows of C and D, a state that is not an output is selected (C = e_i, D = 0)."""
-        C, D = [], []
+        C, D, y_op = [], [], []
         for n in names:
             if n in self.output_names:
                 i = self.output_names.index(n)
                 C.append(self.C[i])
                 D.append(self.D[i])
+                y_op.append(self.output_op[i])
             elif n in self.state_names:
                 C.append(np.eye(self.n_x)[self.state_names.index(n)])
                 D.append(np.zeros(self.n_u))
+                y_op.append(self.x_op[self.state_names.index(n)])
             else:
                 raise ValueError(f"output {n!r} is not a state nor an output; outputs are "
                                  f"{list(self.output_names)}, states {list(self.state_names)}")
         return replace(self, C=np.array(C, dtype=float).reshape(len(names), self.n_x),
-                       D=np.array(D, dtype=float).reshape(len(names), self.n_u), output_names=tuple(names))
+                       D=np.array(D, dtype=float).reshape(len(names), self.n_u), output_names=tuple(names),
+                       y_op=None if self.y_op is None else np.array(y_op, dtype=float))
 
 
 def discretize(model: LinearModel, dt: float) -> LinearModel:

@@ -491,11 +491,12 @@ def linearize_fmu(
                 fp = np.concatenate(point(zp[:n_x], zp[n_x:]))
                 fm = np.concatenate(point(zm[:n_x], zm[n_x:]))
                 jac[:, j] = (fp - fm) / (2 * h)
+        y_op = point(x0, u0)[1]   # the outputs at the operating point (h(x_op, u_op))
     A, B = jac[:n_x, :n_x], jac[:n_x, n_x:]
     C, D = jac[n_x:, :n_x], jac[n_x:, n_x:]
     return LinearModel(
         A=A, B=B, C=C, D=D, dt=0.0, x_op=x0, u_op=u0,
-        state_names=states, input_names=inputs, output_names=outputs,
+        state_names=states, input_names=inputs, output_names=outputs, y_op=y_op,
     )
 
 

@@ -317,6 +317,7 @@ def mpc_design(
         A=model_d.A, B=model_d.B[:, [j]], C=model_d.C, D=model_d.D[:, [j]], dt=model_d.dt,
         x_op=np.asarray(model_d.x_op, float), u_op=np.asarray(model_d.u_op, float).reshape(-1)[[j]],
         state_names=model_d.state_names, input_names=(control_input,), output_names=model_d.output_names,
+        y_op=model_d.y_op,
     )
     n_x = model.n_x
     Q, R = check_cost_weights(Q, R, model.state_names, control_input)

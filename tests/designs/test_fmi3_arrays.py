@@ -41,6 +41,12 @@ def test_linearize_returns_the_declared_A_B(array_fmu):
     np.testing.assert_allclose(lin.B, B, rtol=0, atol=1e-8)
     np.testing.assert_allclose(lin.C, [[1.0, 0.0, 2.0], [0.0, 1.0, 0.0]], rtol=0, atol=1e-8)
     np.testing.assert_allclose(lin.D, np.zeros((2, 2)), rtol=0, atol=1e-8)
+    # the outputs' values at the operating point (x = 0 here), read from the FMU
+    np.testing.assert_array_equal(lin.y_op, [0.0, 0.0])
+    at = linearize_fmu(array_fmu, states=("x",), inputs=("u",), outputs=("y", "x[2]"), x_op=[1.0, 2.0, 3.0])
+    np.testing.assert_allclose(at.y_op, [1.0 + 2 * 3.0, 2.0], rtol=1e-15)
+    sel = at.with_outputs(("x[2]", "x[3]", "y"))
+    np.testing.assert_allclose(sel.y_op, [2.0, 3.0, 7.0], rtol=1e-15)
 
 
 def test_elements_in_any_order_and_array_parameters_by_element(array_fmu):
