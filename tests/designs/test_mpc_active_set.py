@@ -177,3 +177,20 @@ def test_nan_state_is_a_failure_not_a_crash(design):
 def test_bad_parameters_raise_value_error_naming_them(design, kwargs, name):
     with pytest.raises(ValueError, match=name):
         ActiveSetMPC(design, **kwargs)
+
+
+def test_operating_point_off_centre_equals_clarabel():
+    """Deviation variables around x_op = 0.3 m: the soft bounds stay absolute (|x| ≤ x_max)
+    in the condensed rows too; the move equals the reference's, and 0 at the operating point."""
+    model_off = discretize(linearize(cartpole_model(), x_op=[0.3, 0.0, 0.0, 0.0]), DT)
+    d = mpc_design(model_off, 30, Q, R, F_MAX, x_max=0.5, theta_max=THETA_MAX)
+    ref = ClarabelReference(d)
+    ctrl = ActiveSetMPC(d, on_failure="raise")
+    hard = []
+    for x in (np.array([0.75, 0.8, 0.0, 0.0]), np.array([-0.1, -0.8, 0.1, 0.0]), np.array([0.3, 0.0, 0.0, 0.0])):
+        s = ctrl.step(0.0, x)
+        u_ref, _, z = ref.solve(x)
+        hard.append(ref.is_hard(z, x))
+        assert abs(s.u[0] - u_ref) <= TOL_N, (x, s.u[0], u_ref)
+    assert hard[0]                                     # the track end 0.2 m away is reached
+    assert abs(s.u[0]) <= 1e-9
