@@ -203,6 +203,13 @@ class NonlinearMPC:
         n_xa = n_x + (1 if self.dF_max is not None else 0)   # + previous force, scaled
         self.layout = StageLayout(self.horizon, n_xa, 1, len(self.soft_index))
         self._build(float(slack_l1), float(slack_l2), solver_options or {})
+        # the cold start's first guess: the linear MPC of the same design (not with ρ₂ = 0,
+        # which the active-set kernel does not take)
+        self._linear = None
+        if slack_l2 > 0 or not self.soft_index:
+            from designs.mpc_active_set import ActiveSetMPC
+
+            self._linear = ActiveSetMPC(design, reference=reference, on_failure="hold_last", retry=False)
         self._shift = self.layout.shift()
         self._x_idx = self.layout.all_x()
         self._s_idx = self.layout.all_slack()
@@ -371,9 +378,7 @@ class NonlinearMPC:
             lam_x0 = self._lam_x[self._shift]
             lam_g0 = self._shift_dual(self._lam_g)
         else:
-            w0 = np.zeros(self.layout.n_w)
-            for k in range(self.horizon + 1):
-                w0[self.layout.x(k)] = xt0
+            w0 = self._cold_guess(t, x, xt0)
             lam_x0 = self._cold_bound_multipliers(w0, p)
             lam_g0 = self._lam_g
         w0[self.layout.x(0)] = xt0
@@ -406,6 +411,36 @@ class NonlinearMPC:
         return ControlStep(u=u, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
+    def _cold_guess(self, t: float, x: np.ndarray, xt0: np.ndarray) -> np.ndarray:
+        """The first guess without a previous solution: the linear MPC's optimum on the same
+        design (mpc-active-set, exact in ~0.1 ms) — its predicted states, moves and soft-bound
+        violations — or, if that fails, the measured state held over the horizon."""
+        L, n = self.layout, self._n_plant
+        w0 = np.zeros(L.n_w)
+        lin = self._linear
+        if lin is not None and (self.reference is None) == (lin.reference is None):
+            lin.reset()
+            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+            if last is not None:
+                lin.observe_applied(t, last)
+            s = lin.step(t, x)
+            if s.extras.get("solver") == lin.solver_label:
+                xs = s.extras["x_pred"] / self.x_scale
+                u = lin._z
+                for k in range(self.horizon + 1):
+                    w0[L.x(k)][:n] = xs[k]
+                    if L.n_x > n:                     # previous force of the rate bound
+                        w0[L.x(k)][n] = u[k - 1] if k > 0 else xt0[n]
+                for k in range(self.horizon):
+                    w0[L.u(k)] = u[k]
+                    if L.n_soft:
+                        xk = s.extras["x_pred"][k + 1]
+                        w0[L.slack(k + 1)] = np.maximum(np.abs(xk[list(self.soft_index)]) / self.soft_bound - 1.0, 0.0)
+                return w0
+        for k in range(self.horizon + 1):
+            w0[L.x(k)] = xt0
+        return w0
+
     def _shifted_guess(self, xt0: np.ndarray) -> np.ndarray:
         """The previous solution one stage on, the last stage repeated."""
         return self._w[self._shift]
