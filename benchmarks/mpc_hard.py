@@ -42,6 +42,8 @@ from designs.mpc_osqp import OsqpMPC
 from designs.native import quiet_c_output
 
 ROUNDS = 3
+#: experiments whose states the NMPC is timed on too (its targets are stated for large_tilt)
+NMPC_EXPERIMENTS = ("large_tilt",)
 EXPERIMENTS = (("experiments/large_tilt.toml", 150), ("experiments/monte_carlo.toml", 100))
 #: the kind whose closed loop is recorded, and the kinds whose design the bench uses
 RECORD_KIND = "mpc-active-set"
@@ -59,6 +61,7 @@ class Segment:
     X: np.ndarray
     u_ref: np.ndarray
     hard: np.ndarray
+    nmpc: tuple | None = None     # (CasADi twin, horizon) of the experiment's nmpc-casadi, if timed
 
 
 class _Recorder:
@@ -123,7 +126,11 @@ def record_segments(root: Path = Path(".")) -> list[Segment]:
                 last = int(np.flatnonzero(hard)[-1]) + 1
                 X, u_ref, hard = X[:last + 1], u_ref[:last + 1], hard[:last + 1]
             name = f"{config.name}/run{index}/seed{run['seed']}"
-            segments.append(Segment(name, design, X, u_ref, hard))
+            nmpc = None
+            if config.name in NMPC_EXPERIMENTS and ctx.nonlinear is not None:
+                horizons = [c.params["horizon"] for c in config.controllers if c.kind == "nmpc-casadi"]
+                nmpc = (ctx.nonlinear, int(horizons[0])) if horizons else None
+            segments.append(Segment(name, design, X, u_ref, hard, nmpc))
     execute.close_plants()
     return segments
 
@@ -481,8 +488,38 @@ class HpipmCasadi:
         return float(self.d.model.u_op[0] + w[self.iu] * self.Du), it, False
 
 
+class Nmpc:
+    """nmpc-casadi as the experiment configures it (its horizon, the default solver), on the
+    same MPCDesign as the linear MPCs; timed on the states of :data:`NMPC_EXPERIMENTS` only.
+    Its ``max_dev_N`` against the linear reference is the model difference, not an error."""
+
+    name = "nmpc-casadi"
+    needs_nmpc = True
+
+    def __init__(self, design: MPCDesign, nmpc: tuple) -> None:
+        from designs.mpc import mpc_design
+        from designs.nmpc_casadi import NonlinearMPC
+
+        model, horizon = nmpc
+        d = mpc_design(design.model, horizon, design.Q, design.R, design.F_max,
+                       x_max=_bound(design, "x"), theta_max=_bound(design, "theta"), dF_max=design.dF_max)
+        self.c = NonlinearMPC.from_design(model, d)
+
+    def reset(self) -> None:
+        self.c.reset()
+
+    def move(self, x):
+        s = self.c.step(0.0, x)
+        return float(s.u[0]), s.extras["iterations"], s.extras["solver"] != self.c.solver_name
+
+
+def _bound(design: MPCDesign, state: str) -> float | None:
+    i = design.model.state_names.index(state)
+    return float(design.soft_bound[design.soft_index.index(i)]) if i in design.soft_index else None
+
+
 METHODS = (OursActiveSet, OursOsqp, DaqpWarm, PiqpSparse, ClarabelSparse, OsqpTextbook, QpoasesCasadi,
-           HpipmCasadi)
+           HpipmCasadi, Nmpc)
 
 #: what is not in the bench, and why
 NOT_RUN = {
@@ -499,10 +536,10 @@ NOT_RUN = {
 def _time_method(make, segments: list[Segment], cache: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """One pass of a method over all segments: per-step time [s], move [N], iterations, retries."""
     times, moves, iters, retries = [], [], [], 0
-    for seg in segments:
+    for seg in _segments_of(make, segments):
         key = (make.name, id(seg.design))
         if key not in cache:
-            cache[key] = make(seg.design)
+            cache[key] = make(seg.design, seg.nmpc) if getattr(make, "needs_nmpc", False) else make(seg.design)
         m = cache[key]
         m.reset()
         for x in seg.X:
@@ -515,9 +552,11 @@ def _time_method(make, segments: list[Segment], cache: dict) -> tuple[np.ndarray
     return np.array(times), np.array(moves), np.array(iters), retries
 
 
+def _segments_of(make, segments: list[Segment]) -> list[Segment]:
+    return [s for s in segments if s.nmpc is not None] if getattr(make, "needs_nmpc", False) else segments
+
+
 def run(segments: list[Segment], rounds: int = ROUNDS, methods=METHODS) -> tuple[list[dict], dict]:
-    u_ref = np.concatenate([s.u_ref for s in segments])
-    hard = np.concatenate([s.hard for s in segments])
     best: dict = {}
     info: dict = {}
     errors: dict = {}
@@ -538,6 +577,9 @@ def run(segments: list[Segment], rounds: int = ROUNDS, methods=METHODS) -> tuple
         if make.name not in best:
             continue
         t, (u, it, retries) = best[make.name] * 1e6, info[make.name]
+        segs = _segments_of(make, segments)
+        u_ref = np.concatenate([s.u_ref for s in segs])
+        hard = np.concatenate([s.hard for s in segs])
         dev = np.abs(u - u_ref)
         th = t[hard]
         rec = dict(method=make.name, steps=int(t.size), hard_steps=int(hard.sum()),
@@ -568,6 +610,8 @@ def main(out_dir: str | os.PathLike = "build/bench") -> list[dict]:
         "rounds": ROUNDS, "reference": "Clarabel on the scaled sparse QP, gap and feasibility tolerances 1e-12",
         "hard_step": "any inequality active at the reference optimum (force bound, soft track or angle bound)",
         "iterations_median": "median over the hard steps",
+        "nmpc-casadi": "timed on the large_tilt states only (N = 25 as configured there); its max_dev_N is "
+                       "against the linear MPC's reference, i.e. the model difference",
         "failed_to_run": errors, "not_run": NOT_RUN,
         "loadavg_before": load_before, "loadavg_after": load_after, "recording_s": t_rec,
         "machine": platform.platform(), "cpu_count": os.cpu_count(),
