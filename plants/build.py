@@ -1,8 +1,10 @@
-"""Build an FMU (FMI 2.0 ME+CS or FMI 3.0 ME+CS) from a plant folder with gcc.
+"""Build an FMU (FMI 2.0 or FMI 3.0) from a variable table and its C files with gcc.
 
 A plant folder holds ``model.toml`` (the variable table, :mod:`plants.variables`) and the C
-file(s) it lists (equations only, against ``plants/fmi/fmu_model.h``). The FMI glue in
-``plants/fmi/`` is shared by every plant; the FMI headers come from the installed fmpy
+file(s) it lists (equations only, against ``plants/fmi/fmu_model.h``); a plant FMU offers Model
+Exchange and Co-Simulation. A sampled model's table (a controller, built by
+``experiments.export``) gives a Co-Simulation FMU. The FMI glue in ``plants/fmi/`` (the core,
+one kind file, the FMI-version file) is shared by every model; the FMI headers come from the installed fmpy
 package (``fmpy/c-code``), so no foreign file lives in this tree.
 
 The FMU holds ``modelDescription.xml``, the linux64 / x86_64-linux binary and ``sources/``
@@ -45,7 +47,7 @@ def fmi_header_dir() -> Path:
 def write_sources(table: ModelTable, fmi_version: int, sources_dir: Path) -> list[Path]:
     """Write glue, model and generated files into ``sources_dir``; returns the .c files."""
     sources_dir.mkdir(parents=True, exist_ok=True)
-    for name in GLUE_HEADERS + codegen.GLUE_SOURCES[fmi_version]:
+    for name in GLUE_HEADERS + codegen.glue_sources(table, fmi_version):
         shutil.copyfile(GLUE_DIR / name, sources_dir / name)
     for path in table.source_paths():
         shutil.copyfile(path, sources_dir / path.name)
@@ -55,8 +57,7 @@ def write_sources(table: ModelTable, fmi_version: int, sources_dir: Path) -> lis
     (sources_dir / "model_variables.c").write_text(codegen.c_source(table), encoding="utf-8")
     if fmi_version == 3:
         (sources_dir / "buildDescription.xml").write_text(codegen.build_description(table), encoding="utf-8")
-    names = codegen.GLUE_SOURCES[fmi_version] + codegen.GENERATED_SOURCES + table.sources
-    return [sources_dir / name for name in names]
+    return [sources_dir / name for name in codegen.c_files(table, fmi_version)]
 
 
 def compile_binary(c_files: list[Path], include_dirs: list[Path], output: Path, cc: str = "gcc") -> None:
@@ -102,9 +103,15 @@ def build_fmu(plant_dir: str | Path, out_dir: str | Path, fmi_version: int = 2,
     -------
     Path of the written ``.fmu``.
     """
+    return build_model(load_table(Path(plant_dir) / "model.toml"), out_dir, fmi_version, fmu_name, cc)
+
+
+def build_model(table: ModelTable, out_dir: str | Path, fmi_version: int = 2,
+                fmu_name: str | None = None, cc: str = "gcc") -> Path:
+    """Build the FMU of a variable table (a plant's model.toml, or a controller's table made by
+    :func:`plants.variables.make_table`) into ``out_dir``; arguments as :func:`build_fmu`."""
     if fmi_version not in BINARY_DIRS:
         raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
-    table = load_table(Path(plant_dir) / "model.toml")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = fmu_name or (table.identifier if fmi_version == 2 else f"{table.identifier}-fmi3")

@@ -15,6 +15,8 @@ from xml.sax.saxutils import quoteattr
 from plants.variables import ModelTable, Variable
 
 GENERATION_TOOL = "cartpole-cosim plants.build"
+#: The kind file linked next to the version-neutral core, per model kind.
+KIND_SOURCES = {"continuous": "fmu_continuous.c", "sampled": "fmu_sampled.c"}
 GLUE_SOURCES = {2: ("fmu_core.c", "fmi2_glue.c"), 3: ("fmu_core.c", "fmi3_glue.c")}
 GENERATED_SOURCES = ("model_variables.c",)
 
@@ -88,6 +90,109 @@ def _log_categories() -> str:
             "  </LogCategories>")
 
 
+def glue_sources(table: ModelTable, fmi_version: int) -> tuple[str, ...]:
+    """The glue's C files that an FMU of ``table`` is compiled from (core, kind file, FMI version)."""
+    core, version = GLUE_SOURCES[fmi_version]
+    return (core, KIND_SOURCES[table.kind], version)
+
+
+def c_files(table: ModelTable, fmi_version: int) -> tuple[str, ...]:
+    """Every C file of the FMU's ``sources/``, in compilation order."""
+    return glue_sources(table, fmi_version) + GENERATED_SOURCES + table.sources
+
+
+def _sampled_variable_fmi2(var: Variable, vr: int, index: int) -> str:
+    if var.kind == "input":
+        head = 'causality="input" variability="continuous"'
+        real = f'<Real start="{_fmt(var.start)}"{_unit(var)}{_bounds(var)}/>'
+    elif var.kind == "output":
+        head = 'causality="output" variability="discrete" initial="calculated"'
+        real = f"<Real{_unit(var)}{_bounds(var)}/>"
+    elif var.kind == "discrete":
+        head = 'causality="local" variability="discrete" initial="calculated"'
+        real = f"<Real{_unit(var)}{_bounds(var)}/>"
+    else:
+        head = 'causality="parameter" variability="fixed" initial="exact"'
+        real = f'<Real start="{_fmt(var.start)}"{_unit(var)}{_bounds(var)}/>'
+    return (f'    <!-- {index} --><ScalarVariable name={quoteattr(var.name)} valueReference="{vr}" {head} '
+            f'description={quoteattr(var.description)}>{real}</ScalarVariable>')
+
+
+def _sampled_fmi2_description(table: ModelTable) -> str:
+    vr = table.value_references()
+    index = {name: i + 1 for i, name in enumerate(vr)}
+    sources = "".join(f'\n      <File name="{f}"/>' for f in c_files(table, 2))
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="2.0" modelName="{table.identifier}" guid="{table.guid()}"',
+        f"  description={quoteattr(table.description)} author={quoteattr(table.author)} version={quoteattr(table.version)}",
+        f'  generationTool="{GENERATION_TOOL}" variableNamingConvention="structured" numberOfEventIndicators="0">',
+        f'  <CoSimulation modelIdentifier="{table.identifier}" needsExecutionTool="false" '
+        'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
+        'providesDirectionalDerivative="false">',
+        f"    <SourceFiles>{sources}\n    </SourceFiles>",
+        "  </CoSimulation>",
+        _units_xml(table),
+        _log_categories(),
+        f'  <DefaultExperiment startTime="0.0" stopTime="{_fmt(table.default_stop)}" stepSize="{_fmt(table.default_step)}"/>',
+        "  <ModelVariables>",
+        f'    <!-- {index["time"]} --><ScalarVariable name="time" valueReference="0" causality="independent" '
+        f'variability="continuous" description="simulation time"><Real unit="s"/></ScalarVariable>',
+    ]
+    out += [_sampled_variable_fmi2(v, vr[v.name], index[v.name]) for v in table.variables]
+    initial = " ".join(str(index[v.name]) for v in table.inputs + table.parameters)
+    kinds = " ".join("dependent" for _ in table.inputs + table.parameters)
+    out += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
+    # held between samples: an output does not follow an input set after the last sample
+    out += [f'      <Unknown index="{index[y.name]}" dependencies=""/>' for y in table.outputs]
+    out += ["    </Outputs>", "    <InitialUnknowns>"]
+    out += [f'      <Unknown index="{index[y.name]}" dependencies="{initial}" dependenciesKind="{kinds}"/>'
+            for y in table.outputs]
+    out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(out)
+
+
+def _sampled_variable_fmi3(var: Variable, vr: int) -> str:
+    if var.kind == "input":
+        head = f'causality="input" variability="continuous" start="{_fmt(var.start)}"'
+    elif var.kind == "output":
+        head = 'causality="output" variability="discrete" initial="calculated"'
+    elif var.kind == "discrete":
+        head = 'causality="local" variability="discrete" initial="calculated"'
+    else:
+        head = f'causality="parameter" variability="fixed" initial="exact" start="{_fmt(var.start)}"'
+    return (f'    <Float64 name={quoteattr(var.name)} valueReference="{vr}" {head} '
+            f'description={quoteattr(var.description)}{_unit(var)}{_bounds(var)}/>')
+
+
+def _sampled_fmi3_description(table: ModelTable) -> str:
+    vr = table.value_references()
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="3.0" modelName="{table.identifier}" instantiationToken="{table.guid()}"',
+        f"  description={quoteattr(table.description)} author={quoteattr(table.author)} version={quoteattr(table.version)}",
+        f'  generationTool="{GENERATION_TOOL}" variableNamingConvention="structured">',
+        f'  <CoSimulation modelIdentifier="{table.identifier}" needsExecutionTool="false" '
+        'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUState="true" canSerializeFMUState="true" '
+        'providesDirectionalDerivatives="false" providesAdjointDerivatives="false"/>',
+        _units_xml(table),
+        _log_categories(),
+        f'  <DefaultExperiment startTime="0.0" stopTime="{_fmt(table.default_stop)}" stepSize="{_fmt(table.default_step)}"/>',
+        "  <ModelVariables>",
+        '    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
+        'description="simulation time" unit="s"/>',
+    ]
+    out += [_sampled_variable_fmi3(v, vr[v.name]) for v in table.variables]
+    initial = " ".join(str(vr[v.name]) for v in table.inputs + table.parameters)
+    kinds = " ".join("dependent" for _ in table.inputs + table.parameters)
+    out += ["  </ModelVariables>", "  <ModelStructure>"]
+    out += [f'    <Output valueReference="{vr[y.name]}" dependencies=""/>' for y in table.outputs]
+    out += [f'    <InitialUnknown valueReference="{vr[y.name]}" dependencies="{initial}" dependenciesKind="{kinds}"/>'
+            for y in table.outputs]
+    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(out)
+
+
 def _initial_dependencies(table: ModelTable, state: Variable) -> list[str]:
     """Knowns of der(state) in Initialization Mode: its run-time dependencies plus every
     parameter of the equations (all but the integration step; a safe over-approximation)."""
@@ -97,7 +202,7 @@ def _initial_dependencies(table: ModelTable, state: Variable) -> list[str]:
 def _fmi2_description(table: ModelTable) -> str:
     vr = table.value_references()
     index = {name: i + 1 for i, name in enumerate(vr)}  # FMI 2 refers to variables by 1-based index
-    sources = "".join(f'\n      <File name="{f}"/>' for f in GLUE_SOURCES[2] + GENERATED_SOURCES + table.sources)
+    sources = "".join(f'\n      <File name="{f}"/>' for f in c_files(table, 2))
     flags = (f'canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
              f'providesDirectionalDerivative="{"true" if table.directional_derivatives else "false"}"')
     out = [
@@ -203,16 +308,17 @@ def _fmi3_description(table: ModelTable) -> str:
 
 def model_description(table: ModelTable, fmi_version: int) -> str:
     """The text of ``modelDescription.xml`` for ``fmi_version`` 2 or 3."""
+    sampled = table.kind == "sampled"
     if fmi_version == 2:
-        return _fmi2_description(table)
+        return _sampled_fmi2_description(table) if sampled else _fmi2_description(table)
     if fmi_version == 3:
-        return _fmi3_description(table)
+        return _sampled_fmi3_description(table) if sampled else _fmi3_description(table)
     raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
 
 
 def build_description(table: ModelTable) -> str:
     """``sources/buildDescription.xml`` (FMI 3.0) listing the C files of the FMI 3 FMU."""
-    files = "".join(f'\n      <SourceFile name="{f}"/>' for f in GLUE_SOURCES[3] + GENERATED_SOURCES + table.sources)
+    files = "".join(f'\n      <SourceFile name="{f}"/>' for f in c_files(table, 3))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
             f'  <BuildConfiguration modelIdentifier="{table.identifier}">\n'
             f'    <SourceFileSet language="C99">{files}\n    </SourceFileSet>\n'
@@ -220,8 +326,27 @@ def build_description(table: ModelTable) -> str:
 
 
 def c_enum_names(table: ModelTable) -> dict[str, str]:
-    """FMI variable name -> C enumerator name (``der(x)`` -> ``vr_der_x``)."""
-    return {name: "vr_" + name.replace("der(", "der_").rstrip(")") for name in table.value_references()}
+    """FMI variable name -> C enumerator name (``der(x)`` -> ``vr_der_x``, ``K[2]`` -> ``vr_K_2``)."""
+    c = {v.name: v.c_name for v in table.variables}
+    return {name: "vr_" + c.get(name, name.replace("der(", "der_").rstrip(")")) for name in table.value_references()}
+
+
+def _index_enum(prefix: str, what: str, group) -> list[str]:
+    """``enum { <prefix>_<name> = i }`` for a group; an array parameter also gets ``<prefix>_<base>``
+    (its first element) and ``N_<prefix>_<base>`` (its size)."""
+    if not group:
+        return []
+    lines = [f"/* positions in the {what} */", "enum {"]
+    lines += [f"    {prefix}_{v.c_name} = {i}," for i, v in enumerate(group)]
+    lines += ["};"]
+    arrays: dict[str, list[int]] = {}
+    for i, v in enumerate(group):
+        if "[" in v.name:
+            arrays.setdefault(v.base, []).append(i)
+    for base, at in arrays.items():
+        lines.append(f"#define {prefix}_{base} {at[0]}")
+        lines.append(f"#define N_{prefix}_{base} {len(at)}")
+    return lines + [""]
 
 
 def c_header(table: ModelTable) -> str:
@@ -229,37 +354,48 @@ def c_header(table: ModelTable) -> str:
     vr = table.value_references()
     enum = c_enum_names(table)
     n_x, n_u, n_p = len(table.states), len(table.inputs), len(table.parameters)
+    n_y, n_z = len(table.outputs), len(table.discrete)
+    kind = {"continuous": "MODEL_KIND_CONTINUOUS", "sampled": "MODEL_KIND_SAMPLED"}[table.kind]
     lines = [
-        f"/* Generated by {GENERATION_TOOL} from {table.identifier}'s model.toml; do not edit. */",
+        f"/* Generated by {GENERATION_TOOL} from {table.identifier}'s variable table; do not edit. */",
         "#ifndef MODEL_VARIABLES_H",
         "#define MODEL_VARIABLES_H",
         "",
         f'#define MODEL_IDENTIFIER_STRING "{table.identifier}"',
         f'#define MODEL_INSTANTIATION_TOKEN "{table.guid()}"',
+        f"#define MODEL_KIND {kind}",
         f"#define N_STATES {n_x}",
         f"#define N_INPUTS {n_u}",
+        f"#define N_OUTPUTS {n_y}",
+        f"#define N_DISCRETE {n_z}",
         f"#define N_PARAMETERS {n_p}",
+        f"#define N_STATES_ALLOC {max(n_x, 1)}",
         f"#define N_INPUTS_ALLOC {max(n_u, 1)}",
+        f"#define N_OUTPUTS_ALLOC {max(n_y, 1)}",
+        f"#define N_DISCRETE_ALLOC {max(n_z, 1)}",
         f"#define N_PARAMETERS_ALLOC {max(n_p, 1)}",
+        f"#define MODEL_WORK_ALLOC {max(table.work_size, 1)}",
         f"#define N_VALUE_REFERENCES {len(vr)}",
         f"#define MODEL_HAS_JACOBIAN {1 if table.directional_derivatives else 0}",
         "",
-        "/* value references, as in modelDescription.xml */",
-        "typedef enum {",
     ]
+    if table.constants:
+        lines += ["/* sizes the model's C is written for */"]
+        lines += [f"#define {name} {value}" for name, value in table.constants]
+        lines += [""]
+    lines += ["/* value references, as in modelDescription.xml */", "typedef enum {"]
     lines += [f"    {enum[name]} = {ref}," for name, ref in vr.items()]
-    lines += ["} ValueReference;", "", "/* positions in the state vector x (and its derivative dx) */", "enum {"]
-    lines += [f"    X_{s.name} = {i}," for i, s in enumerate(table.states)]
-    lines += ["};", ""]
-    if n_u:
-        lines += ["/* positions in the input vector u */", "enum {"]
-        lines += [f"    U_{u.name} = {i}," for i, u in enumerate(table.inputs)]
-        lines += ["};", ""]
-    if n_p:
-        lines += ["/* positions in the parameter vector p */", "enum {"]
-        lines += [f"    P_{p.name} = {i}," for i, p in enumerate(table.parameters)]
-        lines += ["};", ""]
-    lines += [f"#define P_INTEGRATION_STEP P_{table.integration_step}", "", "#endif /* MODEL_VARIABLES_H */", ""]
+    lines += ["} ValueReference;", ""]
+    lines += _index_enum("X", "state vector x (and its derivative dx)", table.states)
+    lines += _index_enum("U", "input vector u", table.inputs)
+    lines += _index_enum("Y", "output vector y", table.outputs)
+    lines += _index_enum("Z", "discrete state vector z", table.discrete)
+    lines += _index_enum("P", "parameter vector p", table.parameters)
+    if table.kind == "continuous":
+        lines += [f"#define P_INTEGRATION_STEP P_{table.integration_step}", ""]
+    else:
+        lines += [f"#define P_SAMPLE_PERIOD P_{table.sample_period}", ""]
+    lines += ["#endif /* MODEL_VARIABLES_H */", ""]
     return "\n".join(lines)
 
 
@@ -268,26 +404,32 @@ def _c_double(value: float | None, default: str) -> str:
 
 
 def c_source(table: ModelTable) -> str:
-    """``model_variables.c``: the variable table, start values and nominals."""
+    """``model_variables.c``: the variable table, start values, nominals and, per state, the
+    parameter holding its initial value (-1: none)."""
     vr = table.value_references()
-    kinds = {"state": "VAR_STATE", "input": "VAR_INPUT", "parameter": "VAR_PARAMETER"}
-    rows = ['    {"time", VAR_TIME, 0, -HUGE_VAL, 0, HUGE_VAL},']
-    for i, s in enumerate(table.states):
-        rows.append(f'    {{"{s.name}", VAR_STATE, {i}, {_c_double(s.min, "-HUGE_VAL")}, {int(s.min_exclusive)}, '
-                    f'{_c_double(s.max, "HUGE_VAL")}}},')
-    for i, s in enumerate(table.states):
-        rows.append(f'    {{"der({s.name})", VAR_DERIVATIVE, {i}, -HUGE_VAL, 0, HUGE_VAL}},')
-    for group in (table.inputs, table.parameters):
-        for i, v in enumerate(group):
-            rows.append(f'    {{"{v.name}", {kinds[v.kind]}, {i}, {_c_double(v.min, "-HUGE_VAL")}, '
-                        f'{int(v.min_exclusive)}, {_c_double(v.max, "HUGE_VAL")}}},')
+    kinds = {"state": "VAR_STATE", "input": "VAR_INPUT", "output": "VAR_OUTPUT", "discrete": "VAR_DISCRETE",
+             "parameter": "VAR_PARAMETER"}
+
+    def row(name: str, kind: str, index: int, v: Variable | None) -> str:
+        lo = "-HUGE_VAL" if v is None else _c_double(v.min, "-HUGE_VAL")
+        hi = "HUGE_VAL" if v is None else _c_double(v.max, "HUGE_VAL")
+        excl = 0 if v is None else int(v.min_exclusive)
+        return f'    {{"{name}", {kind}, {index}, {lo}, {excl}, {hi}}},'
+
+    rows = [row("time", "VAR_TIME", 0, None)]
+    rows += [row(s.name, "VAR_STATE", i, s) for i, s in enumerate(table.states)]
+    rows += [row(f"der({s.name})", "VAR_DERIVATIVE", i, None) for i, s in enumerate(table.states)]
+    for group in (table.inputs, table.outputs, table.discrete, table.parameters):
+        rows += [row(v.name, kinds[v.kind], i, v) for i, v in enumerate(group)]
     assert len(rows) == len(vr)
+    p_index = {p.name: i for i, p in enumerate(table.parameters)}
+    initial = [p_index[table.initial_parameter(s).name] if table.initial_parameter(s) else -1 for s in table.states]
 
     def array(values: list[float]) -> str:
         return "{" + ", ".join(_fmt(v) for v in values) + "}" if values else "{0.0}"
 
     return "\n".join([
-        f"/* Generated by {GENERATION_TOOL} from {table.identifier}'s model.toml; do not edit. */",
+        f"/* Generated by {GENERATION_TOOL} from {table.identifier}'s variable table; do not edit. */",
         "#include <math.h>",
         "",
         '#include "fmu_model.h"',
@@ -296,9 +438,13 @@ def c_source(table: ModelTable) -> str:
         *rows,
         "};",
         "",
-        f"const double MODEL_START_STATES[N_STATES] = {array([s.start for s in table.states])};",
+        f"const double MODEL_START_STATES[N_STATES_ALLOC] = {array([s.start for s in table.states])};",
         f"const double MODEL_START_INPUTS[N_INPUTS_ALLOC] = {array([u.start for u in table.inputs])};",
+        f"const double MODEL_START_OUTPUTS[N_OUTPUTS_ALLOC] = {array([y.start for y in table.outputs])};",
+        f"const double MODEL_START_DISCRETE[N_DISCRETE_ALLOC] = {array([z.start for z in table.discrete])};",
         f"const double MODEL_START_PARAMETERS[N_PARAMETERS_ALLOC] = {array([p.start for p in table.parameters])};",
-        f"const double MODEL_NOMINAL_STATES[N_STATES] = {array([s.nominal for s in table.states])};",
+        f"const double MODEL_NOMINAL_STATES[N_STATES_ALLOC] = {array([s.nominal for s in table.states])};",
+        "const int MODEL_STATE_INITIAL_PARAMETER[N_STATES_ALLOC] = {"
+        + ", ".join(str(i) for i in (initial or [-1])) + "};",
         "",
     ])

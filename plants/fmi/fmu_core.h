@@ -1,12 +1,14 @@
 /*
- * Version-neutral core of our FMI glue, shared by every plant.
+ * Version-neutral core of our FMI glue, shared by every model.
  *
- * A plant is a folder with a variable table (model.toml, from which
- * model_variables.h/.c are generated) and a model.c that implements only the
- * equations declared in fmu_model.h. This core owns the instance data, the
- * mode checks, input validation, the fixed-step RK4 of Co-Simulation, the
- * directional derivatives and the logging. fmi2_glue.c and fmi3_glue.c map
- * the two FMI versions onto it.
+ * A model is a folder with a variable table (model.toml, from which
+ * model_variables.h/.c are generated) and C files that implement only the
+ * equations declared in fmu_model.h. This core (fmu_core.c) owns the instance
+ * data, the mode checks, value validation and the logging; the part that
+ * depends on the model kind lives in one kind file linked next to it:
+ * fmu_continuous.c (RK4 Co-Simulation, Model Exchange, directional
+ * derivatives) or fmu_sampled.c (internal sample clock, held outputs).
+ * fmi2_glue.c and fmi3_glue.c map the two FMI versions onto both.
  */
 #ifndef FMU_CORE_H
 #define FMU_CORE_H
@@ -39,11 +41,16 @@ typedef enum { KIND_MODEL_EXCHANGE, KIND_CO_SIMULATION } InterfaceKind;
 /* Everything that an FMU state snapshot (get/set FMU state) must restore. */
 typedef struct {
     double time;            /* [s] */
-    double x[N_STATES];
+    double x[N_STATES_ALLOC];
+    int x_set[N_STATES_ALLOC]; /* state set by value reference since instantiation or reset */
     double u[N_INPUTS_ALLOC];
     double p[N_PARAMETERS_ALLOC];
-    double dx[N_STATES];    /* cached derivatives, valid when dx_valid */
+    double dx[N_STATES_ALLOC]; /* cached derivatives, valid when dx_valid */
     int dx_valid;
+    double y[N_OUTPUTS_ALLOC];  /* sampled model: outputs held since the last sample */
+    double z[N_DISCRETE_ALLOC]; /* sampled model: discrete states */
+    double start_time;          /* sampled model: t0 of the sample clock t0 + n T [s] */
+    long samples;               /* sampled model: samples taken so far (the next is n = samples) */
     Mode mode;
 } ModelState;
 
@@ -57,6 +64,7 @@ typedef struct {
     char instance_name[128];
     CoreLogger logger;
     void *glue;             /* owned by the FMI-version glue (callbacks, environment) */
+    double work[MODEL_WORK_ALLOC]; /* sampled model: scratch of model_output (not part of the FMU state) */
 } Instance;
 
 /* Lifecycle */
@@ -85,6 +93,13 @@ CoreStatus core_fail(Instance *inst, const char *function, const char *format, .
 CoreStatus core_get_float64(Instance *inst, const unsigned int vr[], size_t n, double values[]);
 CoreStatus core_set_float64(Instance *inst, const unsigned int vr[], size_t n, const double values[]);
 
+/* ---- implemented by the kind file (fmu_continuous.c or fmu_sampled.c) ---- */
+
+/* When initialization ends, after every value was validated. */
+CoreStatus kind_exit_initialization(Instance *inst);
+/* Value of a variable the kind computes (derivatives); called by core_get_float64. */
+CoreStatus kind_derived_value(Instance *inst, const VariableInfo *var, double *value);
+
 /* Model Exchange */
 CoreStatus core_set_time(Instance *inst, double time);
 CoreStatus core_set_states(Instance *inst, const double x[], size_t n);
@@ -92,7 +107,8 @@ CoreStatus core_get_states(Instance *inst, double x[], size_t n);
 CoreStatus core_get_derivatives(Instance *inst, double dx[], size_t n);
 CoreStatus core_get_nominals(Instance *inst, double nominals[], size_t n);
 
-/* Co-Simulation: n = ceil(h / h_int) equal RK4 sub-steps, time t_comm + k h / n. */
+/* Co-Simulation. Continuous: n = ceil(h / h_int) equal RK4 sub-steps, time t_comm + k h / n.
+ * Sampled: every sample instant t0 + n T in [t_comm, t_comm + h) is taken in order. */
 CoreStatus core_do_step(Instance *inst, double current_communication_point, double step_size);
 
 /* Jacobian products: sensitivity = J seed (directional) or J^T seed (adjoint), with J the
@@ -101,6 +117,9 @@ CoreStatus core_do_step(Instance *inst, double current_communication_point, doub
 CoreStatus core_directional_derivative(Instance *inst, const unsigned int unknowns[], size_t n_unknowns,
                                        const unsigned int knowns[], size_t n_knowns,
                                        const double seed[], double sensitivity[], int adjoint);
+
+/* Fails unless vr is a value reference of this model. */
+CoreStatus core_check_vr(Instance *inst, const char *function, unsigned int vr);
 
 /* Mode guard: returns CORE_OK when the instance is in one of the allowed modes. */
 CoreStatus core_require_mode(Instance *inst, const char *function, unsigned int allowed_modes);

@@ -23,7 +23,8 @@ def test_modelica_interface_matches_the_fmu(modelica_ode, me2):
     defaults = {v.name: float(v.start) for v in me2.md.modelVariables if v.causality == "parameter"}
     assert dict(zip(modelica_ode.parameter_names, modelica_ode.default_parameters)) == \
         {name: defaults[name] for name in modelica_ode.parameter_names}
-    assert set(defaults) - set(modelica_ode.parameter_names) == {"h_int"}  # the FMU's own RK4 step
+    # the FMU's own RK4 step, and its initial-state parameters (Modelica sets start values instead)
+    assert set(defaults) - set(modelica_ode.parameter_names) == {"h_int", "x0", "v0", "theta0", "omega0"}
 
 
 def test_modelica_derivatives_equal_the_fmu(modelica_ode, me2, cartpole_cases):

@@ -57,10 +57,11 @@ def test_cartpole_interface_is_the_promised_one(cartpole_fmu, cartpole_fmi3_fmu)
         by = {c: [v.name for v in md.modelVariables if v.causality == c] for c in ("output", "input", "parameter")}
         assert by["output"] == ["x", "v", "theta", "omega"]
         assert by["input"] == ["F", "F_dist", "tau_dist"]
-        assert by["parameter"] == ["M", "m", "l", "J", "b_cart", "b_pole", "g", "h_int"]
+        assert by["parameter"] == ["M", "m", "l", "J", "b_cart", "b_pole", "g", "h_int",
+                                   "x0", "v0", "theta0", "omega0"]
         start = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter"}
         assert start == {"M": 1.0, "m": 0.1, "l": 0.5, "J": 0.0, "b_cart": 0.0, "b_pole": 0.0, "g": 9.81,
-                         "h_int": 1e-3}
+                         "h_int": 1e-3, "x0": 0.0, "v0": 0.0, "theta0": 0.0, "omega0": 0.0}
         assert md.modelExchange.modelIdentifier == md.coSimulation.modelIdentifier == "CartPole"
         # fmpy 0.3 reads only the FMI 2 spelling (providesDirectionalDerivative): check the XML text
         attribute = "providesDirectionalDerivative" + ("s" if md.fmiVersion.startswith("3") else "")
@@ -154,3 +155,21 @@ def test_command_line_builds_both_fmus(tmp_path, capsys):
     assert read_model_description(str(tmp_path / "CartPole-fmi3.fmu")).fmiVersion == "3.0"
     assert main(["build", "--out", str(tmp_path), "--plant", str(tmp_path / "nowhere")]) == 1
     assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("fixture", ["cs2", "cs3"])
+def test_initial_state_parameters_set_the_states_not_given(request, fixture):
+    """x0, v0, theta0, omega0 are the initial state of the states whose start value was not set;
+    a set start value wins. The trajectory from theta0 equals the one from theta's start value."""
+    fmu = request.getfixturevalue(fixture)
+    fmu.configure({"theta0": 0.2, "x0": 0.7}, x=None)
+    assert fmu.get(["x", "v", "theta", "omega"]).tolist() == [0.7, 0.0, 0.2, 0.0]
+    for k in range(20):
+        fmu.fmu.doStep(k * 0.01, 0.01)
+    by_parameter = fmu.get(["x", "v", "theta", "omega"])
+    fmu.configure({"theta0": 0.2, "x0": 0.7}, x=[0.7, 0.0, 0.25, 0.0])  # the start values win
+    assert fmu.get(["theta"]).tolist() == [0.25]
+    fmu.configure({}, x=[0.7, 0.0, 0.2, 0.0])
+    for k in range(20):
+        fmu.fmu.doStep(k * 0.01, 0.01)
+    np.testing.assert_array_equal(fmu.get(["x", "v", "theta", "omega"]), by_parameter)
