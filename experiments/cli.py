@@ -1,4 +1,4 @@
-"""Command line: ``python -m experiments run|validate|list``."""
+"""Command line: ``python -m experiments run|validate|list|export``."""
 
 from __future__ import annotations
 
@@ -24,6 +24,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     val = sub.add_parser("validate", help="check experiment files without running anything")
     val.add_argument("files", nargs="+")
+    exp = sub.add_parser("export", help="export the designed controllers as FMUs and the closed loops as SSP")
+    exp.add_argument("files", nargs="+", help="experiment TOML files")
+    exp.add_argument("--out", default="build/export", help="export folder (default build/export)")
     lst = sub.add_parser("list", help="list the experiment files shipped in experiments/ (and large/)")
     lst.add_argument("folder", nargs="?", default=str(DEFAULT_DIR))
     return ap
@@ -56,6 +59,19 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{f}\tINVALID\t{exc}")
         return 0
     from experiments.runner import load_all, run_batch
+
+    if args.command == "export":
+        from experiments.export import export_experiment
+
+        try:
+            configs = load_all(args.files)
+        except ConfigError as exc:
+            print(f"invalid: {exc}", file=sys.stderr)
+            return 2
+        for cfg in configs:
+            export_experiment(cfg, args.out, log=lambda s: print(s, file=sys.stderr))
+            print(Path(args.out) / cfg.name / "export.json")
+        return 0
 
     if args.jobs is not None and args.jobs < 1:
         print(f"invalid: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)

@@ -82,6 +82,7 @@ void core_reset(Instance *inst)
     memcpy(s->x, MODEL_START_STATES, sizeof s->x);
     memset(s->x_set, 0, sizeof s->x_set);
     memcpy(s->u, MODEL_START_INPUTS, sizeof s->u);
+    memcpy(s->u_latched, MODEL_START_INPUTS, sizeof s->u_latched);
     memcpy(s->p, MODEL_START_PARAMETERS, sizeof s->p);
     memset(s->dx, 0, sizeof s->dx);
     s->dx_valid = 0;
@@ -193,7 +194,16 @@ CoreStatus core_get_float64(Instance *inst, const unsigned int vr[], size_t n, d
         var = &MODEL_VARIABLES[vr[i]];
         switch (var->kind) {
         case VAR_TIME: values[i] = inst->s.time; break;
-        case VAR_STATE: values[i] = inst->s.x[var->index]; break;
+        case VAR_STATE:
+            /* before initialization ends, a state not set reads as its initial-state parameter,
+             * the value it will start from (so a master sees it while initializing) */
+            if (!inst->s.x_set[var->index] && MODEL_STATE_INITIAL_PARAMETER[var->index] >= 0 &&
+                (MODES(inst->s.mode) & (MODES(MODE_INSTANTIATED) | MODES(MODE_INITIALIZATION)))) {
+                values[i] = inst->s.p[MODEL_STATE_INITIAL_PARAMETER[var->index]];
+            } else {
+                values[i] = inst->s.x[var->index];
+            }
+            break;
         case VAR_INPUT: values[i] = inst->s.u[var->index]; break;
         case VAR_PARAMETER: values[i] = inst->s.p[var->index]; break;
         case VAR_OUTPUT: values[i] = inst->s.y[var->index]; break;

@@ -49,6 +49,7 @@ typedef struct {
     int dx_valid;
     double y[N_OUTPUTS_ALLOC];  /* sampled model: outputs held since the last sample */
     double z[N_DISCRETE_ALLOC]; /* sampled model: discrete states */
+    double u_latched[N_INPUTS_ALLOC]; /* sampled model: the inputs when initialization ended */
     double start_time;          /* sampled model: t0 of the sample clock t0 + n T [s] */
     long samples;               /* sampled model: samples taken so far (the next is n = samples) */
     Mode mode;

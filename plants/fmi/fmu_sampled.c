@@ -6,9 +6,15 @@
  * inputs held then (model_output) and advances its discrete states once (model_update).
  *
  * - Initialization: when ExitInitializationMode ends, the inputs as they are then are
- *   latched and sample n = 0 (at t0) is taken; the outputs are valid from then on.
- * - doStep(t, h) takes every instant t_n in [t, t + h) not yet taken, in order, each on the
- *   inputs set before the call; a doStep that reaches no new instant holds the outputs.
+ *   latched: they are the inputs of sample n = 0. The outputs keep their start values until
+ *   that sample is taken.
+ * - doStep(t, h) takes every instant t_n in [t, t + h) not yet taken, in order: sample 0 on
+ *   the latched inputs, every later one on the inputs set before the call. A doStep that
+ *   reaches no new instant holds the outputs.
+ *
+ * A master therefore sees the command of sample n after the doStep that covers t_n. Masters
+ * disagree on what inputs an FMU has in its first step (fmpy's SSP runner sets 0, libcosim
+ * the connected outputs); latching makes sample 0 the same in all of them.
  *
  * So whatever the communication step, the model samples at its own period, and a master
  * that connects outputs to inputs decides alone the coupling delay (controller first or
@@ -44,11 +50,12 @@ static CoreStatus take_sample(Instance *inst, const char *function)
 {
     ModelState *s = &inst->s;
     const double t_n = s->start_time + (double)s->samples * s->p[P_SAMPLE_PERIOD];
-    int code = model_output(s->u, s->p, s->z, s->y, inst->work);
+    const double *u = s->samples == 0 ? s->u_latched : s->u;
+    int code = model_output(u, s->p, s->z, s->y, inst->work);
     if (code != 0 || !all_finite(s->y, N_OUTPUTS_ALLOC)) {
         return core_fail(inst, function, "the outputs at the sample t = %.17g are not usable (code %d)", t_n, code);
     }
-    model_update(s->u, s->p, s->y, s->z, inst->work);
+    model_update(u, s->p, s->y, s->z, inst->work);
     if (!all_finite(s->z, N_DISCRETE_ALLOC)) {
         return core_fail(inst, function, "the discrete states became non-finite at the sample t = %.17g", t_n);
     }
@@ -62,12 +69,13 @@ CoreStatus kind_exit_initialization(Instance *inst)
     int code;
     s->start_time = s->time;
     s->samples = 0;
+    memcpy(s->u_latched, s->u, sizeof s->u_latched);
     code = model_initialize(s->u, s->p, s->z, inst->work);
     if (code != 0) {
         return core_fail(inst, "ExitInitializationMode", "the parameters cannot be used (model_initialize code %d)",
                          code);
     }
-    return take_sample(inst, "ExitInitializationMode");
+    return CORE_OK;
 }
 
 CoreStatus kind_derived_value(Instance *inst, const VariableInfo *var, double *value)

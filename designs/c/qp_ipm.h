@@ -1,0 +1,44 @@
+/*
+ * A small dense primal-dual interior-point solver (Mehrotra predictor-corrector) for
+ *
+ *   minimize 1/2 w'Hw + g'w   subject to   G w <= h
+ *
+ * with H symmetric positive definite (n <= QP_MAX_N) and G given in compressed rows
+ * (m <= QP_MAX_M rows). Made for the condensed MPC QP of mpc.c: a few hundred rows, most of
+ * them with one or two entries. No allocation; the caller owns the QpWork.
+ */
+#ifndef QP_IPM_H
+#define QP_IPM_H
+
+#include "model_variables.h"
+
+#define QP_MAX_N (HORIZON * (1 + NSOFT))
+#define QP_MAX_M (2 * HORIZON + (HAS_RATE ? 2 * HORIZON : 0) + 3 * HORIZON * NSOFT)
+#define QP_MAX_NNZ (2 * HORIZON + (HAS_RATE ? 4 * HORIZON : 0) + 2 * NSOFT * (HORIZON * (HORIZON + 1) / 2 + HORIZON) \
+                    + HORIZON * NSOFT + 1)
+#define QP_MAX_ITERATIONS 60
+#define QP_TOLERANCE 1e-11
+
+typedef struct {
+    int n, m, nnz;                 /* unknowns, rows of G (all of them), entries of G */
+    int row_start[QP_MAX_M + 1];
+    int col[QP_MAX_NNZ];
+    double val[QP_MAX_NNZ];
+    int iterations;                /* of the last solve */
+    /* scratch */
+    double K[QP_MAX_N * QP_MAX_N];
+    double s[QP_MAX_M], lam[QP_MAX_M], rp[QP_MAX_M], rc[QP_MAX_M], ds[QP_MAX_M], dl[QP_MAX_M];
+    double ds_aff[QP_MAX_M], dl_aff[QP_MAX_M], Gw[QP_MAX_M], t[QP_MAX_M];
+    double rd[QP_MAX_N], dw[QP_MAX_N];
+} QpWork;
+
+/* In-place Cholesky A = L L' of an n x n row-major matrix (lower triangle used); 0 on success. */
+int qp_cholesky(double *A, int n);
+/* Solves L L' x = b in place (b becomes x). */
+void qp_cholesky_solve(const double *L, int n, double *b);
+
+/* Solves with the first m rows of G (m <= qp->m); w receives the solution. Returns 0 when
+ * converged to QP_TOLERANCE, 1 otherwise (iteration limit or a failed factorization). */
+int qp_solve(QpWork *qp, const double *H, const double *g, const double *h, int m, double *w);
+
+#endif /* QP_IPM_H */

@@ -1,0 +1,255 @@
+"""One variable table per exported controller kind, from the design's numbers.
+
+Each ``<kind>_table`` reads a built controller (``experiments.registry.Built``) and returns the
+groups of a sampled model (:func:`plants.variables.make_table`): inputs named as the plant
+variables the controller measures plus ``ref`` (the cart-position setpoint [m]), the output
+named as the plant's control input, the design's numbers as parameters (matrices row-major as
+``A[i,j]``), the discrete states the C keeps, and the sizes the C is written for. The C of
+each kind lives in ``designs/c`` next to the Python controllers it reproduces.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from experiments.registry import DESIGN_STATES
+
+C_DIR = Path(__file__).resolve().parents[1].parent / "designs" / "c"
+#: Force limit written when the design has none (the largest double): no saturation.
+NO_LIMIT = sys.float_info.max
+_UNITS = {"x": "m", "v": "m/s", "theta": "rad", "omega": "rad/s"}
+
+
+@dataclass(frozen=True)
+class ControllerGroups:
+    """What :func:`plants.variables.make_table` needs for one controller."""
+
+    sources: tuple[str, ...]
+    groups: dict
+    constants: dict
+    work_size: int
+    sample_period: float
+    inputs: tuple[str, ...]
+    output: str
+    description: str
+
+
+def _scalar(name: str, value: float, description: str, unit: str = "", **bounds) -> dict:
+    entry = {"name": name, "start": float(value), "description": description, "unit": unit}
+    entry.update({k: v for k, v in bounds.items() if v is not None})
+    return entry
+
+
+def _array(name: str, values, description: str, unit: str = "") -> list[dict]:
+    a = np.asarray(values, dtype=float)
+    if a.ndim == 1:
+        return [_scalar(f"{name}[{i + 1}]", v, description, unit) for i, v in enumerate(a)]
+    return [_scalar(f"{name}[{i + 1},{j + 1}]", a[i, j], description, unit)
+            for i in range(a.shape[0]) for j in range(a.shape[1])]
+
+
+def _common_parameters(dt: float, u_max: float | None, x_op, u_op: float) -> list[dict]:
+    return [
+        _scalar("dt", dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
+        _scalar("u_max", NO_LIMIT if u_max is None else u_max, "saturation of the command |F| <= u_max "
+                "(the largest double: none)", "N", min=0.0, min_exclusive=True),
+        *_array("x_op", x_op, "operating point of the design states (x, v, theta, omega)"),
+        _scalar("u_op", u_op, "force at the operating point", "N"),
+    ]
+
+
+def _io(measured_fmu: tuple[str, ...], measured_design: tuple[str, ...], output: str, x0: dict | None = None):
+    inputs = [{"name": n, "start": 0.0, "unit": _UNITS.get(d, ""),
+               "description": f"measured {d} (plant variable {n})"} for n, d in zip(measured_fmu, measured_design)]
+    inputs.append({"name": "ref", "start": 0.0, "unit": "m", "description": "cart-position setpoint"})
+    outputs = [{"name": output, "start": 0.0, "unit": "N", "description": "force command, saturated to +-u_max"}]
+    return inputs, outputs
+
+
+def _check_single_input(u_op, who: str) -> float:
+    u_op = np.asarray(u_op, dtype=float).reshape(-1)
+    if u_op.size != 1:
+        raise ValueError(f"{who}: only single-input designs are exported, got {u_op.size} inputs")
+    return float(u_op[0])
+
+
+def state_feedback_table(built, ctx, measured_fmu, output) -> ControllerGroups:
+    c = built.controller
+    inputs, outputs = _io(measured_fmu, built.measured, output)
+    params = _common_parameters(ctx.control_period, c.u_max, c.model.x_op, _check_single_input(c.model.u_op, "K"))
+    params += _array("K", np.asarray(c.K).reshape(-1), "state-feedback gain u = u_op - K (x - x_ref)")
+    return ControllerGroups(("state_feedback.c",), {"inputs": inputs, "outputs": outputs, "parameters": params},
+                            {"NX": 4, "NY": 4}, 0, ctx.control_period, tuple(measured_fmu), output,
+                            "state feedback u = sat(u_op - K (x - x_ref))")
+
+
+def lqi_table(built, ctx, measured_fmu, output) -> ControllerGroups:
+    c = built.controller
+    d = c.design
+    if d.C_track.shape[0] != 1 or d.tracked[0] != "x":
+        raise ValueError("lqi: only the cart position as the one tracked output is exported")
+    inputs, outputs = _io(measured_fmu, built.measured, output)
+    codes = {"clamping": 0, "back-calculation": 1, "none": 2}
+    params = _common_parameters(d.dt, c.u_max, d.model_d.x_op, _check_single_input(d.model_d.u_op, "lqi"))
+    params += _array("Kx", d.Kx.reshape(-1), "state part of the gain")
+    params += [_scalar("Ki", float(d.Ki[0, 0]), "integrator gain")]
+    params += _array("C_track", d.C_track.reshape(-1), "row selecting the tracked output from x")
+    params += [_scalar("anti_windup", codes[c.anti_windup], "0 clamping, 1 back-calculation, 2 none", min=0.0, max=2.0),
+               _scalar("tracking_time", c.tracking_time, "back-calculation time constant", "s", min=0.0,
+                       min_exclusive=True)]
+    discrete = [{"name": "q", "start": 0.0, "unit": "m.s", "description": "integral of the cart-position error"}]
+    return ControllerGroups(("lqi.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
+                                         "discrete": discrete},
+                            {"NX": 4, "NY": 4}, 2, d.dt, tuple(measured_fmu), output,
+                            "integral LQR u = sat(u_op - Kx (x - x_ref) - Ki q) with anti-windup")
+
+
+def lqg_table(built, ctx, measured_fmu, output) -> ControllerGroups:
+    c = built.controller
+    kd = c.kalman_design
+    md = kd.model_d
+    if md.n_u != 1:
+        raise ValueError(f"lqg: only single-input filters are exported, got inputs {list(md.input_names)}")
+    inputs, outputs = _io(measured_fmu, built.measured, output)
+    params = _common_parameters(kd.dt, c.u_max, md.x_op, _check_single_input(md.u_op, "lqg"))
+    params += _array("K", np.asarray(c.K).reshape(-1), "state-feedback gain on the estimate")
+    params += _array("Ad", md.A, "discrete model x[k+1] = Ad x[k] + Bd u[k] (deviations)")
+    params += _array("Bd", md.B.reshape(-1), "discrete input column")
+    params += _array("C", md.C, "measured rows y = C x")
+    params += _array("M", kd.M, "current-estimator (measurement-update) gain")
+    params += [_scalar("form", 0.0 if c.filter.form == "current" else 1.0,
+                       "0: control from x_hat[k|k] (current), 1: from x_hat[k|k-1] (predictor)", min=0.0, max=1.0)]
+    discrete = [{"name": f"x_hat_{s}", "start": 0.0, "unit": _UNITS[s],
+                 "description": f"a-priori estimate of {s} (x_hat[k|k-1])"} for s in DESIGN_STATES]
+    return ControllerGroups(("lqg.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
+                                         "discrete": discrete},
+                            {"NX": 4, "NY": len(measured_fmu)}, 4, kd.dt, tuple(measured_fmu), output,
+                            "steady-state Kalman filter + state feedback (LQG)")
+
+
+def pid_table(built, ctx, measured_fmu, output) -> ControllerGroups:
+    c = built.controller
+    if tuple(built.measured) != ("x", "theta"):
+        raise ValueError(f"pid: the exported cascade reads x and theta, got {list(built.measured)}")
+    inputs, outputs = _io(measured_fmu, built.measured, output)
+    t = c.tuning
+    params = [
+        _scalar("dt", c.dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
+        _scalar("u_max", NO_LIMIT if c.u_max is None else c.u_max, "saturation |F| <= u_max", "N",
+                min=0.0, min_exclusive=True),
+        _scalar("u_op", c.u_op, "force at the operating point", "N"),
+    ]
+    for loop, g in (("x", t.position), ("theta", t.angle)):
+        params += [_scalar(f"kp_{loop}", g.kp, f"proportional gain of the {loop} loop"),
+                   _scalar(f"ki_{loop}", g.ki, f"integral gain of the {loop} loop"),
+                   _scalar(f"kd_{loop}", g.kd, f"derivative gain of the {loop} loop"),
+                   _scalar(f"tf_{loop}", g.tf, f"derivative filter time constant of the {loop} loop", "s",
+                           min=0.0)]
+    params += [_scalar("theta_ref_max", t.theta_ref_max, "limit of the angle setpoint", "rad", min=0.0,
+                       min_exclusive=True),
+               _scalar("anti_windup", 0.0 if c.anti_windup == "clamping" else 1.0, "0 clamping, 1 none",
+                       min=0.0, max=1.0)]
+    discrete = [{"name": n, "start": 0.0, "description": d} for n, d in (
+        ("i_pos", "integral of r - x [m s]"), ("i_ang", "integral of theta - theta_ref [rad s]"),
+        ("x_prev", "last cart position [m]"), ("theta_prev", "last angle [rad]"),
+        ("d_x", "filtered derivative of x [m/s]"), ("d_theta", "filtered derivative of theta [rad/s]"),
+        ("started", "1 once a sample was taken"))]
+    return ControllerGroups(("pid.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
+                                         "discrete": discrete},
+                            {"NX": 2, "NY": 2}, 4, c.dt, tuple(measured_fmu), output,
+                            "cascade PID: angle loop inside a cart-position loop")
+
+
+def _mpc_work_doubles(N: int, n_soft: int, rate: bool) -> int:
+    """An upper bound of sizeof(MpcWork) in doubles (mpc.c checks it when compiling)."""
+    nw, nc = N * (1 + n_soft), 2 * N + (2 * N if rate else 0) + 3 * N * n_soft
+    nnz = 2 * N + (4 * N if rate else 0) + 2 * n_soft * (N * (N + 1) // 2 + N) + N * n_soft + 1
+    return (2 * nw * nw + N * N + 6 * N + 16 * nc + nnz + (nnz + nc) // 2 + 4 * nw + 4 * N + 16 * (N + 1) + 64)
+
+
+def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
+    """The MPC's numbers come from its frozen design (:class:`designs.mpc.MPCDesign`), made the
+    way the registry makes it."""
+    from designs.mpc import mpc_design
+    from experiments.registry import _mpc_limits, _weights
+
+    Q, R = _weights(ctx, params_cfg)
+    d = mpc_design(ctx.linear_d, params_cfg["horizon"], Q, R, **_mpc_limits(ctx))
+    inputs, outputs = _io(measured_fmu, built.measured, output)
+    m = d.model
+    params = [
+        _scalar("dt", d.dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
+        *_array("x_op", m.x_op, "operating point of the design states"),
+        _scalar("u_op", _check_single_input(m.u_op, "mpc"), "force at the operating point", "N"),
+        *_array("A", m.A, "discrete model x[k+1] = A x[k] + B u[k] (deviations)"),
+        *_array("B", m.B.reshape(-1), "discrete input column"),
+        *_array("Q", d.Q, "stage weight on the states"),
+        _scalar("R", float(d.R[0, 0]), "stage weight on the force", min=0.0, min_exclusive=True),
+        *_array("S", d.S, "terminal weight (DARE solution)"),
+        *_array("K", d.lqr.K.reshape(-1), "LQR gain of the fallback"),
+        _scalar("F_min", d.F_min, "lower force bound (hard)", "N"),
+        _scalar("F_max", d.F_max, "upper force bound (hard)", "N"),
+        _scalar("dF_max", 1.0 if d.dF_max is None else d.dF_max,
+                "bound on the force change per sample (used when built with a rate bound)", "N",
+                min=0.0, min_exclusive=True),
+        _scalar("slack_l1", d.slack_l1, "L1 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
+        _scalar("slack_l2", d.slack_l2, "L2 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
+    ]
+    if len(d.soft_index):
+        params += _array("soft_bound", d.soft_bound, "soft bounds |x_j| <= b_j of the soft states (track [m], angle [rad])")
+    discrete = [
+        {"name": "u_prev", "start": 0.0, "unit": "N", "description": "the last command"},
+        {"name": "has_prev", "start": 0.0, "description": "1 once a command was given"},
+        {"name": "solver_status", "start": 0.0,
+         "description": "0 QP solved, 1 the unconstrained optimum was feasible, 2 LQR fallback"},
+        {"name": "iterations", "start": 0.0, "description": "interior-point iterations of the last sample"},
+    ]
+    constants = {"NX": 4, "NY": 4, "HORIZON": d.horizon, "NSOFT": len(d.soft_index),
+                 "HAS_RATE": int(d.dF_max is not None)}
+    constants.update({f"SOFT_INDEX_{j}": int(i) for j, i in enumerate(d.soft_index)})
+    return ControllerGroups(("mpc.c", "qp_ipm.c"), {"inputs": inputs, "outputs": outputs, "parameters": params,
+                                                    "discrete": discrete},
+                            constants, _mpc_work_doubles(d.horizon, len(d.soft_index), d.dF_max is not None),
+                            d.dt, tuple(measured_fmu), output,
+                            f"linear MPC, horizon {d.horizon}, condensed QP solved by a C interior-point method")
+
+
+#: kind -> table builder; kinds not listed are not exported (the reason: :func:`not_exported`).
+TABLES: dict[str, Callable[..., ControllerGroups]] = {
+    "lqr": state_feedback_table,
+    "pole-placement": state_feedback_table,
+    "lqi": lqi_table,
+    "lqg": lqg_table,
+    "pid": pid_table,
+    "mpc-osqp": mpc_table,
+}
+
+def not_exported(kind: str, params: dict[str, Any]) -> str:
+    """Why a kind is not exported (\"\" when it is)."""
+    if kind in TABLES:
+        return ""
+    if kind == "nmpc-casadi":
+        from designs.nmpc_casadi import DEFAULT_SOLVER
+
+        solver = params.get("solver") or DEFAULT_SOLVER
+        if solver == "sqp-qrqp":
+            return ("not exported: CasADi can generate C for sqpmethod with its own qrqp, but the exporter does "
+                    "not build NMPC FMUs yet")
+        return (f"not exported: its NLP solver {solver!r} is (or calls) a library that CasADi interfaces as a "
+                "plugin, and CasADi's C code generation does not generate plugin solvers")
+    return f"kind {kind!r} has no exported form"
+
+
+def controller_groups(kind: str, built, ctx, measured_fmu: tuple[str, ...], output: str,
+                      params: dict[str, Any]) -> ControllerGroups:
+    """The groups of ``kind``'s table; ValueError for a kind or design that cannot be exported."""
+    if kind not in TABLES:
+        raise ValueError(not_exported(kind, params))
+    if kind == "mpc-osqp":
+        return mpc_table(built, ctx, measured_fmu, output, params)
+    return TABLES[kind](built, ctx, measured_fmu, output)
