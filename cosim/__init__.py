@@ -2,7 +2,8 @@
 
 from cosim.protocol import ControlStep, Controller
 from cosim.fmu_plant import FmuError, FmuPlant
-from cosim.master import CONTROLLER_ERROR_POLICIES, run_closed_loop
+from cosim.fmu_controller import FmuController
+from cosim.master import CONTROLLER_ERROR_POLICIES, COUPLINGS, run_closed_loop
 from cosim.signals import DEFAULT_SAFE_SET, Pulse, SampledNoise, Schedule, Signals, Sine, Step
 from cosim.trajectory import Trajectory
 
@@ -11,8 +12,10 @@ __all__ = [
     "Controller",
     "FmuError",
     "FmuPlant",
+    "FmuController",
     "run_closed_loop",
     "CONTROLLER_ERROR_POLICIES",
+    "COUPLINGS",
     "Schedule",
     "Signals",
     "Step",

@@ -10,6 +10,19 @@ Per controller sample j (at communication point k = j m, time t_k = start + k h)
     for the m communication steps of the period:        zero-order hold of u_j
         fmu inputs <- (u_j, d_k); fmu.doStep(t_k, h); x(t_{k+1}) <- fmu
 
+``coupling`` (:data:`COUPLINGS`) says when u_j reaches the plant. ``"controller-first"`` (the
+default): on [t_k, t_k + m h), as above — the controller steps first and the plant sees its
+command of the same instant. ``"jacobi"`` — what a standard co-simulation master does with a
+plant FMU and a controller FMU that both step from the values exchanged at the previous
+communication point: the controller's command of the sample at t_k is an output after its
+step [t_k, t_k + h), so the plant receives it from t_k + h on; on [t_k, t_k + h) it still has
+u_{j-1} (u_initial before the first command). One step, h = communication step::
+
+    controller-first                       jacobi
+    t_k: y_k -> C -> u_j                   t_k: plant <- u_{j-1},  C <- y_k  (exchange)
+         plant <- u_j                            C.doStep: u_j ready at t_k + h
+         plant.doStep [t_k, t_k + h)            plant.doStep [t_k, t_k + h) on u_{j-1}
+
 The run stops early and is marked failed — it never raises for a plant or controller fault —
 when the FMU returns an error, a value is not finite, a state leaves the safe set, or (with the
 default policy) the controller raises or returns an unusable command.
@@ -31,7 +44,10 @@ from cosim.protocol import STATUS_ERROR, Controller, StatelessObserveMixin
 from cosim.signals import Schedule, Signals
 from cosim.trajectory import Trajectory
 
-__all__ = ["run_closed_loop", "CONTROLLER_ERROR_POLICIES"]
+__all__ = ["run_closed_loop", "CONTROLLER_ERROR_POLICIES", "COUPLINGS"]
+
+#: When the command of a controller sample reaches the plant (see the module docstring).
+COUPLINGS = ("controller-first", "jacobi")
 
 #: What to do when ``controller.step`` raises or returns an unusable command:
 #: "fail" stops the run and marks it failed; "hold_last" records status "error" and holds the
@@ -70,6 +86,7 @@ def run_closed_loop(
     reference_names: Sequence[str] | None = None,
     record_predictions: int = 8,
     meta: Mapping[str, Any] | None = None,
+    coupling: str = "controller-first",
 ) -> Trajectory:
     """Simulate ``controller`` in closed loop with ``plant`` and record everything.
 
@@ -95,6 +112,8 @@ def run_closed_loop(
         stored in ``meta["predictions"]`` as ``{"t": t [s], "dt": control_period [s], "x": rows}``;
         0 stores none
     meta : extra JSON-serializable provenance merged into ``Trajectory.meta``
+    coupling : one of :data:`COUPLINGS`; ``"jacobi"`` delays every command by one
+        communication step (``Trajectory.u`` is what the plant received at each step)
 
     Returns
     -------
@@ -116,6 +135,8 @@ def run_closed_loop(
         raise ValueError(f"signals must be a cosim.Signals, got {type(signals).__name__}")
     if isinstance(record_predictions, bool) or not isinstance(record_predictions, int) or record_predictions < 0:
         raise ValueError(f"record_predictions must be an integer >= 0, got {record_predictions!r}")
+    if coupling not in COUPLINGS:
+        raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
     if on_controller_error not in CONTROLLER_ERROR_POLICIES:
         raise ValueError(f"on_controller_error must be one of {CONTROLLER_ERROR_POLICIES}, got {on_controller_error!r}")
     if x0 is not None:
@@ -163,6 +184,7 @@ def run_closed_loop(
         "design_parameters": _as_params(design_parameters),
         "controller_class": type(controller).__module__ + "." + type(controller).__qualname__,
         "on_controller_error": on_controller_error,
+        "coupling": coupling,
         "seeds": {"signals": signals.seed},
         "versions": _versions(),
     }
@@ -220,6 +242,7 @@ def run_closed_loop(
 
         prev_cmd = list(u_init)
         applied = list(u_init)
+        jacobi = coupling == "jacobi"
         pending = [list(u_init)] * delay  # commands on their way to the plant
 
         j = 0
@@ -309,7 +332,8 @@ def run_closed_loop(
                         failure = f"controller_error at t={t:.9g} s: {what}"
                         break
 
-            buf[:n_u] = applied
+            # jacobi: the first communication step of the period still has the previous command
+            buf[:n_u] = (app_rec[-2] if len(app_rec) > 1 else u_init) if jacobi else applied
             if not has_dist:
                 st = set_inputs()
                 if st > 1:
@@ -320,6 +344,13 @@ def run_closed_loop(
             k_end = k0 + m if k0 + m < n_steps else n_steps
             for k in range(k0, k_end):
                 tk = start + k * h
+                if jacobi and k == k0 + 1:
+                    buf[:n_u] = applied
+                    if not has_dist:
+                        st = set_inputs()
+                        if st > 1:
+                            failure = f"fmu_error: {plant.status_message('setReal(inputs)', st, tk)}"
+                            break
                 if has_dist:
                     buf[n_u:] = dist_rows[k]
                     st = set_inputs()
@@ -359,6 +390,11 @@ def run_closed_loop(
     if J:
         u_cmd = np.array(cmd_rec, dtype=float).reshape(J, n_u)[hold]
         u = np.array(app_rec, dtype=float).reshape(J, n_u)[hold]
+        if coupling == "jacobi":  # at t_j the plant still had the command of sample j - 1
+            first = (np.arange(K) % m == 0) & (np.arange(K) // m >= 1)
+            u[first] = np.array(app_rec, dtype=float).reshape(J, n_u)[np.arange(K)[first] // m - 1]
+            if K:
+                u[0] = u_init
     else:
         u_cmd = np.tile(np.array(u_init, dtype=float), (K, 1))
         u = u_cmd.copy()

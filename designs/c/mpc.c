@@ -17,7 +17,8 @@
  * unconstrained optimum (the LQR rollout, sigma = 0): when it violates no bound it is the
  * exact solution; otherwise the interior-point method solves the QP. If that does not
  * converge, the command falls back to the LQR law sat(u_op - K (x - x_ref)) and
- * solver_status says so (0 solved, 1 unconstrained optimum, 2 fallback).
+ * solver_status says so (0 solved and polished, 1 unconstrained optimum, 2 fallback, 3 solved
+ * by the interior-point method to its tolerance, not polished).
  */
 #include <math.h>
 #include <string.h>
@@ -44,6 +45,7 @@ static const int SOFT_INDEX_OF[NS > 0 ? NS : 1] = {
 typedef struct {
     double H[NW * NW];        /* condensed Hessian of 1/2 w'Hw + g'w */
     double L_uu[N * N];       /* Cholesky factor of its input block (the unconstrained solve) */
+    double L[NW * NW];        /* Cholesky factor of H (the polish of the interior-point solution) */
     double Fx[N * NX];        /* g_u = Fx x(t) + Fr r */
     double Fr[N];
     double h0[NC];            /* G w <= h0 + Hx x(t) (+ the last command in the first rate rows) */
@@ -150,6 +152,10 @@ int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS
     for (i = 0; i < N; i++)
         for (l = 0; l < N; l++) mw->L_uu[i * N + l] = mw->H[i * NW + l];
     if (qp_cholesky(mw->L_uu, N) != 0) {
+        return 2;
+    }
+    memcpy(mw->L, mw->H, sizeof mw->L);
+    if (qp_cholesky(mw->L, NW) != 0) {
         return 2;
     }
 
@@ -259,7 +265,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         status = 1;
         qp->iterations = 0;
     } else {
-        status = qp_solve(qp, mw->H, mw->g, mw->h, m, mw->w) == 0 ? 0 : 2;
+        status = qp_solve(qp, mw->H, mw->L, mw->g, mw->h, m, mw->w) == 0 ? (qp->polished ? 0 : 3) : 2;
     }
     command = status == 2 ? lqr_fallback(u, p) : p[P_u_op] + mw->w[0];
     y[Y_F] = clip(command, p[P_F_min], p[P_F_max]);

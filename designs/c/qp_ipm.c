@@ -93,12 +93,124 @@ static void newton_direction(QpWork *qp, int m, const double *rc, double *dw, do
     }
 }
 
-int qp_solve(QpWork *qp, const double *H, const double *g, const double *h, int m, double *w)
+/* L^-1 b in place */
+static void forward(const double *L, int n, double *b)
+{
+    int i, k;
+    for (i = 0; i < n; i++) {
+        double v = b[i];
+        for (k = 0; k < i; k++) v -= L[i * n + k] * b[k];
+        b[i] = v / L[i * n + i];
+    }
+}
+
+/* L^-T b in place */
+static void backward(const double *L, int n, double *b)
+{
+    int i, k;
+    for (i = n - 1; i >= 0; i--) {
+        double v = b[i];
+        for (k = i + 1; k < n; k++) v -= L[k * n + i] * b[k];
+        b[i] = v / L[i * n + i];
+    }
+}
+
+/* Solves the QP with the rows active[0..na-1] as equalities: w = -H^-1 (g + G_A' mult),
+ * (G_A H^-1 G_A') mult = -h_A - G_A H^-1 g. Result in w_polish and mult; 0 on success. */
+static int equality_qp(QpWork *qp, const double *L, const double *g, const double *h, int na)
+{
+    const int n = qp->n;
+    int i, j, k, e;
+    for (k = 0; k < na; k++) {  /* column k of Y = L^-1 G_A' (t: scratch, QP_MAX_M >= QP_MAX_N) */
+        double *y = qp->t;
+        const int row = qp->active[k];
+        for (i = 0; i < n; i++) y[i] = 0.0;
+        for (e = qp->row_start[row]; e < qp->row_start[row + 1]; e++) y[qp->col[e]] = qp->val[e];
+        forward(L, n, y);
+        for (i = 0; i < n; i++) qp->Y[i * na + k] = y[i];
+    }
+    for (i = 0; i < n; i++) qp->c[i] = g[i];
+    forward(L, n, qp->c);
+    for (j = 0; j < na; j++) {
+        double r = -h[qp->active[j]];
+        for (i = 0; i < n; i++) r -= qp->Y[i * na + j] * qp->c[i];
+        qp->mult[j] = r;
+        for (k = 0; k <= j; k++) {
+            double sum = 0.0;
+            for (i = 0; i < n; i++) sum += qp->Y[i * na + j] * qp->Y[i * na + k];
+            qp->M[j * na + k] = qp->M[k * na + j] = sum;
+        }
+    }
+    if (na > 0) {
+        if (qp_cholesky(qp->M, na) != 0) return 1;
+        qp_cholesky_solve(qp->M, na, qp->mult);
+    }
+    for (i = 0; i < n; i++) {
+        double v = qp->c[i];
+        for (j = 0; j < na; j++) v += qp->Y[i * na + j] * qp->mult[j];
+        qp->w_polish[i] = -v;
+    }
+    backward(L, n, qp->w_polish);
+    return 0;
+}
+
+/* Polish: starting from the rows the interior-point iterate finds active (lam > s), a few
+ * rounds of a primal active-set method on the exact equality-constrained problem: drop the row
+ * with the most negative multiplier, or add the most violated row, until the solution is
+ * feasible with multipliers >= 0 (the exact optimum, kept in w; returns 1) or the rounds run out
+ * (w unchanged; returns 0). */
+#define POLISH_ROUNDS 20
+static int polish(QpWork *qp, const double *L, const double *g, const double *h, int m, double *w, double scale_p)
+{
+    const int n = qp->n;
+    const double tol = 1e-9 * scale_p;
+    int na = 0, i, round;
+    qp->polished = 0;
+    for (i = 0; i < m; i++) {
+        if (qp->lam[i] > qp->s[i]) {
+            if (na == n) return 0;
+            qp->active[na++] = i;
+        }
+    }
+    for (round = 0; round < POLISH_ROUNDS; round++) {
+        int worst = -1, violated = -1;
+        double most_negative = -tol, most_violated = tol;
+        if (equality_qp(qp, L, g, h, na) != 0) return 0;
+        for (i = 0; i < na; i++) {
+            if (qp->mult[i] < most_negative) {
+                most_negative = qp->mult[i];
+                worst = i;
+            }
+        }
+        if (worst >= 0) {
+            qp->active[worst] = qp->active[--na];
+            continue;
+        }
+        multiply_G(qp, m, qp->w_polish, qp->Gw);
+        for (i = 0; i < m; i++) {
+            if (qp->Gw[i] - h[i] > most_violated) {
+                most_violated = qp->Gw[i] - h[i];
+                violated = i;
+            }
+        }
+        if (violated < 0) {
+            memcpy(w, qp->w_polish, sizeof(double) * (size_t)n);
+            qp->polished = 1;
+            return 1;
+        }
+        if (na == n) return 0;
+        qp->active[na++] = violated;
+    }
+    return 0;
+}
+
+int qp_solve(QpWork *qp, const double *H, const double *L, const double *g, const double *h, int m, double *w)
 {
     const int n = qp->n;
     const double scale_d = 1.0 + max_abs(g, n), scale_p = 1.0 + max_abs(h, m);
     int it, i, e, f;
 
+    qp->polished = 0;
     memset(w, 0, sizeof(double) * (size_t)n);
     for (i = 0; i < m; i++) {
         qp->s[i] = h[i] > 1.0 ? h[i] : 1.0;
@@ -120,9 +232,12 @@ int qp_solve(QpWork *qp, const double *H, const double *g, const double *h, int 
             mu += qp->s[i] * qp->lam[i];
         }
         mu = m > 0 ? mu / m : 0.0;
+        /* converged: residuals small relative to the data, and the complementarity gap small in
+         * the units of the bounds (an active bound is then met to about mu / multiplier) */
         if (max_abs(qp->rd, n) <= QP_TOLERANCE * scale_d && max_abs(qp->rp, m) <= QP_TOLERANCE * scale_p &&
             mu <= QP_TOLERANCE * scale_d) {
             qp->iterations = it;
+            polish(qp, L, g, h, m, w, scale_p);
             return 0;
         }
         /* K = H + G' diag(lam / s) G, row by row of G */
@@ -167,5 +282,5 @@ int qp_solve(QpWork *qp, const double *H, const double *g, const double *h, int 
         }
     }
     qp->iterations = it;
-    return 1;
+    return polish(qp, L, g, h, m, w, scale_p) ? 0 : 1;
 }

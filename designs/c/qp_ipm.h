@@ -17,7 +17,7 @@
 #define QP_MAX_NNZ (2 * HORIZON + (HAS_RATE ? 4 * HORIZON : 0) + 2 * NSOFT * (HORIZON * (HORIZON + 1) / 2 + HORIZON) \
                     + HORIZON * NSOFT + 1)
 #define QP_MAX_ITERATIONS 60
-#define QP_TOLERANCE 1e-11
+#define QP_TOLERANCE 1e-10
 
 typedef struct {
     int n, m, nnz;                 /* unknowns, rows of G (all of them), entries of G */
@@ -25,11 +25,14 @@ typedef struct {
     int col[QP_MAX_NNZ];
     double val[QP_MAX_NNZ];
     int iterations;                /* of the last solve */
+    int polished;                  /* 1 when the last solution is the polished one */
     /* scratch */
     double K[QP_MAX_N * QP_MAX_N];
     double s[QP_MAX_M], lam[QP_MAX_M], rp[QP_MAX_M], rc[QP_MAX_M], ds[QP_MAX_M], dl[QP_MAX_M];
     double ds_aff[QP_MAX_M], dl_aff[QP_MAX_M], Gw[QP_MAX_M], t[QP_MAX_M];
     double rd[QP_MAX_N], dw[QP_MAX_N];
+    int active[QP_MAX_M];
+    double Y[QP_MAX_N * QP_MAX_N], M[QP_MAX_N * QP_MAX_N], c[QP_MAX_N], mult[QP_MAX_N], w_polish[QP_MAX_N];
 } QpWork;
 
 /* In-place Cholesky A = L L' of an n x n row-major matrix (lower triangle used); 0 on success. */
@@ -37,8 +40,11 @@ int qp_cholesky(double *A, int n);
 /* Solves L L' x = b in place (b becomes x). */
 void qp_cholesky_solve(const double *L, int n, double *b);
 
-/* Solves with the first m rows of G (m <= qp->m); w receives the solution. Returns 0 when
- * converged to QP_TOLERANCE, 1 otherwise (iteration limit or a failed factorization). */
-int qp_solve(QpWork *qp, const double *H, const double *g, const double *h, int m, double *w);
+/* Solves with the first m rows of G (m <= qp->m); w receives the solution. L is the Cholesky
+ * factor of H (for the polish). The interior-point iterate is polished: the rows it finds
+ * active are solved as equalities, and that exact solution is kept when it is feasible and
+ * its multipliers are >= 0 (polished = 1). Returns 0 when converged to QP_TOLERANCE (or
+ * polished), 1 otherwise (iteration limit or a failed factorization). */
+int qp_solve(QpWork *qp, const double *H, const double *L, const double *g, const double *h, int m, double *w);
 
 #endif /* QP_IPM_H */

@@ -169,7 +169,7 @@ def _mpc_work_doubles(N: int, n_soft: int, rate: bool) -> int:
     """An upper bound of sizeof(MpcWork) in doubles (mpc.c checks it when compiling)."""
     nw, nc = N * (1 + n_soft), 2 * N + (2 * N if rate else 0) + 3 * N * n_soft
     nnz = 2 * N + (4 * N if rate else 0) + 2 * n_soft * (N * (N + 1) // 2 + N) + N * n_soft + 1
-    return (2 * nw * nw + N * N + 6 * N + 16 * nc + nnz + (nnz + nc) // 2 + 4 * nw + 4 * N + 16 * (N + 1) + 64)
+    return 6 * nw * nw + N * N + 20 * nc + 2 * nnz + 10 * nw + 20 * N + 16 * (N + 1) + 256
 
 
 def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
@@ -206,7 +206,8 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
         {"name": "u_prev", "start": 0.0, "unit": "N", "description": "the last command"},
         {"name": "has_prev", "start": 0.0, "description": "1 once a command was given"},
         {"name": "solver_status", "start": 0.0,
-         "description": "0 QP solved, 1 the unconstrained optimum was feasible, 2 LQR fallback"},
+         "description": "0 QP solved (polished), 1 the unconstrained optimum was feasible, 2 LQR fallback, "
+                        "3 QP solved to the interior-point tolerance"},
         {"name": "iterations", "start": 0.0, "description": "interior-point iterations of the last sample"},
     ]
     constants = {"NX": 4, "NY": 4, "HORIZON": d.horizon, "NSOFT": len(d.soft_index),
