@@ -27,7 +27,7 @@ from experiments.registry import KINDS, ParamSpec
 
 #: Keys allowed at each level of an experiment file.
 TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "delay_periods",
-            "on_controller_error", "seeds", "plant", "design", "constraints", "cost", "settling", "controllers",
+            "on_controller_error", "coupling", "seeds", "plant", "design", "constraints", "cost", "settling", "controllers",
             "scenarios", "sweep")
 PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set")
 DESIGN_KEYS = ("model", "parameters")
@@ -49,6 +49,10 @@ SWEEP_KINDS = ("grid", "monte-carlo")
 DESIGN_MODELS = ("casadi", "fmu")
 #: What the master loop does when a controller raises (cosim.master.CONTROLLER_ERROR_POLICIES).
 CONTROLLER_ERROR_POLICIES = ("fail", "hold_last")
+#: When a controller's command reaches the plant (cosim.master.COUPLINGS): at the same
+#: communication point ("controller-first") or one communication step later ("jacobi", the
+#: standard FMI master's coupling).
+COUPLINGS = ("controller-first", "jacobi")
 #: The CartPole FMU's parameters and the CasADi twin's: only these can feed design.model = "casadi".
 CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 
@@ -224,6 +228,7 @@ class ExperimentConfig:
     controllers: tuple[ControllerConfig, ...]
     scenarios: tuple[Scenario, ...]
     sweep: SweepConfig | None
+    coupling: str = "controller-first"
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-serializable data (for experiment.json)."""
@@ -236,6 +241,7 @@ class ExperimentConfig:
             "comm_step": self.comm_step,
             "delay_periods": self.delay_periods,
             "on_controller_error": self.on_controller_error,
+            "coupling": self.coupling,
             "seeds": list(self.seeds),
             "plant": _plant_dict(self.plant),
             "design": {"model": self.design.model, "parameters": thaw(self.design.parameters)},
@@ -483,6 +489,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
                  "k * comm_step for an integer k")
     delay = top.integer("delay_periods", 0, minimum=0)
     on_error = top.string("on_controller_error", "fail", choices=CONTROLLER_ERROR_POLICIES)
+    coupling = top.string("coupling", "controller-first", choices=COUPLINGS)
     seeds = top.raw("seeds", [0])
     if (not isinstance(seeds, list) or not seeds
             or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
@@ -504,7 +511,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
         name=name, question=question, source=file, duration=duration, control_period=period,
         comm_step=comm, delay_periods=delay, on_controller_error=on_error, seeds=tuple(seeds), plant=plant, design=design,
         constraints=constraints, cost=cost, settling=settling, controllers=controllers,
-        scenarios=scenarios, sweep=sweep,
+        scenarios=scenarios, sweep=sweep, coupling=coupling,
     )
     if sweep is not None:
         _check_sweep_paths(top, config)
@@ -799,6 +806,7 @@ def base_run(config: ExperimentConfig, controller: ControllerConfig, scenario: S
         "comm_step": config.comm_step,
         "delay_periods": config.delay_periods,
         "on_controller_error": config.on_controller_error,
+        "coupling": config.coupling,
         "plant": plant,
         "design": {"model": config.design.model, "parameters": thaw(config.design.parameters)},
         "constraints": _constraints_dict(config.constraints),

@@ -156,6 +156,7 @@ def execute_run(task: dict) -> dict:
             plant, built.controller, schedule, _signals(run, outputs), x0=x0,
             parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
             on_controller_error=run["on_controller_error"],
+            coupling=run.get("coupling", "controller-first"),
             meta={"experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
                   "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
                   "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"]},

@@ -127,7 +127,9 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             ctrl_start["ref"] = float(ref0)
             components = [
                 SspComponent("plant", plant_fmu, inputs=(config.plant.input,), outputs=states, parameters=plant_params),
-                SspComponent("controller", fmus[(i, 2)], inputs=g.inputs + ("ref",), outputs=(g.output,),
+                # only connected inputs are connectors: fmpy's runner (0.3.32) wires an unconnected
+                # input connector to the source of the connection before it; ref is set by its binding
+                SspComponent("controller", fmus[(i, 2)], inputs=g.inputs, outputs=(g.output,),
                              parameters=ctrl_start),
             ]
             connections = [("controller", g.output, "plant", config.plant.input)]

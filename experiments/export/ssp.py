@@ -76,10 +76,10 @@ def system_structure(name: str, components: Sequence[SspComponent],
             f'endElement={quoteattr(c)} endConnector={quoteattr(d)}/>' for a, b, c, d in connections]
     out += ["    </ssd:Connections>", "  </ssd:System>",
             f'  <ssd:DefaultExperiment startTime="{_real(start)}" stopTime="{_real(stop)}">',
-            "    <ssc:Annotations>",
+            "    <ssd:Annotations>",
             '      <ssc:Annotation type="com.opensimulationplatform">',
             f'        <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{_real(step)}"/></osp:Algorithm>',
-            "      </ssc:Annotation>", "    </ssc:Annotations>", "  </ssd:DefaultExperiment>",
+            "      </ssc:Annotation>", "    </ssd:Annotations>", "  </ssd:DefaultExperiment>",
             "</ssd:SystemStructureDescription>", ""]
     return "\n".join(out)
 
