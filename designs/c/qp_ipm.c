@@ -235,7 +235,7 @@ int qp_solve(QpWork *qp, const double *H, const double *L, const double *g, cons
         /* converged: residuals small relative to the data, and the complementarity gap small in
          * the units of the bounds (an active bound is then met to about mu / multiplier) */
         if (max_abs(qp->rd, n) <= QP_TOLERANCE * scale_d && max_abs(qp->rp, m) <= QP_TOLERANCE * scale_p &&
-            mu <= QP_TOLERANCE * scale_d) {
+            mu <= QP_GAP_TOLERANCE) {
             qp->iterations = it;
             polish(qp, L, g, h, m, w, scale_p);
             return 0;

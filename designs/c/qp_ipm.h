@@ -18,6 +18,9 @@
                     + HORIZON * NSOFT + 1)
 #define QP_MAX_ITERATIONS 60
 #define QP_TOLERANCE 1e-10
+/* complementarity gap mean(s lam) [bound units x multiplier units] below which the iterate is
+ * polished: small enough for the rows with lam > s to be the active set */
+#define QP_GAP_TOLERANCE 1e-11
 
 typedef struct {
     int n, m, nnz;                 /* unknowns, rows of G (all of them), entries of G */

@@ -11,8 +11,8 @@ All couple Jacobi-style (every FMU steps on the values of the previous communica
 Each returns the plant states (x, v, theta, omega order of the names given) at t = h, 2h, ...,
 the end. libcosimpy 0.0.6 crashes (segmentation fault) on loading any FMI 3 FMU, ours and
 the Modelica Reference FMUs alike, so only FMI 2 FMUs go to it; it also logs to stdout. Both
-are reasons to run it in a subprocess: ``python -m experiments.export.engines ENGINE ... --out
-FILE.npy`` (see :func:`main`).
+are reasons to run it in a subprocess: ``python -m experiments.export.engines SPEC.json OUT.npz``
+(see :func:`main`).
 """
 
 from __future__ import annotations
@@ -83,15 +83,18 @@ def fmpy_ssp(ssp: str, states: list[str], step: float, duration: float) -> np.nd
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m experiments.export.engines {pair,libcosim-ssp,fmpy-ssp} --spec JSON --out NPY``."""
+    """``python -m experiments.export.engines SPEC.json OUT.npz``: SPEC is a list of
+    ``{"engine": "pair" | "libcosim-ssp" | "fmpy-ssp", "args": {...}}`` (the keyword arguments
+    of :func:`libcosim_pair`, :func:`libcosim_ssp` or :func:`fmpy_ssp`); OUT.npz receives the
+    plant states of each as ``arr_0``, ``arr_1``, ..."""
     ap = argparse.ArgumentParser(prog="python -m experiments.export.engines")
-    ap.add_argument("engine", choices=("pair", "libcosim-ssp", "fmpy-ssp"))
-    ap.add_argument("--spec", required=True, help="JSON with the arguments of the engine's function")
-    ap.add_argument("--out", required=True, help=".npy file for the plant states")
+    ap.add_argument("spec", help="JSON file: a list of {engine, args}")
+    ap.add_argument("out", help=".npz file for the plant states")
     args = ap.parse_args(argv)
-    spec = json.loads(args.spec)
-    fn = {"pair": libcosim_pair, "libcosim-ssp": libcosim_ssp, "fmpy-ssp": fmpy_ssp}[args.engine]
-    np.save(args.out, fn(**spec))
+    with open(args.spec, encoding="utf-8") as f:
+        specs = json.load(f)
+    engines = {"pair": libcosim_pair, "libcosim-ssp": libcosim_ssp, "fmpy-ssp": fmpy_ssp}
+    np.savez(args.out, *[engines[s["engine"]](**s["args"]) for s in specs])
     return 0
 
 
