@@ -1,4 +1,5 @@
-"""``python -m benchmarks [OUT_DIR]``: the MPC benchmark, then the co-simulation one if present."""
+"""``python -m benchmarks [OUT_DIR]``: the MPC benchmark, then the co-simulation and the exported-FMU
+ones if present."""
 
 from __future__ import annotations
 
@@ -17,6 +18,11 @@ def main(argv: list[str] | None = None) -> int:
 
         print()
         cosim.main(out_dir)
+    if importlib.util.find_spec("benchmarks.export") is not None:
+        from benchmarks import export
+
+        print()
+        export.main(out_dir)
     return 0
 
 
