@@ -18,7 +18,7 @@ SHIPPED = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "experi
 #: file -> (key path, message after "<file>: <key path>: ")
 EXPECTED = {
     "unknown_top_key": ("durration", "unknown key; allowed: name, question, duration, control_period, "
-                        "comm_step, delay_periods, on_controller_error, seeds, plant, design, constraints, cost, settling, "
+                        "comm_step, delay_periods, on_controller_error, coupling, seeds, plant, design, constraints, cost, settling, "
                         "controllers, scenarios, sweep"),
     "unknown_kind": ("controllers[0].kind", "unknown value 'lqr2'; allowed: lqr, pole-placement, lqi, "
                      "lqg, mpc-osqp, nmpc-casadi, pid"),
@@ -37,14 +37,14 @@ EXPECTED = {
     "mpc_without_force_limit": ("controllers[0].kind", "needs a [constraints] force limit; "
                                 "allowed: set constraints.force, or another kind"),
     "unknown_plant_parameter": ("plant.parameters.mass", "'mass' is not a parameter of CartPole; "
-                                "allowed: M, m, l, J, b_cart, b_pole, g, h_int"),
+                                "allowed: M, m, l, J, b_cart, b_pole, g, h_int, x0, v0, theta0, omega0"),
     "Q_wrong_shape": ("cost.Q", "has shape (3,), expected (4, 4); allowed: a number, a list of 4 diagonal "
                       "entries or a 4x4 matrix, symmetric positive semidefinite"),
     "x0_outside_safe_set": ("scenarios[0].x0.theta", "|2.0| is outside the safe set |theta| < "
                             "1.5707963267948966; allowed: |theta| < 1.5707963267948966 (plant.safe_set)"),
     "duplicate_controller": ("controllers[1].name", "duplicate controller name 'LQR'; allowed: a name unique in the file"),
     "bad_sweep_path": ("sweep.parameters.'plant.parameters.mass'", "'mass' is not a parameter of the FMU; "
-                       "allowed: M, m, l, J, b_cart, b_pole, g, h_int"),
+                       "allowed: M, m, l, J, b_cart, b_pole, g, h_int, x0, v0, theta0, omega0"),
     "unknown_disturbance_input": ("scenarios[0].disturbances[0].input", "'F' is not one of "
                                   "plant.disturbance_inputs; allowed: F_dist, tau_dist"),
     "nmpc_needs_casadi_model": ("controllers[0].kind", "needs the CasADi twin of the plant (design.model = "
