@@ -161,6 +161,7 @@ int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS
 
     /* ---- constraints, row by row */
     qp->n = NW;
+    qp->n_dense = N;  /* the slacks are separable: diagonal in H, one per row of G */
     qp->nnz = 0;
     memset(mw->Hx, 0, sizeof mw->Hx);
     r = 0;

@@ -4,6 +4,8 @@
 #include <math.h>
 #include <string.h>
 
+static void kkt_solve(const QpWork *qp, double *r);
+
 int qp_cholesky(double *A, int n)
 {
     int i, j, k;
@@ -85,7 +87,7 @@ static void newton_direction(QpWork *qp, int m, const double *rc, double *dw, do
     for (i = 0; i < m; i++) qp->t[i] = (rc[i] - qp->lam[i] * qp->rp[i]) / qp->s[i];
     for (i = 0; i < n; i++) dw[i] = -qp->rd[i];
     add_Gt(qp, m, qp->t, dw);
-    qp_cholesky_solve(qp->K, n, dw);
+    kkt_solve(qp, dw);
     multiply_G(qp, m, dw, qp->t);
     for (i = 0; i < m; i++) {
         ds[i] = -qp->rp[i] - qp->t[i];
@@ -93,25 +95,94 @@ static void newton_direction(QpWork *qp, int m, const double *rc, double *dw, do
     }
 }
 
-/* L^-1 b in place */
-static void forward(const double *L, int n, double *b)
+/* L^-1 b in place; L (n x n) is block diagonal: dense on 0..nd-1, diagonal after */
+static void forward(const double *L, int n, int nd, double *b)
 {
     int i, k;
     for (i = 0; i < n; i++) {
         double v = b[i];
-        for (k = 0; k < i; k++) v -= L[i * n + k] * b[k];
+        if (i < nd) {
+            for (k = 0; k < i; k++) v -= L[i * n + k] * b[k];
+        }
         b[i] = v / L[i * n + i];
     }
 }
 
-/* L^-T b in place */
-static void backward(const double *L, int n, double *b)
+/* L^-T b in place (same structure) */
+static void backward(const double *L, int n, int nd, double *b)
 {
     int i, k;
     for (i = n - 1; i >= 0; i--) {
         double v = b[i];
-        for (k = i + 1; k < n; k++) v -= L[k * n + i] * b[k];
+        if (i < nd) {
+            for (k = i + 1; k < nd; k++) v -= L[k * n + i] * b[k];
+        }
         b[i] = v / L[i * n + i];
+    }
+}
+
+/* Factors K (n x n, its lower triangle formed in qp->K) through the Schur complement of its
+ * separable diagonal block: S = K_dd - K_ds Kd^-1 K_sd (nd x nd) is factored in place in the
+ * leading block, K_sd stays in the rows nd..n-1. 0 on success. */
+static int kkt_factor(QpWork *qp)
+{
+    const int n = qp->n, nd = qp->n_dense;
+    int a, b, i;
+    for (i = nd; i < n; i++) {
+        qp->Kd[i] = qp->K[i * n + i];
+        if (!(qp->Kd[i] > 0.0)) return 1;
+    }
+    for (i = nd; i < n; i++) {
+        const double inv = 1.0 / qp->Kd[i];
+        for (a = 0; a < nd; a++) {
+            const double ka = qp->K[i * n + a];
+            if (ka == 0.0) continue;
+            for (b = 0; b <= a; b++) qp->K[a * n + b] -= ka * qp->K[i * n + b] * inv;
+        }
+    }
+    /* Cholesky of the leading nd x nd block (row stride n) */
+    for (b = 0; b < nd; b++) {
+        double d = qp->K[b * n + b];
+        int k;
+        for (k = 0; k < b; k++) d -= qp->K[b * n + k] * qp->K[b * n + k];
+        if (!(d > 0.0)) return 1;
+        d = sqrt(d);
+        qp->K[b * n + b] = d;
+        for (a = b + 1; a < nd; a++) {
+            double v = qp->K[a * n + b];
+            for (k = 0; k < b; k++) v -= qp->K[a * n + k] * qp->K[b * n + k];
+            qp->K[a * n + b] = v / d;
+        }
+    }
+    return 0;
+}
+
+/* Solves K x = r in place with the factors of kkt_factor. */
+static void kkt_solve(const QpWork *qp, double *r)
+{
+    const int n = qp->n, nd = qp->n_dense;
+    int a, i, k;
+    /* r_d -= K_ds Kd^-1 r_s */
+    for (i = nd; i < n; i++) {
+        const double f = r[i] / qp->Kd[i];
+        if (f == 0.0) continue;
+        for (a = 0; a < nd; a++) r[a] -= qp->K[i * n + a] * f;
+    }
+    for (a = 0; a < nd; a++) {
+        double v = r[a];
+        for (k = 0; k < a; k++) v -= qp->K[a * n + k] * r[k];
+        r[a] = v / qp->K[a * n + a];
+    }
+    for (a = nd - 1; a >= 0; a--) {
+        double v = r[a];
+        for (k = a + 1; k < nd; k++) v -= qp->K[k * n + a] * r[k];
+        r[a] = v / qp->K[a * n + a];
+    }
+    /* x_s = Kd^-1 (r_s - K_sd x_d) */
+    for (i = nd; i < n; i++) {
+        double v = r[i];
+        for (a = 0; a < nd; a++) v -= qp->K[i * n + a] * r[a];
+        r[i] = v / qp->Kd[i];
     }
 }
 
@@ -126,11 +197,11 @@ static int equality_qp(QpWork *qp, const double *L, const double *g, const doubl
         const int row = qp->active[k];
         for (i = 0; i < n; i++) y[i] = 0.0;
         for (e = qp->row_start[row]; e < qp->row_start[row + 1]; e++) y[qp->col[e]] = qp->val[e];
-        forward(L, n, y);
+        forward(L, n, qp->n_dense, y);
         for (i = 0; i < n; i++) qp->Y[i * na + k] = y[i];
     }
     for (i = 0; i < n; i++) qp->c[i] = g[i];
-    forward(L, n, qp->c);
+    forward(L, n, qp->n_dense, qp->c);
     for (j = 0; j < na; j++) {
         double r = -h[qp->active[j]];
         for (i = 0; i < n; i++) r -= qp->Y[i * na + j] * qp->c[i];
@@ -150,7 +221,7 @@ static int equality_qp(QpWork *qp, const double *L, const double *g, const doubl
         for (j = 0; j < na; j++) v += qp->Y[i * na + j] * qp->mult[j];
         qp->w_polish[i] = -v;
     }
-    backward(L, n, qp->w_polish);
+    backward(L, n, qp->n_dense, qp->w_polish);
     return 0;
 }
 
@@ -240,18 +311,20 @@ int qp_solve(QpWork *qp, const double *H, const double *L, const double *g, cons
             polish(qp, L, g, h, m, w, scale_p);
             return 0;
         }
-        /* K = H + G' diag(lam / s) G, row by row of G */
+        /* K = H + G' diag(lam / s) G (lower triangle), row by row of G */
         memcpy(qp->K, H, sizeof(double) * (size_t)n * (size_t)n);
         for (i = 0; i < m; i++) {
             const double d = qp->lam[i] / qp->s[i];
             for (e = qp->row_start[i]; e < qp->row_start[i + 1]; e++) {
                 const double ve = d * qp->val[e];
                 for (f = qp->row_start[i]; f < qp->row_start[i + 1]; f++) {
-                    qp->K[qp->col[e] * n + qp->col[f]] += ve * qp->val[f];
+                    if (qp->col[f] <= qp->col[e]) {  /* the lower triangle is enough */
+                        qp->K[qp->col[e] * n + qp->col[f]] += ve * qp->val[f];
+                    }
                 }
             }
         }
-        if (qp_cholesky(qp->K, n) != 0) {
+        if (kkt_factor(qp) != 0) {
             break;
         }
         /* predictor (affine scaling) */

@@ -6,6 +6,11 @@
  * with H symmetric positive definite (n <= QP_MAX_N) and G given in compressed rows
  * (m <= QP_MAX_M rows). Made for the condensed MPC QP of mpc.c: a few hundred rows, most of
  * them with one or two entries. No allocation; the caller owns the QpWork.
+ *
+ * Separable unknowns (the MPC's slacks): when H is diagonal on w[n_dense..n-1] and does not
+ * couple them with w[0..n_dense-1], and every row of G has at most one of them, the Newton
+ * systems are solved by eliminating them (a diagonal block) and factoring only the Schur
+ * complement of size n_dense; the Cholesky factor L of H is then block diagonal too.
  */
 #ifndef QP_IPM_H
 #define QP_IPM_H
@@ -24,13 +29,15 @@
 
 typedef struct {
     int n, m, nnz;                 /* unknowns, rows of G (all of them), entries of G */
+    int n_dense;                   /* unknowns n_dense..n-1 are separable (below); n_dense = n: none */
     int row_start[QP_MAX_M + 1];
     int col[QP_MAX_NNZ];
     double val[QP_MAX_NNZ];
     int iterations;                /* of the last solve */
     int polished;                  /* 1 when the last solution is the polished one */
     /* scratch */
-    double K[QP_MAX_N * QP_MAX_N];
+    double K[QP_MAX_N * QP_MAX_N]; /* K = H + G' D G, then the factor of its Schur complement */
+    double Kd[QP_MAX_N];           /* its diagonal on the separable unknowns */
     double s[QP_MAX_M], lam[QP_MAX_M], rp[QP_MAX_M], rc[QP_MAX_M], ds[QP_MAX_M], dl[QP_MAX_M];
     double ds_aff[QP_MAX_M], dl_aff[QP_MAX_M], Gw[QP_MAX_M], t[QP_MAX_M];
     double rd[QP_MAX_N], dw[QP_MAX_N];

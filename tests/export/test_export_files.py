@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
+import json
 import os
 import shutil
 import subprocess
@@ -95,9 +96,30 @@ def test_fmpy_compile_rebuilds_the_mpc_from_its_sources(exported, entries, tmp_p
     np.testing.assert_allclose(rebuilt["F"], original["F"], rtol=1e-9, atol=1e-9)
 
 
-def test_cli_export_writes_export_json(tmp_path, cartpole_fmu, capsys):
-    out = tmp_path / "cli"
+def test_cli_export_writes_export_json_and_says_what_it_skips(tmp_path, cartpole_fmu, capsys):
     repo = Path(__file__).resolve().parents[2]
-    assert cli_main(["export", str(repo / "experiments" / "seed_case.toml"), "--out", str(out)]) == 0
-    assert (out / "seed_case" / "export.json").is_file()
-    assert "nmpc-casadi" in capsys.readouterr().err
+    text = (repo / "experiments" / "seed_case.toml").read_text()
+    head = text[:text.index("[[controllers]]")].replace('"build/fmus/CartPole.fmu"', f'"{cartpole_fmu}"')
+    small = tmp_path / "small.toml"
+    small.write_text(head.replace('name = "seed_case"', 'name = "small"') + """
+[[controllers]]
+name = "LQR"
+kind = "lqr"
+
+[[controllers]]
+name = "NMPC"
+kind = "nmpc-casadi"
+
+[[scenarios]]
+name = "tilt"
+x0 = { theta = 0.1 }
+""")
+    out = tmp_path / "cli"
+    assert cli_main(["export", str(small), "--out", str(out)]) == 0
+    manifest = json.loads((out / "small" / "export.json").read_text())
+    assert [e["name"] for e in manifest["controllers"]] == ["LQR"]
+    assert (out / "small" / "LQR.fmu").is_file() and (out / "small" / "LQR-fmi3.fmu").is_file()
+    assert (out / "small" / "LQR__tilt.ssp").is_file()
+    captured = capsys.readouterr()
+    assert "NMPC (nmpc-casadi): not exported" in captured.err and "export.json" in captured.out
+    assert cli_main(["export", str(tmp_path / "missing.toml")]) == 2
