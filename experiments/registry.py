@@ -345,18 +345,30 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
     return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
+def build_mpc_active_set(ctx: DesignContext, params) -> Built:
+    """Constrained linear MPC (the mpc-osqp problem) on a dual active-set solver of the condensed
+    QP, factorized at design time and warm started from the shifted previous multipliers."""
+    from designs.mpc import mpc_design
+    from designs.mpc_active_set import ActiveSetMPC
+
+    Q, R = _weights(ctx, params)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
+    ctrl = ActiveSetMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
+    summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
+               "margins": _margins(ctx, d.lqr.K)}
+    return Built(ctrl, DESIGN_STATES, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
+
+
 def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
-    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4)."""
+    """Nonlinear MPC on the CasADi twin (multiple shooting, RK4), on the linear MPC's design."""
+    from designs.mpc import mpc_design
     from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
-    lim = _mpc_limits(ctx)
+    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx))
     kwargs = {} if params["solver"] is None else {"solver": params["solver"]}
-    if lim["dF_max"] is not None:
-        kwargs["dF_max"] = lim["dF_max"]
-    ctrl = NonlinearMPC(ctx.nonlinear, ctx.control_period, params["horizon"], Q, R, lim["F_max"],
-                        lim["x_max"], lim["theta_max"], on_failure=params["on_failure"],
-                        reference=ctx.reference, **kwargs)
+    ctrl = NonlinearMPC.from_design(ctx.nonlinear, d, on_failure=params["on_failure"],
+                                    reference=ctx.reference, **kwargs)
     return Built(ctrl, DESIGN_STATES, {"gains": {}, "poles": [], "horizon": params["horizon"],
                                        "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
                                        "margins": {}})
@@ -429,6 +441,9 @@ KINDS: dict[str, Kind] = {
     "mpc-osqp": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
                       "on_failure": _ON_FAILURE},
                      build_mpc_osqp, build_mpc_osqp.__doc__, needs=("force",)),
+    "mpc-active-set": Kind({**_QR, "horizon": ParamSpec("int", 20, "prediction horizon N [samples]"),
+                            "on_failure": _ON_FAILURE},
+                           build_mpc_active_set, build_mpc_active_set.__doc__, needs=("force",)),
     "nmpc-casadi": Kind({**_QR, "horizon": ParamSpec("int", 15, "prediction horizon N [samples]"),
                          "solver": ParamSpec("string", None, "CasADi solver (default: the MPC module's)"),
                          "on_failure": _ON_FAILURE},

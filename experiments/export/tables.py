@@ -228,6 +228,7 @@ TABLES: dict[str, Callable[..., ControllerGroups]] = {
     "lqg": lqg_table,
     "pid": pid_table,
     "mpc-osqp": mpc_table,
+    "mpc-active-set": mpc_table,  # the same MPCDesign; the FMU carries its own QP solver
 }
 
 def not_exported(kind: str, params: dict[str, Any]) -> str:
@@ -251,6 +252,6 @@ def controller_groups(kind: str, built, ctx, measured_fmu: tuple[str, ...], outp
     """The groups of ``kind``'s table; ValueError for a kind or design that cannot be exported."""
     if kind not in TABLES:
         raise ValueError(not_exported(kind, params))
-    if kind == "mpc-osqp":
+    if TABLES[kind] is mpc_table:
         return mpc_table(built, ctx, measured_fmu, output, params)
     return TABLES[kind](built, ctx, measured_fmu, output)
