@@ -4,7 +4,8 @@ engines we did not write (OSP libcosim, fmpy's SSP runner).
 * our master, plant FMU + controller FMU == plant FMU + Python controller: 1e-12 (states and
   force) for the linear kinds, 1e-6 N for the MPC, on the seed case and on the constrained
   large tilt (force saturation, soft track and angle bounds active), with the scenarios' own
-  measurement noise, in both couplings;
+  measurement noise, in both couplings; the MPC FMU also equals an independent exact solve
+  (Clarabel, 1e-12) of the design's QP;
 * libcosim with the two FMUs connected by ``connect_real_variables``, libcosim loading the
   exported .ssp and fmpy's SSP runner == our master in ``coupling = "jacobi"``: 1e-9 in every
   state (no noise: the engines have no signal sources).
@@ -32,8 +33,7 @@ STATES = ["x", "v", "theta", "omega"]
 
 class ExactMPC(StatelessObserveMixin):
     """The MPC of :mod:`designs.mpc` (its scaled QP, :func:`designs.mpc.build_qp`) solved to 1e-12
-    by Clarabel at every sample: the reference a QP solver with a tolerance of its own
-    (OSQP's eps = 1e-7 leaves ~1e-5 N) cannot be held to 1e-6 N against."""
+    by Clarabel at every sample, written here independently of the designs' controllers."""
 
     def __init__(self, design, reference=None):
         self.d, self.reference = design, reference
@@ -89,14 +89,18 @@ def test_linear_fmus_equal_their_python_twins_in_our_master(exported, entries, e
             assert np.abs(python.u).max() == config.constraints.force  # the saturation acts
 
 
-def test_mpc_fmu_equals_the_python_mpc_on_the_seed_case(exported, entries):
-    config = exported["seed_case"][0]
-    s = setup(config, "MPC (OSQP)")
-    python = closed_loop(s)
-    for fmi3 in (False, True):
-        fmu = closed_loop(s, fmu_controller(s, entries("seed_case")["MPC (OSQP)"], fmi3=fmi3))
-        assert python.success and fmu.success
-        np.testing.assert_allclose(fmu.u, python.u, rtol=0, atol=1e-6)
+@pytest.mark.parametrize("experiment", ["seed_case", "large_tilt"])
+def test_mpc_fmus_equal_the_python_mpcs_in_our_master(exported, entries, experiment):
+    config = exported[experiment][0]
+    mpcs = [c.name for c in config.controllers if c.kind in ("mpc-osqp", "mpc-active-set")]
+    assert len(mpcs) == 2
+    for name in mpcs:
+        s = setup(config, name)
+        python = closed_loop(s)
+        for fmi3 in (False, True):
+            fmu = closed_loop(s, fmu_controller(s, entries(experiment)[name], fmi3=fmi3))
+            assert python.success and fmu.success, name
+            np.testing.assert_allclose(fmu.u, python.u, rtol=0, atol=1e-6, err_msg=name)
 
 
 def test_mpc_fmu_equals_the_exactly_solved_mpc_under_active_constraints(exported, entries):
@@ -107,12 +111,9 @@ def test_mpc_fmu_equals_the_exactly_solved_mpc_under_active_constraints(exported
     design = mpc_design(s.ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(s.ctx))
     exact = closed_loop(s, ExactMPC(design, s.ctx.reference))
     fmu = closed_loop(s, fmu_controller(s, entries("large_tilt")["MPC (OSQP)"]))
-    osqp = closed_loop(s)
     assert exact.success and fmu.success
     np.testing.assert_allclose(fmu.u, exact.u, rtol=0, atol=1e-6)
     assert np.abs(exact.u).max() > config.constraints.force - 1e-9  # the force bound is active
-    # the Python OSQP controller is as close as its own tolerance allows
-    np.testing.assert_allclose(osqp.u, exact.u, rtol=0, atol=1e-2)
 
 
 def _engines(specs, tmp_path) -> list[np.ndarray]:
