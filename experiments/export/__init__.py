@@ -70,7 +70,6 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
 
     from experiments.export.ssp import SspComponent, write_ssp
     from experiments.export.tables import C_DIR, controller_groups, not_exported
-    from experiments.registry import DESIGN_STATES
 
     wall = time.perf_counter()
     folder = Path(out) / config.name
@@ -87,7 +86,7 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             continue
         try:
             built, ctx, run = _design(config, c, config.scenarios[0])
-            measured = tuple(states[DESIGN_STATES.index(m)] for m in built.measured)
+            measured = tuple(built.measured)   # FMU names (states or outputs)
             g = controller_groups(c.kind, built, ctx, measured, config.plant.input, dict(c.params))
             ident = _identifier(c.name)
             table = make_table(f"{config.source}: controller {c.name!r}",

@@ -17,12 +17,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from experiments.registry import DESIGN_STATES
+from plants.interface import cartpole_interface
 
 C_DIR = Path(__file__).resolve().parents[1].parent / "designs" / "c"
 #: Force limit written when the design has none (the largest double): no saturation.
 NO_LIMIT = sys.float_info.max
-_UNITS = {"x": "m", "v": "m/s", "theta": "rad", "omega": "rad/s"}
+#: Units of the cart-pole's variables (its description, plants/cartpole/model.toml): the exported
+#: C controllers are written for its four states.
+_UNITS = dict(cartpole_interface().units)
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,7 @@ def state_feedback_table(built, ctx, measured_fmu, output) -> ControllerGroups:
 def lqi_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     c = built.controller
     d = c.design
-    if d.C_track.shape[0] != 1 or d.tracked[0] != "x":
+    if d.C_track.shape[0] != 1 or d.tracked[0] != ctx.plant.position:
         raise ValueError("lqi: only the cart position as the one tracked output is exported")
     inputs, outputs = _io(measured_fmu, built.measured, output)
     codes = {"clamping": 0, "back-calculation": 1, "none": 2}
@@ -124,8 +126,8 @@ def lqg_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     params += _array("M", kd.M, "current-estimator (measurement-update) gain")
     params += [_scalar("form", 0.0 if c.filter.form == "current" else 1.0,
                        "0: control from x_hat[k|k] (current), 1: from x_hat[k|k-1] (predictor)", min=0.0, max=1.0)]
-    discrete = [{"name": f"x_hat_{s}", "start": 0.0, "unit": _UNITS[s],
-                 "description": f"a-priori estimate of {s} (x_hat[k|k-1])"} for s in DESIGN_STATES]
+    discrete = [{"name": f"x_hat_{s}", "start": 0.0, "unit": _UNITS.get(s, ""),
+                 "description": f"a-priori estimate of {s} (x_hat[k|k-1])"} for s in md.state_names]
     return ControllerGroups(("lqg.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                          "discrete": discrete},
                             {"NX": 4, "NY": len(measured_fmu)}, 4, kd.dt, tuple(measured_fmu), output,
@@ -134,8 +136,8 @@ def lqg_table(built, ctx, measured_fmu, output) -> ControllerGroups:
 
 def pid_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     c = built.controller
-    if tuple(built.measured) != ("x", "theta"):
-        raise ValueError(f"pid: the exported cascade reads x and theta, got {list(built.measured)}")
+    if tuple(built.measured) != (ctx.plant.position, ctx.plant.angle):
+        raise ValueError(f"pid: the exported cascade reads the position and the angle, got {list(built.measured)}")
     inputs, outputs = _io(measured_fmu, built.measured, output)
     t = c.tuning
     params = [
@@ -252,6 +254,9 @@ def controller_groups(kind: str, built, ctx, measured_fmu: tuple[str, ...], outp
     """The groups of ``kind``'s table; ValueError for a kind or design that cannot be exported."""
     if kind not in TABLES:
         raise ValueError(not_exported(kind, params))
+    if ctx.plant.n_x != 4:
+        raise ValueError(f"the exported C controllers are written for the cart-pole's four states; the plant has "
+                         f"{ctx.plant.n_x} ({', '.join(ctx.plant.states)})")
     if TABLES[kind] is mpc_table:
         return mpc_table(built, ctx, measured_fmu, output, params)
     return TABLES[kind](built, ctx, measured_fmu, output)
