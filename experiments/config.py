@@ -522,7 +522,7 @@ def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantC
         return plant
     from designs.linearize import trim_fmu
 
-    given = "operating_point" in top.table("plant").data and plant.input in top.table("plant").table("operating_point").data
+    given = plant.input is not None and plant.input in top.table("plant").table("operating_point").data
     inputs = () if plant.input is None else (plant.input,)
     x_op = [plant.op(s) for s in plant.states]
     where = "plant.operating_point"
@@ -533,8 +533,9 @@ def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantC
         top.fail(where, f"cannot evaluate the FMU's derivatives there ({type(exc).__name__}: {exc})",
                  "an operating point the FMU accepts")
     if not residual <= TRIM_TOLERANCE:
-        top.fail(where, f"is not an equilibrium: max |der| = {residual:.6g} (der({worst})) after the trim "
-                 f"solve for {', '.join(inputs) or 'no input'}",
+        how = (f"at the given {plant.input} = {plant.u_op[0]!r}" if given else
+               f"after the trim solve for {', '.join(inputs)}" if inputs else "(the plant has no input)")
+        top.fail(where, f"is not an equilibrium: max |der| = {residual:.6g} (der({worst})) {how}",
                  f"values of plant.states where f(x_op, u_op) = 0 within {TRIM_TOLERANCE:g}")
     return replace(plant, u_op=tuple(float(v) for v in u_op), trim_residual=residual)
 
