@@ -36,7 +36,7 @@ def motor_results(motor_fmu, tmp_path_factory) -> Path:
 
 
 def test_every_kind_balances_the_motor_cartpole(motor_results):
-    rows = {r["controller"]: r for r in csv.DictReader((motor_results / "metrics.csv").open())}
+    rows = {r["controller"]: r for r in csv.DictReader((motor_results / "metrics.csv").read_text().splitlines())}
     assert set(FEEDBACK) <= set(rows)
     for name in FEEDBACK:
         r = rows[name]
@@ -63,7 +63,7 @@ def test_every_kind_balances_the_motor_cartpole(motor_results):
 
 
 def test_metrics_and_report_name_the_roles_with_units(motor_results, tmp_path):
-    rows = list(csv.DictReader((motor_results / "metrics.csv").open()))
+    rows = list(csv.DictReader((motor_results / "metrics.csv").read_text().splitlines()))
     assert {r["position"] for r in rows} == {"prismatic.s [m]"}
     assert {r["angle"] for r in rows} == {"revolute.phi − π [rad]"}
     traj = Trajectory.load(motor_results / "runs" / rows[0]["key"] / "trajectory")
@@ -116,7 +116,7 @@ def test_an_fmu_without_inputs_runs_open_loop_and_equals_fmpy(vanderpol_fmu, tmp
     path = tmp_path / "vanderpol.toml"
     path.write_text(VDP.format(fmu=vanderpol_fmu), encoding="utf-8")
     assert main(["run", str(path), "--jobs", "1", "--out", str(tmp_path / "out")]) == 0
-    rows = list(csv.DictReader((tmp_path / "out" / "vanderpol" / "metrics.csv").open()))
+    rows = list(csv.DictReader((tmp_path / "out" / "vanderpol" / "metrics.csv").read_text().splitlines()))
     assert len(rows) == 1 and rows[0]["success"] == "true"
     traj = Trajectory.load(tmp_path / "out" / "vanderpol" / "runs" / rows[0]["key"] / "trajectory")
     ref = fmpy.simulate_fmu(str(vanderpol_fmu), stop_time=5.0, output_interval=0.01, fmi_type="CoSimulation",
@@ -214,7 +214,7 @@ def test_states_that_are_not_the_fmus_run_open_loop_but_cannot_be_designed_on(mo
     path = _write(tmp_path, "subset_open", text.split("[[controllers]]\nname = \"LQR\"")[0]
                   + '[[scenarios]]\nname = "at rest"\nx0 = {}\n')
     assert main(["run", str(path), "--jobs", "1", "--out", str(tmp_path / "out")]) == 0
-    row, = csv.DictReader((tmp_path / "out" / "subset" / "metrics.csv").open())
+    row, = csv.DictReader((tmp_path / "out" / "subset" / "metrics.csv").read_text().splitlines())
     assert row["success"] == "true"   # at rest upright with u = 0: it stays there
     traj = Trajectory.load(tmp_path / "out" / "subset" / "runs" / row["key"] / "trajectory")
     np.testing.assert_allclose(traj.state("revolute.phi"), np.pi, atol=1e-12)
