@@ -15,7 +15,11 @@
  * ref to the linear cost and the bounds are built once, when initialization ends, from the
  * design's numbers (parameters A, B, Q, R, S, bounds, weights). Every sample first tries the
  * unconstrained optimum (the LQR rollout, sigma = 0): when it violates no bound it is the
- * exact solution; otherwise the interior-point method solves the QP. If that does not
+ * exact solution; otherwise the active set of the last exact solution, shifted by one stage,
+ * starts a few active-set rounds on the exact equality-constrained problem (the warm start),
+ * and when they do not reach the optimum the interior-point method solves the QP. The optimum
+ * is unique (H > 0), so the warm start, kept in the scratch work and not in the FMU state,
+ * changes only how fast a sample is solved, never its result. If that does not
  * converge, the command falls back to the LQR law sat(u_op - K (x - x_ref)) and
  * solver_status says so (0 solved and polished, 1 unconstrained optimum, 2 fallback, 3 solved
  * by the interior-point method to its tolerance, not polished).
@@ -55,6 +59,9 @@ typedef struct {
     double g[NW];
     double h[NC];
     double w[NW];
+    int shift[NC];            /* row -> the same row one stage earlier (-1: none): the warm start */
+    int warm[NC];             /* the last solution's active rows, shifted */
+    int n_warm;
     double Pm[N][NX];         /* A^m B, m = 0..N-1 (initialization only) */
     double Ak[N + 1][NX][NX]; /* A^k, k = 0..N (initialization only) */
 } MpcWork;
@@ -204,6 +211,21 @@ int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS
 #endif
     qp->row_start[r] = qp->nnz;
     qp->m = r;
+    /* warm start: a constraint of stage i now is the one of stage i - 1 at the next sample */
+    for (i = 0; i < r; i++) mw->shift[i] = -1;
+    for (i = 2; i < 2 * N; i++) mw->shift[i] = i - 2;                 /* force bounds */
+#if HAS_RATE
+    for (i = 2; i < 2 * (N - 1); i++) mw->shift[2 * N + i] = 2 * N + i - 2;  /* rate bounds */
+    mw->shift[mw->row_rate0] = mw->row_rate0;
+    mw->shift[mw->row_rate0 + 1] = mw->row_rate0 + 1;
+#endif
+#if NS > 0
+    {
+        const int soft_base = 2 * N + (HAS_RATE ? 2 * (N - 1) : 0);  /* the rate rows of u_0 come last */
+        for (i = 3 * NS; i < 3 * N * NS; i++) mw->shift[soft_base + i] = soft_base + i - 3 * NS;
+    }
+#endif
+    mw->n_warm = 0;
     z[Z_u_prev] = p[P_u_op];
     z[Z_has_prev] = 0.0;
     z[Z_solver_status] = 0.0;
@@ -265,8 +287,18 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
     if (feasible) {
         status = 1;
         qp->iterations = 0;
+        mw->n_warm = 0;
     } else {
-        status = qp_solve(qp, mw->H, mw->L, mw->g, mw->h, m, mw->w) == 0 ? (qp->polished ? 0 : 3) : 2;
+        status = qp_solve_warm(qp, mw->H, mw->L, mw->g, mw->h, m, mw->w, mw->warm, mw->n_warm) == 0
+                     ? (qp->polished ? 0 : 3) : 2;
+    }
+    if (status == 0) {  /* the exact optimum's active set, one stage on, starts the next solve */
+        int a, k2 = 0;
+        for (a = 0; a < qp->polished_count; a++) {
+            const int s2 = mw->shift[qp->active[a]];
+            if (s2 >= 0) mw->warm[k2++] = s2;
+        }
+        mw->n_warm = k2;
     }
     command = status == 2 ? lqr_fallback(u, p) : p[P_u_op] + mw->w[0];
     y[Y_F] = clip(command, p[P_F_min], p[P_F_max]);

@@ -190,25 +190,44 @@ static void kkt_solve(const QpWork *qp, double *r)
  * (G_A H^-1 G_A') mult = -h_A - G_A H^-1 g. Result in w_polish and mult; 0 on success. */
 static int equality_qp(QpWork *qp, const double *L, const double *g, const double *h, int na)
 {
-    const int n = qp->n;
+    const int n = qp->n, nd = qp->n_dense;
     int i, j, k, e;
-    for (k = 0; k < na; k++) {  /* column k of Y = L^-1 G_A' (t: scratch, QP_MAX_M >= QP_MAX_N) */
-        double *y = qp->t;
+    /* Y = L^-1 G_A': dense on the first nd unknowns; on the separable ones (L diagonal there,
+     * at most one per row of G) each column has at most one entry, kept as (sep_index, sep_value) */
+    for (k = 0; k < na; k++) {
+        double *y = qp->t;  /* scratch: QP_MAX_M >= QP_MAX_N */
         const int row = qp->active[k];
-        for (i = 0; i < n; i++) y[i] = 0.0;
-        for (e = qp->row_start[row]; e < qp->row_start[row + 1]; e++) y[qp->col[e]] = qp->val[e];
-        forward(L, n, qp->n_dense, y);
-        for (i = 0; i < n; i++) qp->Y[i * na + k] = y[i];
+        qp->sep_index[k] = -1;
+        qp->sep_value[k] = 0.0;
+        for (i = 0; i < nd; i++) y[i] = 0.0;
+        for (e = qp->row_start[row]; e < qp->row_start[row + 1]; e++) {
+            const int col = qp->col[e];
+            if (col < nd) {
+                y[col] = qp->val[e];
+            } else {
+                qp->sep_index[k] = col;
+                qp->sep_value[k] = qp->val[e] / L[col * n + col];
+            }
+        }
+        for (i = 0; i < nd; i++) {  /* the dense block of L^-1 */
+            double v = y[i];
+            int q;
+            for (q = 0; q < i; q++) v -= L[i * n + q] * y[q];
+            y[i] = v / L[i * n + i];
+        }
+        for (i = 0; i < nd; i++) qp->Y[i * na + k] = y[i];
     }
     for (i = 0; i < n; i++) qp->c[i] = g[i];
-    forward(L, n, qp->n_dense, qp->c);
+    forward(L, n, nd, qp->c);
     for (j = 0; j < na; j++) {
         double r = -h[qp->active[j]];
-        for (i = 0; i < n; i++) r -= qp->Y[i * na + j] * qp->c[i];
+        for (i = 0; i < nd; i++) r -= qp->Y[i * na + j] * qp->c[i];
+        if (qp->sep_index[j] >= 0) r -= qp->sep_value[j] * qp->c[qp->sep_index[j]];
         qp->mult[j] = r;
         for (k = 0; k <= j; k++) {
-            double sum = 0.0;
-            for (i = 0; i < n; i++) sum += qp->Y[i * na + j] * qp->Y[i * na + k];
+            double sum = qp->sep_index[j] >= 0 && qp->sep_index[j] == qp->sep_index[k]
+                             ? qp->sep_value[j] * qp->sep_value[k] : 0.0;
+            for (i = 0; i < nd; i++) sum += qp->Y[i * na + j] * qp->Y[i * na + k];
             qp->M[j * na + k] = qp->M[k * na + j] = sum;
         }
     }
@@ -216,12 +235,13 @@ static int equality_qp(QpWork *qp, const double *L, const double *g, const doubl
         if (qp_cholesky(qp->M, na) != 0) return 1;
         qp_cholesky_solve(qp->M, na, qp->mult);
     }
-    for (i = 0; i < n; i++) {
-        double v = qp->c[i];
-        for (j = 0; j < na; j++) v += qp->Y[i * na + j] * qp->mult[j];
-        qp->w_polish[i] = -v;
+    for (i = 0; i < n; i++) qp->w_polish[i] = qp->c[i];
+    for (j = 0; j < na; j++) {
+        for (i = 0; i < nd; i++) qp->w_polish[i] += qp->Y[i * na + j] * qp->mult[j];
+        if (qp->sep_index[j] >= 0) qp->w_polish[qp->sep_index[j]] += qp->sep_value[j] * qp->mult[j];
     }
-    backward(L, n, qp->n_dense, qp->w_polish);
+    for (i = 0; i < n; i++) qp->w_polish[i] = -qp->w_polish[i];
+    backward(L, n, nd, qp->w_polish);
     return 0;
 }
 
@@ -231,19 +251,15 @@ static int equality_qp(QpWork *qp, const double *L, const double *g, const doubl
  * feasible with multipliers >= 0 (the exact optimum, kept in w; returns 1) or the rounds run out
  * (w unchanged; returns 0). */
 #define POLISH_ROUNDS 20
-static int polish(QpWork *qp, const double *L, const double *g, const double *h, int m, double *w, double scale_p)
+#define WARM_ROUNDS 6
+static int active_set_rounds(QpWork *qp, const double *L, const double *g, const double *h, int m, double *w,
+                             double scale_p, int na, int rounds)
 {
     const int n = qp->n;
     const double tol = 1e-9 * scale_p;
-    int na = 0, i, round;
+    int i, round;
     qp->polished = 0;
-    for (i = 0; i < m; i++) {
-        if (qp->lam[i] > qp->s[i]) {
-            if (na == n) return 0;
-            qp->active[na++] = i;
-        }
-    }
-    for (round = 0; round < POLISH_ROUNDS; round++) {
+    for (round = 0; round < rounds; round++) {
         int worst = -1, violated = -1;
         double most_negative = -tol, most_violated = tol;
         if (equality_qp(qp, L, g, h, na) != 0) return 0;
@@ -267,12 +283,40 @@ static int polish(QpWork *qp, const double *L, const double *g, const double *h,
         if (violated < 0) {
             memcpy(w, qp->w_polish, sizeof(double) * (size_t)n);
             qp->polished = 1;
+            qp->polished_count = na;
             return 1;
         }
         if (na == n) return 0;
         qp->active[na++] = violated;
     }
     return 0;
+}
+
+static int polish(QpWork *qp, const double *L, const double *g, const double *h, int m, double *w, double scale_p)
+{
+    int na = 0, i;
+    for (i = 0; i < m; i++) {
+        if (qp->lam[i] > qp->s[i]) {
+            if (na == qp->n) return 0;
+            qp->active[na++] = i;
+        }
+    }
+    return active_set_rounds(qp, L, g, h, m, w, scale_p, na, POLISH_ROUNDS);
+}
+
+int qp_solve_warm(QpWork *qp, const double *H, const double *L, const double *g, const double *h, int m, double *w,
+                  const int *start, int n_start)
+{
+    double scale_p = 1.0 + max_abs(h, m);
+    int i, na = 0;
+    for (i = 0; i < n_start && na < qp->n; i++) {
+        if (start[i] >= 0 && start[i] < m) qp->active[na++] = start[i];
+    }
+    qp->iterations = 0;
+    if (na > 0 && active_set_rounds(qp, L, g, h, m, w, scale_p, na, WARM_ROUNDS)) {
+        return 0;
+    }
+    return qp_solve(qp, H, L, g, h, m, w);
 }
 
 int qp_solve(QpWork *qp, const double *H, const double *L, const double *g, const double *h, int m, double *w)

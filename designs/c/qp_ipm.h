@@ -35,6 +35,7 @@ typedef struct {
     double val[QP_MAX_NNZ];
     int iterations;                /* of the last solve */
     int polished;                  /* 1 when the last solution is the polished one */
+    int polished_count;            /* then: its active rows are active[0 .. polished_count-1] */
     /* scratch */
     double K[QP_MAX_N * QP_MAX_N]; /* K = H + G' D G, then the factor of its Schur complement */
     double Kd[QP_MAX_N];           /* its diagonal on the separable unknowns */
@@ -43,6 +44,8 @@ typedef struct {
     double rd[QP_MAX_N], dw[QP_MAX_N];
     int active[QP_MAX_M];
     double Y[QP_MAX_N * QP_MAX_N], M[QP_MAX_N * QP_MAX_N], c[QP_MAX_N], mult[QP_MAX_N], w_polish[QP_MAX_N];
+    int sep_index[QP_MAX_N];
+    double sep_value[QP_MAX_N];
 } QpWork;
 
 /* In-place Cholesky A = L L' of an n x n row-major matrix (lower triangle used); 0 on success. */
@@ -56,5 +59,12 @@ void qp_cholesky_solve(const double *L, int n, double *b);
  * its multipliers are >= 0 (polished = 1). Returns 0 when converged to QP_TOLERANCE (or
  * polished), 1 otherwise (iteration limit or a failed factorization). */
 int qp_solve(QpWork *qp, const double *H, const double *L, const double *g, const double *h, int m, double *w);
+
+/* The same, first trying the active-set rounds from the rows start[0..n_start-1] (e.g. the
+ * previous sample's active set, shifted by one stage; indices < 0 or >= m are skipped): when
+ * they reach the exact optimum the interior-point method is not needed (iterations = 0,
+ * polished = 1). The result is the same exact optimum either way, only faster. */
+int qp_solve_warm(QpWork *qp, const double *H, const double *L, const double *g, const double *h, int m, double *w,
+                  const int *start, int n_start);
 
 #endif /* QP_IPM_H */
