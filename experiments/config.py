@@ -19,10 +19,11 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, NoReturn
+from typing import Any, Mapping
 
 import numpy as np
 
+from experiments.checks import ConfigError, Table, check_matrix, check_number, check_weight, freeze, thaw, type_name
 from experiments.metrics import VIOLATION_RTOL
 from experiments.registry import KINDS, ParamSpec
 from experiments.requirements import Requirements, parse_requirements
@@ -31,10 +32,11 @@ from experiments.requirements import Requirements, parse_requirements
 TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "delay_periods",
             "on_controller_error", "coupling", "seeds", "plant", "design", "constraints", "cost", "settling",
             "controllers", "scenarios", "sweep", "requirements")
-PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set")
+PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set", "position", "angle",
+              "measured", "operating_point")
 DESIGN_KEYS = ("model", "parameters")
 CONSTRAINT_KEYS = ("force", "track", "angle", "rate", "violation_tolerance")
-COST_KEYS = ("Q", "R")
+COST_KEYS = ("Q", "R", "max")
 SETTLING_KEYS = ("band", "x_abs", "theta_abs", "final_window")
 SCENARIO_KEYS = ("name", "x0", "setpoints", "disturbances", "noise", "plant_parameters")
 SETPOINT_KEYS = ("time", "value")
@@ -58,57 +60,59 @@ COUPLINGS = ("controller-first", "jacobi")
 #: The CartPole FMU's parameters and the CasADi twin's: only these can feed design.model = "casadi".
 CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 
-#: Design-order roles of the four states: cart position, cart velocity, pole angle, angular rate.
-N_STATES = 4
-POSITION, ANGLE = 0, 2
+#: Largest max_i |ẋ_i| [state units/s] accepted at the operating point after the trim solve.
+TRIM_TOLERANCE = 1e-6
+#: Default [cost] Q of a plant with the cart-pole's layout (Bryson: 0.5 m, 2 m/s, 0.1 rad, 1 rad/s).
+CARTPOLE_Q = (4.0, 0.25, 100.0, 1.0)
 #: Sweep paths below this prefix apply only to the controllers that have the parameter.
 CONTROLLER_PARAMS = "controller.params."
-
-
-class ConfigError(ValueError):
-    """A bad experiment file; the message names the file, the key path and what is allowed."""
-
-
-def _freeze(value):
-    """Nested dicts/lists as read-only mappings/tuples (so the dataclasses are truly frozen)."""
-    if isinstance(value, Mapping):
-        return MappingProxyType({k: _freeze(v) for k, v in value.items()})
-    if isinstance(value, (list, tuple)):
-        return tuple(_freeze(v) for v in value)
-    return value
-
-
-def thaw(value):
-    """Inverse of :func:`_freeze`: plain dicts and lists (JSON-serializable)."""
-    if isinstance(value, Mapping):
-        return {k: thaw(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [thaw(v) for v in value]
-    return value
 
 
 # --------------------------------------------------------------------------- dataclasses
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """The true plant: an FMU, its variable names in design order, and its parameters.
+    """The true plant: an FMU, its variables by role, its operating point and its parameters.
 
     fmu : path to the FMU file (resolved, absolute)
     fmu_source : the path as written in the file (relative to the working directory)
-    states : FMU names of (cart position [m], cart velocity [m/s], pole angle [rad], rate [rad/s])
-    input : FMU name of the control force [N]
-    disturbance_inputs : FMU names of disturbance inputs (force on the cart, torque at the pivot)
+    states : FMU names of the state variables in design order (n >= 1)
+    input : FMU name of the control input (None for an FMU without inputs)
+    disturbance_inputs : FMU names of disturbance inputs
     parameters : FMU start values of the true plant (before any scenario mismatch)
-    safe_set : |state| bound per state name; leaving it stops the run as failed
+    safe_set : half-width b of |state − op| < b per state name; leaving it stops the run as failed
+    position, angle : the states with these roles (None when the plant has none)
+    measured : what partial-measurement controllers read (FMU outputs or states)
+    operating_point : value of every state at the operating point (absolute FMU values)
+    u_op : control input at the operating point (the trim solve's, unless given); () without input
+    trim_residual : max |ẋ| at the operating point (None when the FMU has no Model Exchange)
+    fmu_outputs : the FMU's real outputs (what ``measured`` may name besides states)
+    fmu_directional : whether the FMU's Model Exchange provides directional derivatives
+    fmu_model_exchange, fmu_continuous_states : whether the FMU has Model Exchange (to
+        linearize and trim) and its continuous states
     """
 
     fmu: Path
     fmu_source: str
     states: tuple[str, ...]
-    input: str
+    input: str | None
     disturbance_inputs: tuple[str, ...]
     parameters: Mapping[str, float]
     safe_set: Mapping[str, float]
+    position: str | None = None
+    angle: str | None = None
+    measured: tuple[str, ...] = ()
+    operating_point: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    u_op: tuple[float, ...] = ()
+    trim_residual: float | None = None
+    fmu_outputs: tuple[str, ...] = ()
+    fmu_directional: bool = False
+    fmu_model_exchange: bool = False
+    fmu_continuous_states: tuple[str, ...] = ()
+
+    def op(self, state: str) -> float:
+        """Operating value of ``state``."""
+        return float(self.operating_point.get(state, 0.0))
 
 
 @dataclass(frozen=True)
@@ -125,9 +129,10 @@ class DesignConfig:
 
 @dataclass(frozen=True)
 class Constraints:
-    """Limits (None = none). force [N]: actuator saturation and the MPC bound; track [m]: |x|;
-    angle [rad]: |theta|; rate [N/s]: actuator rate limit; violation_tolerance: relative
-    tolerance of the violation metrics (|s| > (1 + tol) · limit violates)."""
+    """Limits (None = none). force: |u| of the control input in its own unit (N for the
+    cart-pole, V for a motor): actuator saturation and the MPC bound; track: |position − op|;
+    angle: |angle − op|; rate: actuator rate limit [input unit/s]; violation_tolerance:
+    relative tolerance of the violation metrics (|s| > (1 + tol) · limit violates)."""
 
     force: float | None = None
     track: float | None = None
@@ -138,9 +143,11 @@ class Constraints:
 
 @dataclass(frozen=True)
 class CostConfig:
-    """The common quadratic cost J = ∫ eᵀQe + uᵀRu dt of every run (e = x − x_ref).
+    """The common quadratic cost J = ∫ eᵀQe + uᵀRu dt of every run (e = x − x_ref, x_ref the
+    operating point with the position setpoint).
 
-    Q : (4, 4) symmetric positive semidefinite; R : (1, 1) positive definite, as nested tuples.
+    Q : (n, n) symmetric positive semidefinite over plant.states; R : (1, 1) positive definite,
+    as nested tuples.
     """
 
     Q: tuple[tuple[float, ...], ...]
@@ -182,7 +189,7 @@ class Disturbance:
 class Scenario:
     """Initial state, cart setpoint steps, disturbances, measurement noise and plant mismatch.
 
-    x0 : initial state by FMU state name (missing states start at 0)
+    x0 : initial state by FMU state name, absolute values (missing states start at the operating point)
     setpoints : ((time [s], cart position [m]), ...) piecewise constant, 0 before the first
     disturbances : profiles applied to the FMU's disturbance inputs
     noise : measurement noise standard deviation by state name (units of the state)
@@ -265,7 +272,10 @@ class ExperimentConfig:
 def _plant_dict(p: PlantConfig) -> dict:
     return {"fmu": p.fmu_source, "states": list(p.states), "input": p.input,
             "disturbance_inputs": list(p.disturbance_inputs),
-            "parameters": thaw(p.parameters), "safe_set": thaw(p.safe_set)}
+            "parameters": thaw(p.parameters), "safe_set": thaw(p.safe_set),
+            "position": p.position, "angle": p.angle, "measured": list(p.measured),
+            "operating_point": {s: p.op(s) for s in p.states}, "u_op": list(p.u_op),
+            "trim_residual": p.trim_residual}
 
 
 def _constraints_dict(c: Constraints) -> dict:
@@ -289,135 +299,6 @@ def _scenario_dict(s: Scenario) -> dict:
     }
 
 
-# --------------------------------------------------------------------------- checking helpers
-
-class _Table:
-    """A TOML table being read: typed getters that name the key path, then unknown-key check."""
-
-    def __init__(self, file: str, path: str, data: Any):
-        self.file = file
-        self.path = path
-        if not isinstance(data, dict):
-            self.fail(path, f"must be a table, got {_type_name(data)}", "a TOML table")
-        self.data = data
-
-    def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
-
-    def fail(self, path: str, problem: str, allowed: str) -> NoReturn:
-        raise ConfigError(f"{self.file}: {path or '<top level>'}: {problem}; allowed: {allowed}")
-
-    def check_keys(self, allowed: tuple[str, ...] | list[str]) -> None:
-        for k in self.data:
-            if k not in allowed:
-                self.fail(self.key(k), "unknown key", ", ".join(allowed))
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str, default: Any = None) -> Any:
-        return self.data.get(name, default)
-
-    def require(self, name: str) -> Any:
-        if name not in self.data:
-            self.fail(self.key(name), "missing required key", f"a value for {name!r}")
-        return self.data[name]
-
-    def number(self, name: str, default: float | None = None, *, required: bool = False,
-               positive: bool = False, nonneg: bool = False) -> float | None:
-        if name not in self.data:
-            if required:
-                self.require(name)
-            return default
-        return check_number(self, self.key(name), self.data[name], positive=positive, nonneg=nonneg)
-
-    def integer(self, name: str, default: int, minimum: int | None = None) -> int:
-        if name not in self.data:
-            return default
-        v = self.data[name]
-        if not isinstance(v, int) or isinstance(v, bool):
-            self.fail(self.key(name), f"must be an integer, got {_type_name(v)} {v!r}", "an integer")
-        if minimum is not None and v < minimum:
-            self.fail(self.key(name), f"must be >= {minimum}, got {v}", f"an integer >= {minimum}")
-        return v
-
-    def string(self, name: str, default: str | None = None, *, required: bool = False,
-               choices: tuple[str, ...] | None = None) -> str | None:
-        if name not in self.data:
-            if required:
-                self.require(name)
-            return default
-        v = self.data[name]
-        if not isinstance(v, str):
-            self.fail(self.key(name), f"must be a string, got {_type_name(v)} {v!r}",
-                      ", ".join(choices) if choices else "a string")
-        if choices is not None and v not in choices:
-            self.fail(self.key(name), f"unknown value {v!r}", ", ".join(choices))
-        if not v.strip():
-            self.fail(self.key(name), "must not be empty", "a non-empty string")
-        return v
-
-    def strings(self, name: str, default: tuple[str, ...] | None = None) -> tuple[str, ...] | None:
-        if name not in self.data:
-            return default
-        v = self.data[name]
-        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-            self.fail(self.key(name), f"must be a list of strings, got {v!r}", "a list of strings")
-        return tuple(v)
-
-    def table(self, name: str) -> "_Table":
-        return _Table(self.file, self.key(name), self.data.get(name, {}))
-
-
-def _type_name(v: Any) -> str:
-    return {bool: "boolean", int: "integer", float: "float", str: "string", list: "array",
-            dict: "table"}.get(type(v), type(v).__name__)
-
-
-def check_number(t: _Table, path: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        t.fail(path, f"must be a number, got {_type_name(v)} {v!r}", "a finite number")
-    v = float(v)
-    if not math.isfinite(v):
-        t.fail(path, f"must be finite, got {v!r}", "a finite number")
-    if positive and v <= 0:
-        t.fail(path, f"must be > 0, got {v!r}", "a number > 0")
-    if nonneg and v < 0:
-        t.fail(path, f"must be >= 0, got {v!r}", "a number >= 0")
-    return v
-
-
-def check_matrix(t: _Table, path: str, v: Any, n: int, *, definite: bool) -> tuple[tuple[float, ...], ...]:
-    """A weight: a number (times identity), a diagonal list of n numbers, or an n×n matrix;
-    symmetric and positive semidefinite (``definite=False``) or positive definite."""
-    kind = "definite" if definite else "semidefinite"
-    what = ("a positive number (or [[r]])" if n == 1 and definite else
-            f"a number, a list of {n} diagonal entries or a {n}x{n} matrix, symmetric positive {kind}")
-    try:
-        if isinstance(v, bool):
-            raise TypeError
-        arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        t.fail(path, f"must be a numeric matrix, got {v!r}", what)
-    if arr.ndim == 0:
-        arr = arr * np.eye(n)
-    elif arr.ndim == 1 and arr.shape == (n,):
-        arr = np.diag(arr)
-    if arr.shape != (n, n):
-        t.fail(path, f"has shape {arr.shape}, expected ({n}, {n})", what)
-    if not np.all(np.isfinite(arr)):
-        t.fail(path, "has non-finite entries", what)
-    if not np.allclose(arr, arr.T, rtol=0, atol=1e-12 * max(1.0, np.abs(arr).max())):
-        t.fail(path, "is not symmetric", what)
-    eig = np.linalg.eigvalsh(arr)
-    tol = 1e-12 * max(1.0, np.abs(arr).max())
-    if definite and eig.min() <= tol:
-        t.fail(path, f"is not positive definite (smallest eigenvalue {eig.min():.6g})", what)
-    if not definite and eig.min() < -tol:
-        t.fail(path, f"is not positive semidefinite (smallest eigenvalue {eig.min():.6g})", what)
-    return tuple(tuple(float(x) for x in row) for row in arr)
-
-
 # --------------------------------------------------------------------------- FMU introspection
 
 @dataclass(frozen=True)
@@ -425,10 +306,14 @@ class FmuVariables:
     """Names in an FMU's model description, grouped by what an experiment may use them for."""
 
     model_identifier: str
-    states: tuple[str, ...]       # continuous states (or outputs) with settable start values
+    states: tuple[str, ...]       # real outputs and locals (scalar): what plant.states may name
     inputs: tuple[str, ...]
     parameters: tuple[str, ...]
     all_names: tuple[str, ...]
+    outputs: tuple[str, ...] = ()              # real outputs (scalar): what plant.measured may name
+    continuous_states: tuple[str, ...] = ()    # the FMU's continuous states, in its order
+    model_exchange: bool = False
+    directional: bool = False                  # Model Exchange provides directional derivatives
 
 
 def fmu_variables(fmu: Path) -> FmuVariables:
@@ -436,12 +321,25 @@ def fmu_variables(fmu: Path) -> FmuVariables:
     from fmpy import read_model_description
 
     md = read_model_description(str(fmu))
-    inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
+    real = ("Real", "Float64")
+    scalar = [v for v in md.modelVariables if not getattr(v, "dimensions", None)]
+    inputs = tuple(v.name for v in scalar if v.causality == "input" and v.type in real)
     params = tuple(v.name for v in md.modelVariables if v.causality == "parameter")
-    states = tuple(v.name for v in md.modelVariables
-                   if v.causality in ("output", "local") and v.type in ("Real", "Float64"))
+    states = tuple(v.name for v in scalar if v.causality in ("output", "local") and v.type in real)
+    outputs = tuple(v.name for v in scalar if v.causality == "output" and v.type in real)
+    continuous = tuple(d.variable.derivative.name for d in md.derivatives if d.variable.derivative is not None)
     ident = (md.coSimulation or md.modelExchange).modelIdentifier
-    return FmuVariables(ident, states, inputs, params, tuple(v.name for v in md.modelVariables))
+    if md.modelExchange is None:
+        directional = False
+    elif md.fmiVersion.startswith("2"):
+        directional = bool(md.modelExchange.providesDirectionalDerivative)
+    else:
+        from designs.linearize import fmi3_provides_directional
+
+        directional = fmi3_provides_directional(fmu)
+    return FmuVariables(ident, states, inputs, params, tuple(v.name for v in md.modelVariables),
+                        outputs=outputs, continuous_states=continuous,
+                        model_exchange=md.modelExchange is not None, directional=directional)
 
 
 # --------------------------------------------------------------------------- loading
@@ -474,7 +372,7 @@ def load_experiment(path: str | os.PathLike, root: str | os.PathLike | None = No
 
 def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     """Validate the parsed TOML ``data`` of ``file`` (see :func:`load_experiment`)."""
-    top = _Table(file, "", data)
+    top = Table(file, "", data)
     top.check_keys(TOP_KEYS)
     name = top.string("name", required=True)
     if not all(c.isalnum() or c in "-_" for c in name):
@@ -507,8 +405,9 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
 
     plant, fmu_vars = _parse_plant(top, root)
     design = _parse_design(top, plant, fmu_vars)
+    plant = _operating_point(top, plant, fmu_vars)
     constraints = _parse_constraints(top)
-    cost = _parse_cost(top)
+    cost = _parse_cost(top, plant)
     settling = _parse_settling(top)
     controllers = _parse_controllers(top, plant, design, constraints)
     scenarios = _parse_scenarios(top, plant, fmu_vars, duration)
@@ -526,7 +425,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     return config
 
 
-def _parse_plant(top: _Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
+def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
     if not top.has("plant"):
         top.require("plant")
     t = top.table("plant")
@@ -545,24 +444,43 @@ def _parse_plant(top: _Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
     states = t.strings("states")
     if states is None:
         t.require("states")
-    if len(states) != N_STATES:
-        t.fail(t.key("states"), f"has {len(states)} names, expected {N_STATES}",
-               "[cart position, cart velocity, pole angle, angular rate] FMU variable names")
+    if not states:
+        t.fail(t.key("states"), "is empty", "one or more FMU state variables in design order")
     for i, s in enumerate(states):
         if s not in fv.states:
             t.fail(f"{t.key('states')}[{i}]", f"{s!r} is not a state/output variable of {fv.model_identifier}",
                    ", ".join(fv.states))
     if len(set(states)) != len(states):
         t.fail(t.key("states"), f"has duplicates {list(states)}", "distinct FMU variable names")
-    inp = t.string("input", required=True)
-    if inp not in fv.inputs:
-        t.fail(t.key("input"), f"{inp!r} is not an input of {fv.model_identifier}", ", ".join(fv.inputs))
+    roles = {}
+    for role, default in (("position", states[0]), ("angle", states[2] if len(states) > 2 else None)):
+        name = t.string(role, default)
+        if name is not None and name not in states:
+            t.fail(t.key(role), f"{name!r} is not one of plant.states", ", ".join(states))
+        roles[role] = name
+    if fv.inputs:
+        inp = t.string("input", required=True)
+        if inp not in fv.inputs:
+            t.fail(t.key("input"), f"{inp!r} is not an input of {fv.model_identifier}", ", ".join(fv.inputs))
+    else:
+        inp = t.string("input")
+        if inp is not None:
+            t.fail(t.key("input"), f"{fv.model_identifier} has no inputs", "no plant.input (an open-loop plant)")
     default_dist = tuple(n for n in fv.inputs if n != inp)
     dist = t.strings("disturbance_inputs", default_dist)
     for i, d in enumerate(dist):
         if d not in fv.inputs or d == inp:
             t.fail(f"{t.key('disturbance_inputs')}[{i}]", f"{d!r} is not a disturbance input of "
                    f"{fv.model_identifier}", ", ".join(default_dist))
+    measurable = states + tuple(n for n in fv.outputs if n not in states)
+    default_measured = tuple(roles[r] for r in ("position", "angle") if roles[r] is not None)
+    measured = t.strings("measured", default_measured)
+    for i, m in enumerate(measured):
+        if m not in measurable:
+            t.fail(f"{t.key('measured')}[{i}]", f"{m!r} is not an output or a state of {fv.model_identifier}",
+                   ", ".join(measurable))
+    if len(set(measured)) != len(measured):
+        t.fail(t.key("measured"), f"has duplicates {list(measured)}", "distinct FMU variable names")
     pt = t.table("parameters")
     params = {}
     for k, v in pt.data.items():
@@ -575,19 +493,61 @@ def _parse_plant(top: _Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
         if k not in states:
             st.fail(st.key(k), f"{k!r} is not one of plant.states", ", ".join(states))
         safe[k] = check_number(st, st.key(k), v, positive=True)
-    if not st.data:
-        safe = {states[ANGLE]: math.pi / 2}
+    if not st.data and roles["angle"] is not None:
+        safe = {roles["angle"]: math.pi / 2}
+    ot = t.table("operating_point")
+    op_names = states + ((inp,) if inp is not None else ())
+    op = {}
+    for k, v in ot.data.items():
+        if k not in op_names:
+            ot.fail(ot.key(k), f"{k!r} is not one of plant.states or plant.input", ", ".join(op_names))
+        op[k] = check_number(ot, ot.key(k), v)
+    u_given = (op.pop(inp),) if inp in op else None
     return PlantConfig(fmu=fmu, fmu_source=source, states=states, input=inp,
-                       disturbance_inputs=tuple(dist), parameters=_freeze(params),
-                       safe_set=_freeze(safe)), fv
+                       disturbance_inputs=tuple(dist), parameters=freeze(params),
+                       safe_set=freeze(safe), position=roles["position"], angle=roles["angle"],
+                       measured=tuple(measured), operating_point=freeze({s: op.get(s, 0.0) for s in states}),
+                       u_op=u_given if u_given is not None else (() if inp is None else (0.0,)),
+                       trim_residual=None, fmu_outputs=fv.outputs, fmu_directional=fv.directional,
+                       fmu_model_exchange=fv.model_exchange, fmu_continuous_states=fv.continuous_states), fv
 
 
-def _parse_design(top: _Table, plant: PlantConfig, fv: FmuVariables) -> DesignConfig:
+def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantConfig:
+    """Trim: u_op = argmin ‖f(x_op, u)‖ (unless [plant.operating_point] gives the input), checked
+    to be an equilibrium within :data:`TRIM_TOLERANCE`. Needs Model Exchange and ``states``
+    equal to the FMU's continuous states; otherwise the operating point is taken as given."""
+    from dataclasses import replace
+
+    if not fv.model_exchange or sorted(plant.states) != sorted(fv.continuous_states):
+        return plant
+    from designs.linearize import trim_fmu
+
+    given = "operating_point" in top.table("plant").data and plant.input in top.table("plant").table("operating_point").data
+    inputs = () if plant.input is None else (plant.input,)
+    x_op = [plant.op(s) for s in plant.states]
+    where = "plant.operating_point"
+    try:
+        u_op, residual, worst = trim_fmu(plant.fmu, plant.states, inputs, x_op, plant.parameters,
+                                         u_guess=plant.u_op, solve=not given)
+    except Exception as exc:  # noqa: BLE001 -- an FMU that refuses: reported as a bad file
+        top.fail(where, f"cannot evaluate the FMU's derivatives there ({type(exc).__name__}: {exc})",
+                 "an operating point the FMU accepts")
+    if not residual <= TRIM_TOLERANCE:
+        top.fail(where, f"is not an equilibrium: max |der| = {residual:.6g} (der({worst})) after the trim "
+                 f"solve for {', '.join(inputs) or 'no input'}",
+                 f"values of plant.states where f(x_op, u_op) = 0 within {TRIM_TOLERANCE:g}")
+    return replace(plant, u_op=tuple(float(v) for v in u_op), trim_residual=residual)
+
+
+def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignConfig:
     t = top.table("design")
     t.check_keys(DESIGN_KEYS)
     default_model = "casadi" if set(CARTPOLE_PARAMS) <= set(fv.parameters) else "fmu"
     model = t.string("model", default_model, choices=DESIGN_MODELS)
     allowed = CARTPOLE_PARAMS if model == "casadi" else fv.parameters
+    if model == "casadi" and len(plant.states) != 4:
+        t.fail(t.key("model"), f"the CasADi twin has the cart-pole's 4 states, plant.states has {len(plant.states)}",
+               "design.model = 'fmu' (linearize the FMU itself)")
     if model == "casadi":
         for k in plant.parameters:
             if k not in CARTPOLE_PARAMS and k != "h_int":
@@ -599,25 +559,42 @@ def _parse_design(top: _Table, plant: PlantConfig, fv: FmuVariables) -> DesignCo
         if k not in allowed:
             pt.fail(pt.key(k), f"{k!r} is not a parameter of the design model ({model})", ", ".join(allowed))
         params[k] = check_number(pt, pt.key(k), v)
-    return DesignConfig(model=model, parameters=_freeze(params))
+    return DesignConfig(model=model, parameters=freeze(params))
 
 
-def _parse_constraints(top: _Table) -> Constraints:
+def _parse_constraints(top: Table) -> Constraints:
     t = top.table("constraints")
     t.check_keys(CONSTRAINT_KEYS)
     limits = {k: t.number(k, None, positive=True) for k in CONSTRAINT_KEYS if k != "violation_tolerance"}
     return Constraints(**limits, violation_tolerance=t.number("violation_tolerance", VIOLATION_RTOL, nonneg=True))
 
 
-def _parse_cost(top: _Table) -> CostConfig:
+def _parse_cost(top: Table, plant: PlantConfig) -> CostConfig:
     t = top.table("cost")
     t.check_keys(COST_KEYS)
-    Q = check_matrix(t, t.key("Q"), t.raw("Q", [4.0, 0.25, 100.0, 1.0]), N_STATES, definite=False)
-    R = check_matrix(t, t.key("R"), t.raw("R", 1 / 400), 1, definite=True)
+    mt = t.table("max")
+    maxima = {}
+    allowed = plant.states + ((plant.input,) if plant.input else ())
+    for k, v in mt.data.items():
+        if k not in allowed:
+            mt.fail(mt.key(k), f"{k!r} is not one of plant.states or plant.input", ", ".join(allowed))
+        maxima[k] = check_number(mt, mt.key(k), v, positive=True)
+    if maxima and t.has("Q"):
+        t.fail(t.key("Q"), "given together with [cost.max]", "either Q or [cost.max] (Bryson: Q_ii = 1/max_i²)")
+    if maxima and plant.input in maxima and t.has("R"):
+        t.fail(t.key("R"), f"given together with cost.max.{plant.input}", "either R or the input's maximum")
+    cartpole = (len(plant.states) == 4 and plant.position == plant.states[0] and plant.angle == plant.states[2])
+    if maxima:
+        Q_raw = {s: 1.0 / maxima[s] ** 2 for s in plant.states if s in maxima}
+    else:
+        Q_raw = t.raw("Q", list(CARTPOLE_Q) if cartpole else 1.0)
+    Q = check_weight(t, t.key("Q"), Q_raw, plant.states)
+    R_raw = 1.0 / maxima[plant.input] ** 2 if plant.input in maxima else t.raw("R", 1 / 400)
+    R = check_matrix(t, t.key("R"), R_raw, 1, definite=True)
     return CostConfig(Q=Q, R=R)
 
 
-def _parse_settling(top: _Table) -> SettlingConfig:
+def _parse_settling(top: Table) -> SettlingConfig:
     t = top.table("settling")
     t.check_keys(SETTLING_KEYS)
     band = t.number("band", 0.02, positive=True)
@@ -630,14 +607,14 @@ def _parse_settling(top: _Table) -> SettlingConfig:
                           theta_abs=t.number("theta_abs", 0.002, nonneg=True), final_window=fw)
 
 
-def _array_of_tables(top: _Table, name: str) -> list[_Table]:
+def _array_of_tables(top: Table, name: str) -> list[Table]:
     if name not in top.data:
         top.fail(name, "missing", f"one or more [[{name}]] tables")
     items = top.data[name]
     if not isinstance(items, list) or not items:
-        top.fail(name, f"must be a non-empty array of tables ([[{name}]]), got {_type_name(items)}",
+        top.fail(name, f"must be a non-empty array of tables ([[{name}]]), got {type_name(items)}",
                  f"one or more [[{name}]] tables")
-    return [_Table(top.file, f"{name}[{i}]", item) for i, item in enumerate(items)]
+    return [Table(top.file, f"{name}[{i}]", item) for i, item in enumerate(items)]
 
 
 def _parse_controllers(top, plant, design, constraints) -> tuple[ControllerConfig, ...]:
@@ -656,7 +633,7 @@ def _parse_controllers(top, plant, design, constraints) -> tuple[ControllerConfi
             t.fail(t.key(path), what, allowed)
         if any(c.name == name for c in out):
             t.fail(t.key("name"), f"duplicate controller name {name!r}", "a name unique in the file")
-        out.append(ControllerConfig(name=name, kind=kind, params=_freeze(params)))
+        out.append(ControllerConfig(name=name, kind=kind, params=freeze(params)))
     return tuple(out)
 
 
@@ -676,17 +653,21 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
                 xt.fail(xt.key(k), f"{k!r} is not one of plant.states", ", ".join(plant.states))
             x0[k] = check_number(xt, xt.key(k), v)
         for k, bound in plant.safe_set.items():
-            if abs(x0.get(k, 0.0)) >= bound:
-                xt.fail(xt.key(k), f"|{x0[k]!r}| is outside the safe set |{k}| < {bound!r}",
-                        f"|{k}| < {bound!r} (plant.safe_set)")
+            op = plant.op(k)
+            if abs(x0.get(k, op) - op) >= bound:
+                centre = f" - {op!r}" if op else ""
+                xt.fail(xt.key(k), f"|{x0[k]!r}{centre}| is outside the safe set |{k}{centre}| < {bound!r}",
+                        f"|{k}{centre}| < {bound!r} (plant.safe_set{', about the operating point' if op else ''})")
         setpoints = []
         raw_sp = t.raw("setpoints", [])
+        if raw_sp and plant.position is None:
+            t.fail(t.key("setpoints"), "the plant has no position state to move", "set plant.position, or no setpoints")
         if not isinstance(raw_sp, list):
-            t.fail(t.key("setpoints"), f"must be an array of tables, got {_type_name(raw_sp)}",
+            t.fail(t.key("setpoints"), f"must be an array of tables, got {type_name(raw_sp)}",
                    "[[scenarios.setpoints]] tables with time, value")
         last = -math.inf
         for i, item in enumerate(raw_sp):
-            st = _Table(t.file, f"{t.key('setpoints')}[{i}]", item)
+            st = Table(t.file, f"{t.key('setpoints')}[{i}]", item)
             st.check_keys(SETPOINT_KEYS)
             time = st.number("time", required=True, nonneg=True)
             value = st.number("value", required=True)
@@ -699,10 +680,10 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
         dists = []
         raw_d = t.raw("disturbances", [])
         if not isinstance(raw_d, list):
-            t.fail(t.key("disturbances"), f"must be an array of tables, got {_type_name(raw_d)}",
+            t.fail(t.key("disturbances"), f"must be an array of tables, got {type_name(raw_d)}",
                    "[[scenarios.disturbances]] tables")
         for i, item in enumerate(raw_d):
-            dt_ = _Table(t.file, f"{t.key('disturbances')}[{i}]", item)
+            dt_ = Table(t.file, f"{t.key('disturbances')}[{i}]", item)
             kind = dt_.string("kind", required=True, choices=tuple(DISTURBANCE_KINDS))
             required, optional = DISTURBANCE_KINDS[kind]
             dt_.check_keys(("input", "kind") + required + optional)
@@ -717,12 +698,13 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
             for k in optional:
                 if dt_.has(k):
                     params[k] = dt_.number(k, nonneg=k in ("start", "time"), positive=k == "period")
-            dists.append(Disturbance(input=inp, kind=kind, params=_freeze(params)))
+            dists.append(Disturbance(input=inp, kind=kind, params=freeze(params)))
         nt = t.table("noise")
         noise = {}
+        measurable = plant.states + tuple(m for m in plant.measured if m not in plant.states)
         for k, v in nt.data.items():
-            if k not in plant.states:
-                nt.fail(nt.key(k), f"{k!r} is not one of plant.states", ", ".join(plant.states))
+            if k not in measurable:
+                nt.fail(nt.key(k), f"{k!r} is not one of plant.states or plant.measured", ", ".join(measurable))
             noise[k] = check_number(nt, nt.key(k), v, nonneg=True)
         pt = t.table("plant_parameters")
         pp = {}
@@ -730,12 +712,12 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
             if k not in fv.parameters:
                 pt.fail(pt.key(k), f"{k!r} is not a parameter of {fv.model_identifier}", ", ".join(fv.parameters))
             pp[k] = check_number(pt, pt.key(k), v)
-        out.append(Scenario(name=name, x0=_freeze(x0), setpoints=tuple(setpoints),
-                            disturbances=tuple(dists), noise=_freeze(noise), plant_parameters=_freeze(pp)))
+        out.append(Scenario(name=name, x0=freeze(x0), setpoints=tuple(setpoints),
+                            disturbances=tuple(dists), noise=freeze(noise), plant_parameters=freeze(pp)))
     return tuple(out)
 
 
-def _parse_sweep(top: _Table, plant, fv, design) -> SweepConfig | None:
+def _parse_sweep(top: Table, plant, fv, design) -> SweepConfig | None:
     if not top.has("sweep"):
         return None
     t = top.table("sweep")
@@ -768,7 +750,7 @@ def _parse_sweep(top: _Table, plant, fv, design) -> SweepConfig | None:
     if kind == "grid" and t.has("draws"):
         t.fail(t.key("draws"), "is only used by a Monte Carlo sweep", "kind = 'monte-carlo' with draws")
     seed = t.integer("seed", 0, minimum=0)
-    return SweepConfig(kind=kind, parameters=_freeze(params), draws=draws, seed=seed)
+    return SweepConfig(kind=kind, parameters=freeze(params), draws=draws, seed=seed)
 
 
 # --------------------------------------------------------------------------- expansion into runs
@@ -805,7 +787,7 @@ def base_run(config: ExperimentConfig, controller: ControllerConfig, scenario: S
     """
     plant = _plant_dict(config.plant)
     plant["parameters"] = {**plant["parameters"], **thaw(scenario.plant_parameters)}
-    x0 = {s: float(scenario.x0.get(s, 0.0)) for s in config.plant.states}
+    x0 = {s: float(scenario.x0.get(s, config.plant.op(s))) for s in config.plant.states}
     sc = _scenario_dict(scenario)
     sc["x0"] = x0
     return {
@@ -843,11 +825,11 @@ def apply_path(run: dict, path: str, value: float) -> None:
         raise KeyError(path)
     old = node.get(last)
     if old is not None and (isinstance(old, bool) or not isinstance(old, (int, float))):
-        raise TypeError(f"{path} holds {_type_name(old)} {old!r}, not a number")
+        raise TypeError(f"{path} holds {type_name(old)} {old!r}, not a number")
     node[last] = int(value) if isinstance(old, int) and float(value).is_integer() else float(value)
 
 
-def _check_sweep_paths(top: _Table, config: ExperimentConfig) -> None:
+def _check_sweep_paths(top: Table, config: ExperimentConfig) -> None:
     probe = base_run(config, config.controllers[0], config.scenarios[0], config.seeds[0])
     fv_params = fmu_variables(config.plant.fmu).parameters
     for path in config.sweep.parameters:

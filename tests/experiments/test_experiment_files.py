@@ -9,7 +9,7 @@ import pytest
 
 from experiments.config import ConfigError, expand_runs, load_experiment, sweep_points
 from experiments.metrics import METRIC_COLUMNS
-from experiments.registry import KINDS
+from experiments.registry import FEEDBACK_KINDS
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -23,7 +23,7 @@ EXPECTED = {
                         "comm_step, delay_periods, on_controller_error, coupling, seeds, plant, design, constraints, cost, "
                         "settling, controllers, scenarios, sweep, requirements"),
     "unknown_kind": ("controllers[0].kind", "unknown value 'lqr2'; allowed: lqr, pole-placement, lqi, "
-                     "lqg, mpc-osqp, mpc-active-set, nmpc-casadi, pid"),
+                     "lqg, mpc-osqp, mpc-active-set, nmpc-casadi, pid, open-loop"),
     "unknown_state_in_x0": ("scenarios[0].x0.phi", "'phi' is not one of plant.states; allowed: x, v, theta, omega"),
     "wrong_type_duration": ("duration", "must be a number, got string '1.0'; allowed: a finite number"),
     "negative_duration": ("duration", "must be > 0, got -1.0; allowed: a number > 0"),
@@ -49,8 +49,9 @@ EXPECTED = {
                        "allowed: M, m, l, J, b_cart, b_pole, g, h_int, x0, v0, theta0, omega0"),
     "unknown_disturbance_input": ("scenarios[0].disturbances[0].input", "'F' is not one of "
                                   "plant.disturbance_inputs; allowed: F_dist, tau_dist"),
-    "nmpc_needs_casadi_model": ("controllers[0].kind", "needs the CasADi twin of the plant (design.model = "
-                                "'casadi'); allowed: design.model = 'casadi', or a linear kind"),
+    "nmpc_needs_directional_derivatives": (
+        "controllers[0].kind", "needs the CasADi twin (design.model = 'casadi') or an FMU with directional "
+        "derivatives for CasADi's FMU import; RodCart has none; allowed: design.model = 'casadi', or a linear kind"),
     "requirements_unknown_metric": ("requirements.settling_time", "unknown key (not a metric column); allowed: "
                                     "success, objective, " + ", ".join(METRIC_COLUMNS)),
     "requirements_min_above_max": ("requirements.u_peak", "min 5.0 is above max 2.0; allowed: min <= max"),
@@ -65,8 +66,8 @@ EXPECTED = {
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _fmus(cartpole_fmu):
-    return cartpole_fmu
+def _fmus(cartpole_fmu, rod_fmu):
+    return cartpole_fmu, rod_fmu
 
 
 def test_every_bad_file_is_listed():
@@ -116,7 +117,7 @@ def test_shipped_experiments_load(path):
     cfg = load_experiment(path, root=REPO)
     assert cfg.question.endswith("?")
     kinds = {c.kind for c in cfg.controllers}
-    assert kinds == set(KINDS), f"{path.name} lacks kinds {set(KINDS) - kinds}"
+    assert kinds == set(FEEDBACK_KINDS), f"{path.name} lacks kinds {set(FEEDBACK_KINDS) - kinds}"
     assert len(cfg.seeds) == 3
     # every shipped file states what its question asks of a controller
     assert cfg.requirements.success and cfg.requirements.bounds, f"{path.name} states no requirement"
