@@ -37,7 +37,8 @@ class FmuController(StatelessObserveMixin):
     fmu : path of the controller FMU
     inputs : FMU input names in the order of the measurements ``y`` given to ``step``
     output : name of the command output (default ``"F"``)
-    reference : t [s] -> cart-position setpoint [m] for the input ``ref`` (None: 0)
+    reference : t [s] -> position setpoint for the input ``ref`` (None: the start value of ``ref``,
+        the design's operating point)
     sample_period : [s]; default the FMU's parameter ``dt``
     parameters : FMU parameter values to set before initialization
     """
@@ -63,6 +64,7 @@ class FmuController(StatelessObserveMixin):
         self.parameters = dict(parameters or {})
         self._in_vrs = [variables[n].valueReference for n in self.inputs] + [variables["ref"].valueReference]
         self._out_vrs = [variables[output].valueReference]
+        self._ref_start = float(variables["ref"].start or 0.0)
         self._has_status = "solver_status" in variables
         if self._has_status:
             self._out_vrs.append(variables["solver_status"].valueReference)
@@ -88,7 +90,7 @@ class FmuController(StatelessObserveMixin):
 
     def step(self, t: float, y) -> ControlStep:
         t0 = time.perf_counter()
-        r = 0.0 if self.reference is None else float(self.reference(t))
+        r = self._ref_start if self.reference is None else float(self.reference(t))
         values = [float(v) for v in np.asarray(y, dtype=float).reshape(-1)] + [r]
         if not self._initialized:
             if self._param_vrs:

@@ -199,7 +199,7 @@ def _variable(path: Path, kind: str, index: int, entry: object) -> Variable:
     if unknown:
         raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}; allowed: {sorted(_ALLOWED_KEYS[kind])}")
     name = entry.get("name")
-    pattern = _VARIABLE_NAME if kind == "parameters" else _IDENTIFIER
+    pattern = _VARIABLE_NAME if kind in ("parameters", "discrete") else _IDENTIFIER
     if not isinstance(name, str) or not pattern.match(name):
         raise ValueError(f"{where}: field 'name' must be a C identifier, got {name!r}")
     where = f"{path}: [[{kind}]] {name!r}"
@@ -318,6 +318,7 @@ def make_table(where: str | Path, model: dict, groups: dict, folder: str | Path,
     if len(set(c_names)) != len(c_names):
         raise ValueError(f"{path}: variable names must stay distinct as C identifiers (K[1] and K_1 clash)")
     _check_arrays(path, tables["parameters"])
+    _check_arrays(path, tables["discrete"])
     knowns = {v.name for v in tables["states"] + tables["inputs"]}
     for state in tables["states"]:
         bad = sorted(set(state.depends) - knowns)
@@ -369,7 +370,8 @@ def make_table(where: str | Path, model: dict, groups: dict, folder: str | Path,
 
 
 def _check_arrays(path, parameters: tuple[Variable, ...]) -> None:
-    """The elements of an array parameter are contiguous, start at [1...] and count up row-major."""
+    """The elements of an array (parameter or discrete state) are contiguous, start at [1...]
+    and count up row-major."""
     seen: dict[str, list[tuple[int, ...]]] = {}
     last = None
     for p in parameters:

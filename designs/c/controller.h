@@ -1,8 +1,8 @@
 /*
  * What every exported controller shares (the C files of designs/c, sampled model kind of plants/fmi).
  *
- * Inputs: u[0 .. NY-1] the measured plant variables in the design's state order, u[U_ref]
- * the cart-position setpoint [m]. Output: y[Y_F] the force [N], saturated to +-u_max inside.
+ * Inputs: u[0 .. NY-1] the measured plant variables in the design's order, u[U_ref] the
+ * position setpoint (absolute, in the position's unit). Output: y[Y_F] the force [N], saturated to +-u_max inside.
  * The sizes (NX states of the design model, NY measured) are constants of the variable table.
  */
 #ifndef CONTROLLER_H
@@ -10,8 +10,11 @@
 
 #include "fmu_model.h"
 
-/* Position of the cart position (the state the setpoint moves) in the design's state order. */
-#define REF_STATE 0
+/* REF_STATE, the index of the position (the state the setpoint ref moves) in the design's
+ * state order, is a constant of the variable table. */
+#ifndef REF_STATE
+#error "the variable table must define REF_STATE"
+#endif
 
 static inline double clip(double value, double lo, double hi)
 {

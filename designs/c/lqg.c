@@ -19,7 +19,7 @@ int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS
     int i;
     (void)u; (void)work;
     for (i = 0; i < NX; i++) {
-        z[Z_x_hat_x + i] = p[P_x_op + i];
+        z[Z_x_hat + i] = p[P_x_op + i];
     }
     return 0;
 }
@@ -34,7 +34,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         double y_op = 0.0, predicted = 0.0;
         for (j = 0; j < NX; j++) {
             y_op += p[P_C + i * NX + j] * p[P_x_op + j];
-            predicted += p[P_C + i * NX + j] * (z[Z_x_hat_x + j] - p[P_x_op + j]);
+            predicted += p[P_C + i * NX + j] * (z[Z_x_hat + j] - p[P_x_op + j]);
         }
         innovation[i] = u[i] - y_op - predicted;
     }
@@ -43,10 +43,10 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         for (i = 0; i < NY; i++) {
             correction += p[P_M + j * NY + i] * innovation[i];
         }
-        work[j] = z[Z_x_hat_x + j] + correction;
+        work[j] = z[Z_x_hat + j] + correction;
     }
     for (j = 0; j < NX; j++) {
-        const double x_hat = p[P_form] == 0.0 ? work[j] : z[Z_x_hat_x + j];
+        const double x_hat = p[P_form] == 0.0 ? work[j] : z[Z_x_hat + j];
         const double x_ref = j == REF_STATE ? u[U_ref] : p[P_x_op + j];
         feedback += p[P_K + j] * (x_hat - x_ref);
     }
@@ -65,6 +65,6 @@ void model_update(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_AL
         for (j = 0; j < NX; j++) {
             next += p[P_Ad + i * NX + j] * (work[j] - p[P_x_op + j]);
         }
-        z[Z_x_hat_x + i] = p[P_x_op + i] + next + p[P_Bd + i] * du;
+        z[Z_x_hat + i] = p[P_x_op + i] + next + p[P_Bd + i] * du;
     }
 }

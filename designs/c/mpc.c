@@ -8,7 +8,7 @@
  *   subject to x_0 = x(t), x_{k+1} = A x_k + B u_k                  (eliminated: condensed)
  *              F_min <= u_op + u_k <= F_max                          (hard)
  *              |u_k - u_{k-1}| <= dF_max, u_{-1} = the last command  (hard, HAS_RATE)
- *              |x_op,j + x_kj| <= b_j (1 + sigma_kj), sigma >= 0      (soft, NSOFT states)
+ *              |x_kj| <= b_j (1 + sigma_kj), sigma >= 0  (soft, NSOFT states, about x_op)
  *
  * with r = (ref - x_op,position) e_position held over the horizon. The decision vector is
  * w = [u_0 .. u_{N-1} | sigma_1 .. sigma_N]. The condensed Hessian and the maps from x(t) and
@@ -190,11 +190,11 @@ int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS
             const int slack = N + (k - 1) * NS + j;
             int sign_row;
             for (sign_row = 1; sign_row >= -1; sign_row -= 2) {
-                /* sign (x_op + x_k) - b sigma <= b, x_k = A^k x(t) + sum_i A^(k-1-i) B u_i */
+                /* sign x_k - b sigma <= b, x_k = A^k x(t) + sum_i A^(k-1-i) B u_i (deviations) */
                 qp->row_start[r] = qp->nnz;
                 for (i = 0; i < k; i++) add_entry(qp, i, sign_row * Pm[k - 1 - i][state]);
                 add_entry(qp, slack, -b);
-                mw->h0[r] = b - sign_row * p[P_x_op + state];
+                mw->h0[r] = b;
                 for (l = 0; l < NX; l++) mw->Hx[r * NX + l] = -sign_row * Ak[k][state][l];
                 r++;
             }

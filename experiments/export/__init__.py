@@ -70,7 +70,6 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
 
     from experiments.export.ssp import SspComponent, write_ssp
     from experiments.export.tables import C_DIR, controller_groups, not_exported
-    from experiments.registry import DESIGN_STATES
 
     wall = time.perf_counter()
     folder = Path(out) / config.name
@@ -87,7 +86,7 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             continue
         try:
             built, ctx, run = _design(config, c, config.scenarios[0])
-            measured = tuple(states[DESIGN_STATES.index(m)] for m in built.measured)
+            measured = tuple(built.measured)
             g = controller_groups(c.kind, built, ctx, measured, config.plant.input, dict(c.params))
             ident = _identifier(c.name)
             table = make_table(f"{config.source}: controller {c.name!r}",
@@ -122,7 +121,12 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             if missing:
                 raise ValueError(f"{config.source}: scenario {sc.name!r}: the plant FMU has no initial-state "
                                  f"parameters for {missing}; an SSP cannot set them")
-            ref0 = next((v for t, v in reversed(sc.setpoints) if t <= 0.0), 0.0)
+            if any(n not in x0 for n in g.inputs):
+                raise ValueError(f"{config.source}: controller {c.name!r} measures outputs that are not states "
+                                 f"({[n for n in g.inputs if n not in x0]}); an SSP cannot start them at the "
+                                 "initial state")
+            ref_start = next(float(v["start"]) for v in g.groups["inputs"] if v["name"] == "ref")
+            ref0 = next((v for t, v in reversed(sc.setpoints) if t <= 0.0), ref_start)
             ctrl_start = {n: float(x0[n]) for n in g.inputs}
             ctrl_start["ref"] = float(ref0)
             components = [

@@ -32,15 +32,15 @@ class Setup:
 
 def setup(config: ExperimentConfig, name: str, scenario: int = 0) -> Setup:
     from experiments.execute import _plant, design_context
-    from experiments.registry import DESIGN_STATES, KINDS
+    from experiments.registry import KINDS
 
     c = next(c for c in config.controllers if c.name == name)
     run = base_run(config, c, config.scenarios[scenario], config.seeds[0])
-    ctx = design_context(run, str(config.plant.fmu))
+    ctx = design_context(run, str(config.plant.fmu), linear=KINDS[c.kind].linear_model)
     built = KINDS[c.kind].factory(ctx, c.params)
     states = tuple(run["plant"]["states"])
-    outputs = tuple(states[DESIGN_STATES.index(m)] for m in built.measured)
-    plant = _plant(run, str(config.plant.fmu), outputs)
+    outputs = tuple(built.measured)
+    plant = _plant(run, str(config.plant.fmu), ctx.plant, outputs)
     schedule = Schedule(duration=run["duration"], control_period=run["control_period"], comm_step=run["comm_step"])
     return Setup(built, ctx, run, plant, outputs, schedule, [run["scenario"]["x0"][s] for s in states])
 
@@ -53,7 +53,7 @@ def closed_loop(s: Setup, controller=None, *, coupling: str = "controller-first"
     """
     from experiments.execute import _signals
 
-    signals = _signals(s.run, s.outputs)
+    signals = _signals(s.run, s.ctx.plant, s.outputs)
     if not noise:
         signals = Signals(u_max=signals.u_max, rate_limit=signals.rate_limit, delay_periods=signals.delay_periods,
                           safe_set=None if signals.safe_set is None else dict(signals.safe_set))

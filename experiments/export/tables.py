@@ -17,12 +17,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from experiments.registry import DESIGN_STATES
-
 C_DIR = Path(__file__).resolve().parents[1].parent / "designs" / "c"
 #: Force limit written when the design has none (the largest double): no saturation.
 NO_LIMIT = sys.float_info.max
-_UNITS = {"x": "m", "v": "m/s", "theta": "rad", "omega": "rad/s"}
 
 
 @dataclass(frozen=True)
@@ -58,17 +55,46 @@ def _common_parameters(dt: float, u_max: float | None, x_op, u_op: float) -> lis
         _scalar("dt", dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
         _scalar("u_max", NO_LIMIT if u_max is None else u_max, "saturation of the command |F| <= u_max "
                 "(the largest double: none)", "N", min=0.0, min_exclusive=True),
-        *_array("x_op", x_op, "operating point of the design states (x, v, theta, omega)"),
+        *_array("x_op", x_op, "operating point of the design states"),
         _scalar("u_op", u_op, "force at the operating point", "N"),
     ]
 
 
-def _io(measured_fmu: tuple[str, ...], measured_design: tuple[str, ...], output: str, x0: dict | None = None):
-    inputs = [{"name": n, "start": 0.0, "unit": _UNITS.get(d, ""),
-               "description": f"measured {d} (plant variable {n})"} for n, d in zip(measured_fmu, measured_design)]
-    inputs.append({"name": "ref", "start": 0.0, "unit": "m", "description": "cart-position setpoint"})
-    outputs = [{"name": output, "start": 0.0, "unit": "N", "description": "force command, saturated to +-u_max"}]
+def _io(ctx, measured: tuple[str, ...], output: str):
+    """Inputs named as the plant variables measured, plus ``ref`` (the position setpoint,
+    starting at the operating point's position); the output named as the plant's input."""
+    iface = ctx.plant
+    units = dict(getattr(iface, "units", {}) or {})
+    position = _reference_state(ctx)
+    ref0 = float(iface.x_op[iface.states.index(position)])
+    inputs = [{"name": n, "start": 0.0, "unit": _unit(units.get(n, "")), "description": f"measured plant variable {n}"}
+              for n in measured]
+    inputs.append({"name": "ref", "start": ref0, "unit": _unit(units.get(position, "")),
+                   "description": f"setpoint of {position} (absolute)"})
+    outputs = [{"name": output, "start": 0.0, "unit": _unit(units.get(output, "")),
+                "description": "command, saturated to +-u_max"}]
     return inputs, outputs
+
+
+def _unit(unit: str) -> str:
+    """A unit our unit table can express, else none (the FMU stays valid; the name says it)."""
+    from plants.codegen import base_units
+
+    try:
+        base_units(unit)
+    except ValueError:
+        return ""
+    return unit
+
+
+def _reference_state(ctx) -> str:
+    """The state a setpoint moves: the plant's position (its first state when it has none)."""
+    return ctx.plant.position or ctx.plant.states[0]
+
+
+def _constants(ctx, n_measured: int, **extra) -> dict:
+    return {"NX": len(ctx.plant.states), "NY": n_measured,
+            "REF_STATE": ctx.plant.states.index(_reference_state(ctx)), **extra}
 
 
 def _check_single_input(u_op, who: str) -> float:
@@ -80,20 +106,20 @@ def _check_single_input(u_op, who: str) -> float:
 
 def state_feedback_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     c = built.controller
-    inputs, outputs = _io(measured_fmu, built.measured, output)
+    inputs, outputs = _io(ctx, measured_fmu, output)
     params = _common_parameters(ctx.control_period, c.u_max, c.model.x_op, _check_single_input(c.model.u_op, "K"))
     params += _array("K", np.asarray(c.K).reshape(-1), "state-feedback gain u = u_op - K (x - x_ref)")
     return ControllerGroups(("state_feedback.c",), {"inputs": inputs, "outputs": outputs, "parameters": params},
-                            {"NX": 4, "NY": 4}, 0, ctx.control_period, tuple(measured_fmu), output,
+                            _constants(ctx, len(measured_fmu)), 0, ctx.control_period, tuple(measured_fmu), output,
                             "state feedback u = sat(u_op - K (x - x_ref))")
 
 
 def lqi_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     c = built.controller
     d = c.design
-    if d.C_track.shape[0] != 1 or d.tracked[0] != "x":
-        raise ValueError("lqi: only the cart position as the one tracked output is exported")
-    inputs, outputs = _io(measured_fmu, built.measured, output)
+    if d.C_track.shape[0] != 1 or d.tracked[0] != _reference_state(ctx):
+        raise ValueError("lqi: only the position as the one tracked output is exported")
+    inputs, outputs = _io(ctx, measured_fmu, output)
     codes = {"clamping": 0, "back-calculation": 1, "none": 2}
     params = _common_parameters(d.dt, c.u_max, d.model_d.x_op, _check_single_input(d.model_d.u_op, "lqi"))
     params += _array("Kx", d.Kx.reshape(-1), "state part of the gain")
@@ -102,10 +128,10 @@ def lqi_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     params += [_scalar("anti_windup", codes[c.anti_windup], "0 clamping, 1 back-calculation, 2 none", min=0.0, max=2.0),
                _scalar("tracking_time", c.tracking_time, "back-calculation time constant", "s", min=0.0,
                        min_exclusive=True)]
-    discrete = [{"name": "q", "start": 0.0, "unit": "m.s", "description": "integral of the cart-position error"}]
+    discrete = [{"name": "q", "start": 0.0, "description": "integral of the position error [position unit s]"}]
     return ControllerGroups(("lqi.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                          "discrete": discrete},
-                            {"NX": 4, "NY": 4}, 2, d.dt, tuple(measured_fmu), output,
+                            _constants(ctx, len(measured_fmu)), 2, d.dt, tuple(measured_fmu), output,
                             "integral LQR u = sat(u_op - Kx (x - x_ref) - Ki q) with anti-windup")
 
 
@@ -115,7 +141,7 @@ def lqg_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     md = kd.model_d
     if md.n_u != 1:
         raise ValueError(f"lqg: only single-input filters are exported, got inputs {list(md.input_names)}")
-    inputs, outputs = _io(measured_fmu, built.measured, output)
+    inputs, outputs = _io(ctx, measured_fmu, output)
     params = _common_parameters(kd.dt, c.u_max, md.x_op, _check_single_input(md.u_op, "lqg"))
     params += _array("K", np.asarray(c.K).reshape(-1), "state-feedback gain on the estimate")
     params += _array("Ad", md.A, "discrete model x[k+1] = Ad x[k] + Bd u[k] (deviations)")
@@ -124,19 +150,19 @@ def lqg_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     params += _array("M", kd.M, "current-estimator (measurement-update) gain")
     params += [_scalar("form", 0.0 if c.filter.form == "current" else 1.0,
                        "0: control from x_hat[k|k] (current), 1: from x_hat[k|k-1] (predictor)", min=0.0, max=1.0)]
-    discrete = [{"name": f"x_hat_{s}", "start": 0.0, "unit": _UNITS[s],
-                 "description": f"a-priori estimate of {s} (x_hat[k|k-1])"} for s in DESIGN_STATES]
+    discrete = [{"name": f"x_hat[{i + 1}]", "start": 0.0,
+                 "description": f"a-priori estimate of {s} (x_hat[k|k-1])"} for i, s in enumerate(md.state_names)]
     return ControllerGroups(("lqg.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                          "discrete": discrete},
-                            {"NX": 4, "NY": len(measured_fmu)}, 4, kd.dt, tuple(measured_fmu), output,
+                            _constants(ctx, len(measured_fmu)), len(md.state_names), kd.dt, tuple(measured_fmu), output,
                             "steady-state Kalman filter + state feedback (LQG)")
 
 
 def pid_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     c = built.controller
-    if tuple(built.measured) != ("x", "theta"):
-        raise ValueError(f"pid: the exported cascade reads x and theta, got {list(built.measured)}")
-    inputs, outputs = _io(measured_fmu, built.measured, output)
+    if tuple(built.measured) != (ctx.plant.position, ctx.plant.angle):
+        raise ValueError(f"pid: the exported cascade reads the position and the angle, got {list(built.measured)}")
+    inputs, outputs = _io(ctx, measured_fmu, output)
     t = c.tuning
     params = [
         _scalar("dt", c.dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
@@ -161,7 +187,7 @@ def pid_table(built, ctx, measured_fmu, output) -> ControllerGroups:
         ("started", "1 once a sample was taken"))]
     return ControllerGroups(("pid.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                          "discrete": discrete},
-                            {"NX": 2, "NY": 2}, 4, c.dt, tuple(measured_fmu), output,
+                            _constants(ctx, 2), 4, c.dt, tuple(measured_fmu), output,
                             "cascade PID: angle loop inside a cart-position loop")
 
 
@@ -173,14 +199,14 @@ def _mpc_work_doubles(N: int, n_soft: int, rate: bool) -> int:
 
 
 def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
-    """The MPC's numbers come from its frozen design (:class:`designs.mpc.MPCDesign`), made the
-    way the registry makes it."""
-    from designs.mpc import mpc_design
-    from experiments.registry import _mpc_limits, _weights
+    """The MPC's numbers come from its frozen design (:class:`designs.mpc.MPCDesign`), the
+    controller's ``design``."""
+    from designs.mpc import MPCDesign
 
-    Q, R = _weights(ctx, params_cfg)
-    d = mpc_design(ctx.linear_d, params_cfg["horizon"], Q, R, **_mpc_limits(ctx))
-    inputs, outputs = _io(measured_fmu, built.measured, output)
+    d = getattr(built.controller, "design", None)
+    if not isinstance(d, MPCDesign):
+        raise ValueError("mpc: the controller carries no MPCDesign to export")
+    inputs, outputs = _io(ctx, measured_fmu, output)
     m = d.model
     params = [
         _scalar("dt", d.dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
@@ -201,7 +227,8 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
         _scalar("slack_l2", d.slack_l2, "L2 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
     ]
     if len(d.soft_index):
-        params += _array("soft_bound", d.soft_bound, "soft bounds |x_j| <= b_j of the soft states (track [m], angle [rad])")
+        params += _array("soft_bound", d.soft_bound, "soft bounds |x_j - x_op,j| <= b_j of the soft states "
+                         "(position, angle)")
     discrete = [
         {"name": "u_prev", "start": 0.0, "unit": "N", "description": "the last command"},
         {"name": "has_prev", "start": 0.0, "description": "1 once a command was given"},
@@ -210,8 +237,10 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
                         "3 QP solved to the interior-point tolerance"},
         {"name": "iterations", "start": 0.0, "description": "interior-point iterations of the last sample"},
     ]
-    constants = {"NX": 4, "NY": 4, "HORIZON": d.horizon, "NSOFT": len(d.soft_index),
-                 "HAS_RATE": int(d.dF_max is not None)}
+    if d.position_index != ctx.plant.states.index(_reference_state(ctx)):
+        raise ValueError("mpc: the design's reference state is not the plant's position")
+    constants = _constants(ctx, len(measured_fmu), HORIZON=d.horizon, NSOFT=len(d.soft_index),
+                           HAS_RATE=int(d.dF_max is not None))
     constants.update({f"SOFT_INDEX_{j}": int(i) for j, i in enumerate(d.soft_index)})
     return ControllerGroups(("mpc.c", "qp_ipm.c"), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                                     "discrete": discrete},

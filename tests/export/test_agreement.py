@@ -23,9 +23,8 @@ import pytest
 import scipy.sparse as sp
 
 from cosim.protocol import STATUS_OK, ControlStep, StatelessObserveMixin
-from designs.mpc import build_qp, mpc_design
+from designs.mpc import build_qp
 from experiments.export.compare import closed_loop, fmu_controller, setup
-from experiments.registry import _mpc_limits, _weights
 
 LINEAR = ["LQR", "pole placement", "LQI", "LQG", "PID"]
 STATES = ["x", "v", "theta", "omega"]
@@ -60,7 +59,7 @@ class ExactMPC(StatelessObserveMixin):
 
     def step(self, t, y):
         d = self.d
-        x0 = (np.asarray(y, float) - d.model.x_op) / d.x_scale
+        x0 = (np.asarray(y, float) - d.model.x_op) / d.x_scale  # the QP's state is the deviation
         l, u = self.l.copy(), self.u.copy()
         l[self.rows_x0] = u[self.rows_x0] = x0
         r = 0.0 if self.reference is None else self.reference(t) - d.model.x_op[d.position_index]
@@ -106,10 +105,7 @@ def test_mpc_fmus_equal_the_python_mpcs_in_our_master(exported, entries, experim
 def test_mpc_fmu_equals_the_exactly_solved_mpc_under_active_constraints(exported, entries):
     config = exported["large_tilt"][0]
     s = setup(config, "MPC (OSQP)")
-    params = next(c.params for c in config.controllers if c.name == "MPC (OSQP)")
-    Q, R = _weights(s.ctx, params)
-    design = mpc_design(s.ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(s.ctx))
-    exact = closed_loop(s, ExactMPC(design, s.ctx.reference))
+    exact = closed_loop(s, ExactMPC(s.built.controller.design, s.ctx.reference))
     fmu = closed_loop(s, fmu_controller(s, entries("large_tilt")["MPC (OSQP)"]))
     assert exact.success and fmu.success
     np.testing.assert_allclose(fmu.u, exact.u, rtol=0, atol=1e-6)
