@@ -2,7 +2,7 @@
 
 Each ``<kind>_table`` reads a built controller (``experiments.registry.Built``) and returns the
 groups of a sampled model (:func:`plants.variables.make_table`): inputs named as the plant
-variables the controller measures plus ``ref`` (the cart-position setpoint [m]), the output
+variables the controller measures plus ``ref`` (the position setpoint, absolute), the output
 named as the plant's control input, the design's numbers as parameters (matrices row-major as
 ``A[i,j]``), the discrete states the C keeps, and the sizes the C is written for. The C of
 each kind lives in ``designs/c`` next to the Python controllers it reproduces.
