@@ -50,14 +50,14 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         const double x_ref = j == REF_STATE ? u[U_ref] : p[P_x_op + j];
         feedback += p[P_K + j] * (x_hat - x_ref);
     }
-    y[Y_F] = clip(p[P_u_op] - feedback, -p[P_u_max], p[P_u_max]);
+    y[Y_COMMAND] = clip(p[P_u_op] - feedback, -p[P_u_max], p[P_u_max]);
     return 0;
 }
 
 void model_update(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALLOC],
                   const double y[N_OUTPUTS_ALLOC], double z[N_DISCRETE_ALLOC], double work[MODEL_WORK_ALLOC])
 {
-    const double du = y[Y_F] - p[P_u_op];
+    const double du = y[Y_COMMAND] - p[P_u_op];
     int i, j;
     (void)u;
     for (i = 0; i < NX; i++) {

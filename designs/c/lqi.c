@@ -38,7 +38,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
     u_unsat = p[P_u_op] - feedback - p[P_Ki] * z[Z_q];
     work[W_E] = tracked - u[U_ref];
     work[W_U_UNSAT] = u_unsat;
-    y[Y_F] = clip(u_unsat, -p[P_u_max], p[P_u_max]);
+    y[Y_COMMAND] = clip(u_unsat, -p[P_u_max], p[P_u_max]);
     return 0;
 }
 
@@ -46,7 +46,7 @@ void model_update(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_AL
                   const double y[N_OUTPUTS_ALLOC], double z[N_DISCRETE_ALLOC], double work[MODEL_WORK_ALLOC])
 {
     const double dt = p[P_dt];
-    const double excess = work[W_U_UNSAT] - y[Y_F];
+    const double excess = work[W_U_UNSAT] - y[Y_COMMAND];
     double dq = dt * work[W_E];
     (void)u;
     if (p[P_anti_windup] == 0.0) {

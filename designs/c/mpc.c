@@ -301,7 +301,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         mw->n_warm = k2;
     }
     command = status == 2 ? lqr_fallback(u, p) : p[P_u_op] + mw->w[0];
-    y[Y_F] = clip(command, p[P_F_min], p[P_F_max]);
+    y[Y_COMMAND] = clip(command, p[P_F_min], p[P_F_max]);
     mw->w[0] = status;  /* w is scratch now: hands the status to model_update */
     return 0;
 }
@@ -311,7 +311,7 @@ void model_update(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_AL
 {
     MpcWork *mw = (MpcWork *)work;
     (void)u; (void)p;
-    z[Z_u_prev] = y[Y_F];
+    z[Z_u_prev] = y[Y_COMMAND];
     z[Z_has_prev] = 1.0;
     z[Z_solver_status] = mw->w[0];
     z[Z_iterations] = mw->qp.iterations;

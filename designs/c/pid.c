@@ -62,7 +62,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
     work[W_D_THETA] = d_th;
     work[W_INC_POS] = inc_pos;
     work[W_INC_ANG] = inc_ang;
-    y[Y_F] = force;
+    y[Y_COMMAND] = force;
     return 0;
 }
 

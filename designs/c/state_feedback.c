@@ -24,7 +24,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         feedback += p[P_K + j] * (u[j] - x_ref);
     }
     u_unsat = p[P_u_op] - feedback;
-    y[Y_F] = clip(u_unsat, -p[P_u_max], p[P_u_max]);
+    y[Y_COMMAND] = clip(u_unsat, -p[P_u_max], p[P_u_max]);
     return 0;
 }
 

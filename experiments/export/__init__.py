@@ -63,7 +63,9 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
     """Export every controller of ``config`` into ``out/<name>/``; returns the export.json content.
 
     A controller whose kind cannot be exported (or whose design fails) is listed under
-    ``"skipped"`` with its reason; the others are exported all the same.
+    ``"skipped"`` with its reason; the others are exported all the same. A scenario whose
+    initial state an SSP cannot set (a plant without ``<state>0`` parameters, a controller
+    measuring outputs that are not states) gets no SSP; ``"ssp_skipped"`` says why.
     """
     from plants.build import build_model
     from plants.variables import make_table
@@ -111,20 +113,21 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
 
     entries = []
     for i, (c, g, table, name) in enumerate(planned):
-        ssps = {}
+        ssps, ssp_skipped = {}, {}
         for sc in config.scenarios:
             run = base_run(config, c, sc, config.seeds[0])
             plant_params = dict(run["plant"]["parameters"])
             x0 = run["scenario"]["x0"]
             plant_params.update({f"{s}0": float(x0[s]) for s in states if f"{s}0" in plant_vars})
             missing = [s for s in states if f"{s}0" not in plant_vars and x0[s] != 0.0]
-            if missing:
-                raise ValueError(f"{config.source}: scenario {sc.name!r}: the plant FMU has no initial-state "
-                                 f"parameters for {missing}; an SSP cannot set them")
-            if any(n not in x0 for n in g.inputs):
-                raise ValueError(f"{config.source}: controller {c.name!r} measures outputs that are not states "
-                                 f"({[n for n in g.inputs if n not in x0]}); an SSP cannot start them at the "
-                                 "initial state")
+            unstarted = [n for n in g.inputs if n not in x0]
+            if missing or unstarted:
+                reason = (f"the plant FMU has no initial-state parameters for {missing}" if missing else
+                          f"the controller measures outputs that are not states ({unstarted}): their start "
+                          "values at the initial state are not known here")
+                ssp_skipped[sc.name] = f"no SSP: {reason}"
+                log(f"{config.name}: {c.name}: scenario {sc.name!r}: no SSP: {reason}")
+                continue
             ref_start = next(float(v["start"]) for v in g.groups["inputs"] if v["name"] == "ref")
             ref0 = next((v for t, v in reversed(sc.setpoints) if t <= 0.0), ref_start)
             ctrl_start = {n: float(x0[n]) for n in g.inputs}
@@ -146,6 +149,7 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             "name": c.name, "kind": c.kind, "fmu": str(fmus[(i, 2)]), "fmu3": str(fmus[(i, 3)]),
             "model_identifier": table.identifier, "inputs": list(g.inputs) + ["ref"], "outputs": [g.output],
             "sample_period": g.sample_period, "parameters": len(table.parameters), "ssp": ssps,
+            "ssp_skipped": ssp_skipped,
         })
         log(f"{config.name}: {c.name} ({c.kind}) -> {fmus[(i, 2)].name}, {fmus[(i, 3)].name}, {len(ssps)} SSP")
     manifest = {
