@@ -65,3 +65,50 @@ def test_base_units(unit, expected):
 def test_unknown_unit_is_rejected():
     with pytest.raises(ValueError, match="cannot read 'furlong'"):
         base_units("furlong/s")
+
+
+def _sampled(**model):
+    base = {"identifier": "Ctl", "kind": "sampled", "sources": ["model.c"], "sample_period": "dt"}
+    base.update(model)
+    return base
+
+
+@pytest.mark.parametrize("model, groups, message", [
+    (_sampled(), {"parameters": [{"name": "dt", "start": 0.02, "min": 0.0, "min_exclusive": True}]},
+     "needs at least one [[outputs]]"),
+    (_sampled(kind="discrete"), {}, "field 'kind' is 'discrete'; allowed: continuous, sampled"),
+    (_sampled(), {"states": [{"name": "x", "start": 0.0}], "outputs": [{"name": "F", "start": 0.0}]},
+     "a sampled model has no [[states]]"),
+    (_sampled(), {"outputs": [{"name": "F", "start": 0.0}], "parameters": [{"name": "dt", "start": 0.02}]},
+     "'sample_period' must name a parameter with min = 0"),
+    (_sampled(), {"outputs": [{"name": "F", "start": 0.0}],
+                  "parameters": [{"name": "dt", "start": 0.02, "min": 0.0, "min_exclusive": True},
+                                 {"name": "K[2]", "start": 1.0}, {"name": "K[1]", "start": 1.0}]},
+     "parameter array 'K' must list its elements from [1] on"),
+    (_sampled(integration_step="dt"), {"outputs": [{"name": "F", "start": 0.0}],
+                                       "parameters": [{"name": "dt", "start": 0.02, "min": 0.0, "min_exclusive": True}]},
+     "'integration_step' applies to continuous models only"),
+])
+def test_malformed_sampled_table_is_rejected(model, groups, message):
+    from plants.variables import make_table
+
+    with pytest.raises(ValueError) as info:
+        make_table("controller table", model, groups, ROD)
+    assert str(info.value).startswith("controller table: ") and message in str(info.value), str(info.value)
+
+
+def test_sampled_table_generates_array_constants():
+    from plants.variables import make_table
+
+    table = make_table("t", _sampled(), {
+        "inputs": [{"name": "x", "start": 0.0}], "outputs": [{"name": "F", "start": 0.0}],
+        "discrete": [{"name": "q[1]", "start": 0.0}, {"name": "q[2]", "start": 0.0}],
+        "parameters": [{"name": "dt", "start": 0.02, "min": 0.0, "min_exclusive": True},
+                       {"name": "K[1]", "start": 1.0}, {"name": "K[2]", "start": 2.0}]}, ROD, constants={"NX": 2})
+    header = c_header(table)
+    for line in ("#define MODEL_KIND MODEL_KIND_SAMPLED", "#define P_K 1", "#define N_P_K 2", "#define Z_q 0",
+                 "#define NX 2", "#define P_SAMPLE_PERIOD P_dt", "    vr_K_2 = 7,"):
+        assert line in header, line
+    assert list(table.value_references()) == ["time", "x", "F", "q[1]", "q[2]", "dt", "K[1]", "K[2]"]
+    xml = model_description(table, 2)
+    assert 'causality="output" variability="discrete" initial="calculated"' in xml and "<ModelExchange" not in xml
