@@ -36,9 +36,9 @@ def setup(config: ExperimentConfig, name: str, scenario: int = 0) -> Setup:
 
     c = next(c for c in config.controllers if c.name == name)
     run = base_run(config, c, config.scenarios[scenario], config.seeds[0])
-    ctx = design_context(run, str(config.plant.fmu))
+    ctx = design_context(run, str(config.plant.fmu), linear=KINDS[c.kind].linear_model)
     built = KINDS[c.kind].factory(ctx, c.params)
-    states = ctx.plant.states
+    states = tuple(run["plant"]["states"])
     outputs = tuple(built.measured)
     plant = _plant(run, str(config.plant.fmu), ctx.plant, outputs)
     schedule = Schedule(duration=run["duration"], control_period=run["control_period"], comm_step=run["comm_step"])
