@@ -38,6 +38,10 @@ DEFAULT_OSQP_SETTINGS: dict = dict(
     adaptive_rho=True, warm_starting=True, max_iter=50, verbose=False,
 )
 
+#: A row counts as active at OSQP's unfinished iterate when it is this close to its bound (in
+#: the scaled units): the rows whose multipliers seed the active-set polish.
+POLISH_ACTIVE_TOL = 1e-3
+
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 _INFTY = QP_INFTY
 
@@ -143,6 +147,7 @@ class OsqpMPC(LinearMPCController):
 
             self._polisher = ActiveSetMPC(design, reference=reference, on_failure=on_failure, retry=False)
             self._polish_map = _dual_map(self._polisher.cq.blocks, L)
+            self._A_rows = qp.A.tocsr()[self._polish_map[0]]
         # index arrays and buffers for the hot path
         self._rows_x0 = L.row_initial()
         self._z_u0 = L.u(0)
@@ -242,7 +247,7 @@ class OsqpMPC(LinearMPCController):
             status_val, status, iterations = -1, f"exception: {exc}", -1
         used = "osqp"
         if status_val != _SOLVED and self._polisher is not None and status_val != -1:
-            polished = self._polish(t, y, y_dual)
+            polished = self._polish(t, y, z, y_dual)
             if polished is not None:
                 self._z_prev = z
                 self._y_prev = y_dual
@@ -282,12 +287,19 @@ class OsqpMPC(LinearMPCController):
         }
         return self._solved(t0, u_cmd, STATUS_OK if used == "osqp" else STATUS_OK_RETRY, extras, r_abs)
 
-    def _polish(self, t: float, y_state: np.ndarray, y_dual: np.ndarray) -> ControlStep | None:
-        """The exact optimum from OSQP's unfinished iterate: its inequality multipliers seed the
-        dual active-set kernel on the condensed QP (designs.mpc_active_set), which finishes the
-        active set; None if the kernel gives up too."""
+    def _polish(self, t: float, y_state: np.ndarray, z: np.ndarray, y_dual: np.ndarray) -> ControlStep | None:
+        """The exact optimum from OSQP's unfinished iterate: the multipliers of the rows that are
+        active at its primal iterate (within ``POLISH_ACTIVE_TOL`` of the bound, multiplier of
+        the bound's sign) seed the dual active-set kernel on the condensed QP
+        (designs.mpc_active_set), which finishes the active set; None if it gives up too.
+        ADMM's multipliers of inactive rows are small but not zero; left in, they would start
+        the kernel from a large, partly dependent free set."""
         rows, sign = self._polish_map
-        self._polisher.set_multipliers(sign * y_dual[rows])
+        Az = self._A_rows @ z
+        lam = sign * y_dual[rows]
+        gap = np.where(sign > 0, self._u[rows] - Az, Az - self._l[rows])
+        lam[(gap > POLISH_ACTIVE_TOL) | (lam <= 0.0)] = 0.0
+        self._polisher.set_multipliers(lam)
         self._polisher._u_applied = self._u_applied
         self._polisher._u_cmd_last = self._u_cmd_last
         step = self._polisher._step(t, y_state, 2)
