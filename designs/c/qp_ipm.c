@@ -251,7 +251,7 @@ static int equality_qp(QpWork *qp, const double *L, const double *g, const doubl
  * feasible with multipliers >= 0 (the exact optimum, kept in w; returns 1) or the rounds run out
  * (w unchanged; returns 0). */
 #define POLISH_ROUNDS 20
-#define WARM_ROUNDS 6
+#define WARM_ROUNDS 30
 static int active_set_rounds(QpWork *qp, const double *L, const double *g, const double *h, int m, double *w,
                              double scale_p, int na, int rounds)
 {
