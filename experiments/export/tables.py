@@ -281,6 +281,9 @@ def controller_groups(kind: str, built, ctx, measured_fmu: tuple[str, ...], outp
     """The groups of ``kind``'s table; ValueError for a kind or design that cannot be exported."""
     if kind not in TABLES:
         raise ValueError(not_exported(kind, params))
+    if ctx.plant.n_x != 4:
+        raise ValueError(f"the exported C controllers are written for the cart-pole's four states; the plant has "
+                         f"{ctx.plant.n_x} ({', '.join(ctx.plant.states)})")
     if TABLES[kind] is mpc_table:
         return mpc_table(built, ctx, measured_fmu, output, params)
     return TABLES[kind](built, ctx, measured_fmu, output)
