@@ -53,6 +53,8 @@ def write_sources(table: ModelTable, fmi_version: int, sources_dir: Path) -> lis
         shutil.copyfile(path, sources_dir / path.name)
     for extra in sorted(table.folder.glob("*.h")):
         shutil.copyfile(extra, sources_dir / extra.name)
+    for extra in table.includes:
+        shutil.copyfile(extra, sources_dir / extra.name)
     (sources_dir / "model_variables.h").write_text(codegen.c_header(table), encoding="utf-8")
     (sources_dir / "model_variables.c").write_text(codegen.c_source(table), encoding="utf-8")
     if fmi_version == 3:

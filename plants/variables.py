@@ -121,7 +121,9 @@ class ModelTable:
     ``"continuous"`` or ``"sampled"``; ``integration_step`` (continuous) and ``sample_period``
     (sampled) name parameters, "" where they do not apply. ``constants`` become
     ``#define NAME value`` in the generated header (sizes the C is written for), ``work_size``
-    the doubles of scratch a sampled model's ``model_output`` gets.
+    the doubles of scratch a sampled model's ``model_output`` gets. ``includes`` are files
+    from elsewhere that the sources ``#include`` (e.g. a solver kernel shared with the Python
+    side): shipped in ``sources/`` next to them, not compiled on their own.
     """
 
     identifier: str
@@ -142,6 +144,7 @@ class ModelTable:
     initial_parameters: bool = False
     constants: tuple[tuple[str, int], ...] = ()
     work_size: int = 0
+    includes: tuple[Path, ...] = ()
     default_step: float = 0.01
     default_stop: float = 10.0
 
@@ -177,7 +180,8 @@ class ModelTable:
         }
         if self.kind != "continuous":
             content.update(kind=self.kind, sample_period=self.sample_period, constants=list(self.constants),
-                           work_size=self.work_size, sources=list(self.sources))
+                           work_size=self.work_size, sources=list(self.sources),
+                           includes=[p.name for p in self.includes])
         digest = hashlib.sha256(json.dumps(content, sort_keys=True).encode("utf-8")).digest()
         return "{" + str(uuid.UUID(bytes=digest[:16], version=4)) + "}"
 
@@ -260,7 +264,7 @@ def load_table(path: str | Path) -> ModelTable:
 
 
 def make_table(where: str | Path, model: dict, groups: dict, folder: str | Path, *,
-               constants: dict[str, int] | None = None, work_size: int = 0,
+               constants: dict[str, int] | None = None, work_size: int = 0, includes=(),
                default_step: float = 0.01, default_stop: float = 10.0) -> ModelTable:
     """Validate a table given as data (the content of ``model.toml``) and build it.
 
@@ -345,6 +349,12 @@ def make_table(where: str | Path, model: dict, groups: dict, folder: str | Path,
             raise ValueError(f"{path}: constant {name!r} = {value!r} must be a C identifier and an integer")
     if isinstance(work_size, bool) or not isinstance(work_size, int) or work_size < 0:
         raise ValueError(f"{path}: work_size must be an integer >= 0, got {work_size!r}")
+    includes = tuple(Path(f).resolve() for f in includes)
+    for f in includes:
+        if not f.is_file():
+            raise ValueError(f"{path}: included file {f} not found")
+        if f.name in sources or f.name in {"model_variables.h", "model_variables.c"}:
+            raise ValueError(f"{path}: included file {f.name!r} has the name of a source of the model")
     return ModelTable(
         identifier=identifier,
         description=str(model.get("description", "")),
@@ -364,6 +374,7 @@ def make_table(where: str | Path, model: dict, groups: dict, folder: str | Path,
         initial_parameters=flags["initial_parameters"],
         constants=tuple(sorted(constants.items())),
         work_size=work_size,
+        includes=includes,
         default_step=float(default_step),
         default_stop=float(default_stop),
     )

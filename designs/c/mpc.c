@@ -1,41 +1,53 @@
 /*
- * Linear MPC, the C twin of designs.mpc (the problem) and designs.mpc_osqp.OsqpMPC (the
- * controller), with its QP solved here by a dense primal-dual interior-point method on the
- * condensed problem (qp_ipm.c). In deviation variables from (x_op, u_op), at every sample:
+ * Linear MPC, the C twin of designs.mpc (the problem) and designs.mpc_active_set.ActiveSetMPC
+ * (the controller), with its QP solved by the same dual active-set kernel as the Python
+ * controller: designs/csrc/mpc_dual_as.c, included here as it is (the FMU carries that file
+ * among its sources).
  *
- *   minimize   sum_{k<N} (x_k - r)' Q (x_k - r) + R u_k^2 + (x_N - r)' S (x_N - r)
+ * In scaled deviation variables x~ = (x - x_op) / x_scale, u~ = (u - u_op) / u_scale, at every
+ * sample:
+ *
+ *   minimize   sum_{k<N} (x~_k - r~)' Q~ (x~_k - r~) + R~ u~_k^2 + (x~_N - r~)' S~ (x~_N - r~)
  *              + sum_{k=1..N} sum_j rho1 sigma_kj + rho2 sigma_kj^2
- *   subject to x_0 = x(t), x_{k+1} = A x_k + B u_k                  (eliminated: condensed)
- *              F_min <= u_op + u_k <= F_max                          (hard)
- *              |u_k - u_{k-1}| <= dF_max, u_{-1} = the last command  (hard, HAS_RATE)
- *              |x_kj| <= b_j (1 + sigma_kj), sigma >= 0  (soft, NSOFT states, about x_op)
+ *   subject to x~_0 = x~(t), x~_{k+1} = A~ x~_k + B~ u~_k              (eliminated: condensed)
+ *              F_min <= u_op + u_k <= F_max                             (hard)
+ *              |u_k - u_{k-1}| <= dF_max, u_{-1} = the last command     (hard, HAS_RATE)
+ *              |x_kj - x_op,j| <= b_j (1 + sigma_kj), sigma >= 0        (soft, NSOFT states)
  *
- * with r = (ref - x_op,position) e_position held over the horizon. The decision vector is
- * w = [u_0 .. u_{N-1} | sigma_1 .. sigma_N]. The condensed Hessian and the maps from x(t) and
- * ref to the linear cost and the bounds are built once, when initialization ends, from the
- * design's numbers (parameters A, B, Q, R, S, bounds, weights). Every sample first tries the
- * unconstrained optimum (the LQR rollout, sigma = 0): when it violates no bound it is the
- * exact solution; otherwise the active set of the last exact solution, shifted by one stage,
- * starts a few active-set rounds on the exact equality-constrained problem (the warm start),
- * and when they do not reach the optimum the interior-point method solves the QP. The optimum
- * is unique (H > 0), so the warm start, kept in the scratch work and not in the FMU state,
- * changes only how fast a sample is solved, never its result. If that does not
- * converge, the command falls back to the LQR law sat(u_op - K (x - x_ref)) and
- * solver_status says so (0 solved and polished, 1 unconstrained optimum, 2 fallback, 3 solved
- * by the interior-point method to its tolerance, not polished).
+ * with r the setpoint's deviation held over the horizon. When initialization ends, the
+ * condensed QP (designs.mpc_active_set.condense: the same rows in the same order, the same
+ * stage shift of the warm start) and its dual (dual_data: G = C H^-1 C', the maps of the
+ * parameter p = (x~(t), r, u~_last, 1)) are computed here from the design's numbers, the FMU
+ * parameters A, B, Q, R, S, bounds, slack weights and scaling. The parameters are therefore
+ * the one source of truth of the FMU, as the MPCDesign is of the Python controller; both
+ * sides derive the kernel's arrays from them by the same formulas.
+ *
+ * A sample is one kernel call, warm started as the Python controller is: from the last
+ * sample's dual variables shifted by one stage after a solved sample, cold after a failed one
+ * and at the first sample. The warm start lives in the scratch work (not in the FMU state) and
+ * advances once per sample; the optimum is unique (H > 0), so it changes how fast a sample is
+ * solved, not its result. If the kernel reports no solution (iteration limit, not finite) the
+ * command falls back to the LQR law sat(u_op - K (x - x_ref)) (the Python controller first
+ * retries with Clarabel). solver_status: 0 QP solved with active rows, 1 the unconstrained
+ * optimum violated no row, 2 LQR fallback.
  */
 #include <math.h>
 #include <string.h>
 
 #include "controller.h"
-#include "qp_ipm.h"
+#include "mpc_dual_as.c"
 
 #define N HORIZON
 #define NS NSOFT
-#define NW (N * (1 + NS))
+#define NP (NX + 3)                          /* p = (x~(t), r, u~_last, 1) */
+#define I_R NX
+#define I_UL (NX + 1)
+#define I_ONE (NX + 2)
 #define N_RATE_ROWS (HAS_RATE ? 2 * N : 0)
-#define NC (2 * N + N_RATE_ROWS + 3 * N * NS)
-#define NNZ_MAX (2 * N + 2 * N_RATE_ROWS + 2 * NS * (N * (N + 1) / 2 + N) + N * NS + 1)
+#define N_SOFT_ROWS (2 * N * NS)
+#define M (2 * N + N_RATE_ROWS + N_SOFT_ROWS)  /* rows of the condensed QP */
+#define NV (M + N_SOFT_ROWS)                   /* dual variables: one per row, one beta per soft row */
+#define ROW_OFF 1e30                           /* added to a row's w: the row can never be violated */
 
 #if NS > 0
 static const int SOFT_INDEX_OF[NS > 0 ? NS : 1] = {
@@ -47,190 +59,283 @@ static const int SOFT_INDEX_OF[NS > 0 ? NS : 1] = {
 #endif
 
 typedef struct {
-    double H[NW * NW];        /* condensed Hessian of 1/2 w'Hw + g'w */
-    double L_uu[N * N];       /* Cholesky factor of its input block (the unconstrained solve) */
-    double L[NW * NW];        /* Cholesky factor of H (the polish of the interior-point solution) */
-    double Fx[N * NX];        /* g_u = Fx x(t) + Fr r */
-    double Fr[N];
-    double h0[NC];            /* G w <= h0 + Hx x(t) (+ the last command in the first rate rows) */
-    double Hx[NC * NX];
-    QpWork qp;                /* G in compressed rows, the interior-point scratch */
-    int row_rate0;            /* first of the two rate rows of u_0 (the last rows), -1 = none */
-    double g[NW];
-    double h[NC];
-    double w[NW];
-    int shift[NC];            /* row -> the same row one stage earlier (-1: none): the warm start */
-    int warm[NC];             /* the last solution's active rows, shifted */
-    int n_warm;
-    double Pm[N][NX];         /* A^m B, m = 0..N-1 (initialization only) */
-    double Ak[N + 1][NX][NX]; /* A^k, k = 0..N (initialization only) */
+    mpc_das das;
+    /* the kernel's design data (designs.mpc_active_set.DualData) */
+    double G[M * M], Wp[M * NP], Zp[N * NP], Yt[M * N], brk[M], curv[M], sgain[M];
+    int shift[M], vrow[NV], vbeta[M];
+    /* the kernel's state and work space */
+    double x[NV], x_prev[NV], w[M], y[NV], dir[NV], L[NV * NV], grad[M];
+    int free_idx[NV], where[NV];
+    /* per sample */
+    double p[NP], z[N], w_on[M], w_first[M], info[3];
+    int warm, status;
+    /* initialization only: the condensed QP (designs.mpc_active_set.CondensedQP) */
+    double H[N * N], Fp[N * NP], C[M * N], Hp[M * NP], e[M];
+    double Phi[(N + 1) * NX * NX], Gam[(N + 1) * NX * N], At[NX * NX], Bt[NX];
+    double HiF[N * NP], Y[N * M];
 } MpcWork;
 
 typedef char mpc_work_fits_in_the_model_work[(sizeof(MpcWork) <= MODEL_WORK_ALLOC * sizeof(double)) ? 1 : -1];
 
-#define MATRIX(base, i, j) p[(base) + (i) * NX + (j)]
+#define PAR(base, i, j) p[(base) + (i) * NX + (j)]
 
-/* A^m B for m = 0..N-1 (columns of the condensed prediction) and A^k for k = 0..N. */
-static void powers(const double p[], double Pm[N][NX], double Ak[N + 1][NX][NX])
+/* The kernel's pointers into the work (set at every call: the work is where the instance is). */
+static void bind(MpcWork *mw)
 {
-    int k, i, j, l;
-    for (i = 0; i < NX; i++)
-        for (j = 0; j < NX; j++) Ak[0][i][j] = i == j ? 1.0 : 0.0;
-    for (k = 1; k <= N; k++)
-        for (i = 0; i < NX; i++)
-            for (j = 0; j < NX; j++) {
-                double sum = 0.0;
-                for (l = 0; l < NX; l++) sum += MATRIX(P_A, i, l) * Ak[k - 1][l][j];
-                Ak[k][i][j] = sum;
-            }
-    for (i = 0; i < NX; i++) Pm[0][i] = p[P_B + i];
-    for (k = 1; k < N; k++)
-        for (i = 0; i < NX; i++) {
-            double sum = 0.0;
-            for (l = 0; l < NX; l++) sum += MATRIX(P_A, i, l) * Pm[k - 1][l];
-            Pm[k][i] = sum;
+    mpc_das *s = &mw->das;
+    s->G = mw->G; s->Wp = mw->Wp; s->Zp = mw->Zp; s->Yt = mw->Yt; s->Xp = NULL;
+    s->brk = mw->brk; s->curv = mw->curv; s->sgain = mw->sgain; s->shift = mw->shift;
+    s->vrow = mw->vrow; s->vbeta = mw->vbeta;
+    s->x = mw->x; s->x_prev = mw->x_prev; s->w = mw->w; s->y = mw->y; s->dir = mw->dir; s->L = mw->L;
+    s->grad = mw->grad; s->free_idx = mw->free_idx; s->where = mw->where;
+}
+
+/* In-place Cholesky A = L L' of an n x n row-major matrix (lower triangle); 0 on success. */
+static int cholesky(double *A, int n)
+{
+    int i, j, k;
+    for (j = 0; j < n; j++) {
+        double d = A[j * n + j];
+        for (k = 0; k < j; k++) d -= A[j * n + k] * A[j * n + k];
+        if (!(d > 0.0)) return 1;
+        d = sqrt(d);
+        A[j * n + j] = d;
+        for (i = j + 1; i < n; i++) {
+            double v = A[i * n + j];
+            for (k = 0; k < j; k++) v -= A[i * n + k] * A[j * n + k];
+            A[i * n + j] = v / d;
         }
+    }
+    return 0;
 }
 
-static double weight(const double p[], int k, int i, int j)
+/* X = (L L')^-1 B for the n x n factor L and the n x ncol matrix B (row-major, in place in X). */
+static void cholesky_solve(const double *L, int n, double *X, int ncol)
 {
-    return k == N ? MATRIX(P_S, i, j) : MATRIX(P_Q, i, j);
+    int i, k, c;
+    for (c = 0; c < ncol; c++) {
+        for (i = 0; i < n; i++) {
+            double v = X[i * ncol + c];
+            for (k = 0; k < i; k++) v -= L[i * n + k] * X[k * ncol + c];
+            X[i * ncol + c] = v / L[i * n + i];
+        }
+        for (i = n - 1; i >= 0; i--) {
+            double v = X[i * ncol + c];
+            for (k = i + 1; k < n; k++) v -= L[k * n + i] * X[k * ncol + c];
+            X[i * ncol + c] = v / L[i * n + i];
+        }
+    }
 }
 
-/* a' W_k b */
-static double quad(const double p[], int k, const double a[NX], const double b[NX])
+/* One block of rows (designs.mpc_active_set.condense): the shift of its k-th row. */
+static void block_shift(int *shift, int start, int count, int per_stage)
 {
-    double sum = 0.0;
-    int i, j;
-    for (i = 0; i < NX; i++)
-        for (j = 0; j < NX; j++) sum += a[i] * weight(p, k, i, j) * b[j];
-    return sum;
+    int i;
+    for (i = 0; i < count; i++) shift[start + i] = i < count - per_stage ? start + i + per_stage : -1;
 }
 
-static void add_entry(QpWork *qp, int col, double val)
+/* condense(design): H, Fp, C, Hp, e and the shift, in the scaled variables. */
+static void condense(MpcWork *mw, const double p[])
 {
-    qp->col[qp->nnz] = col;
-    qp->val[qp->nnz] = val;
-    qp->nnz++;
+    const double Du = p[P_u_scale];
+    const double *Dx = p + P_x_scale;
+    double *Phi = mw->Phi, *Gam = mw->Gam;
+    int i, j, k, l, c, r;
+
+    for (i = 0; i < NX; i++) {
+        for (j = 0; j < NX; j++) mw->At[i * NX + j] = PAR(P_A, i, j) * Dx[j] / Dx[i];
+        mw->Bt[i] = p[P_B + i] * Du / Dx[i];
+    }
+    /* x~_k = Phi_k x~0 + Gam_k u~, k = 0..N */
+    memset(Phi, 0, sizeof mw->Phi);
+    memset(Gam, 0, sizeof mw->Gam);
+    for (i = 0; i < NX; i++) Phi[i * NX + i] = 1.0;
+    for (k = 0; k < N; k++) {
+        const double *P0 = Phi + k * NX * NX, *G0 = Gam + k * NX * N;
+        double *P1 = Phi + (k + 1) * NX * NX, *G1 = Gam + (k + 1) * NX * N;
+        for (i = 0; i < NX; i++) {
+            for (j = 0; j < NX; j++) {
+                double v = 0.0;
+                for (l = 0; l < NX; l++) v += mw->At[i * NX + l] * P0[l * NX + j];
+                P1[i * NX + j] = v;
+            }
+            for (c = 0; c < N; c++) {
+                double v = 0.0;
+                for (l = 0; l < NX; l++) v += mw->At[i * NX + l] * G0[l * N + c];
+                G1[i * N + c] = v;
+            }
+            G1[i * N + k] = mw->Bt[i];
+        }
+    }
+    /* cost: H = 2 R~ I + sum_k 2 Gam_k' W~_k Gam_k, Fp = sum_k 2 Gam_k' W~_k [Phi_k, -e_pos / Dx_pos] */
+    memset(mw->H, 0, sizeof mw->H);
+    memset(mw->Fp, 0, sizeof mw->Fp);
+    for (i = 0; i < N; i++) mw->H[i * N + i] = 2.0 * p[P_R] * Du * Du;
+    for (k = 1; k <= N; k++) {
+        const double *Gk = Gam + k * NX * N, *Pk = Phi + k * NX * NX;
+        const int W = k == N ? P_S : P_Q;
+        double GW[N * NX];  /* Gam_k' W~_k, N x NX */
+        for (c = 0; c < N; c++)
+            for (j = 0; j < NX; j++) {
+                double v = 0.0;
+                for (l = 0; l < NX; l++) v += Gk[l * N + c] * PAR(W, l, j) * Dx[l] * Dx[j];
+                GW[c * NX + j] = v;
+            }
+        for (c = 0; c < N; c++) {
+            for (l = 0; l < N; l++) {
+                double v = 0.0;
+                for (j = 0; j < NX; j++) v += GW[c * NX + j] * Gk[j * N + l];
+                mw->H[c * N + l] += 2.0 * v;
+            }
+            for (l = 0; l < NX; l++) {
+                double v = 0.0;
+                for (j = 0; j < NX; j++) v += GW[c * NX + j] * Pk[j * NX + l];
+                mw->Fp[c * NP + l] += 2.0 * v;
+            }
+            mw->Fp[c * NP + I_R] -= 2.0 * GW[c * NX + REF_STATE] / Dx[REF_STATE];
+        }
+    }
+    for (i = 0; i < N; i++)
+        for (l = 0; l < i; l++) mw->H[i * N + l] = mw->H[l * N + i] = 0.5 * (mw->H[i * N + l] + mw->H[l * N + i]);
+
+    /* rows: input_upper, input_lower, rate_upper, rate_lower, soft_upper, soft_lower */
+    memset(mw->C, 0, sizeof mw->C);
+    memset(mw->Hp, 0, sizeof mw->Hp);
+    memset(mw->e, 0, sizeof mw->e);
+    r = 0;
+    for (i = 0; i < N; i++) {
+        mw->C[(r + i) * N + i] = 1.0;
+        mw->Hp[(r + i) * NP + I_ONE] = (p[P_F_max] - p[P_u_op]) / Du;
+    }
+    block_shift(mw->shift, r, N, 1);
+    r += N;
+    for (i = 0; i < N; i++) {
+        mw->C[(r + i) * N + i] = -1.0;
+        mw->Hp[(r + i) * NP + I_ONE] = -(p[P_F_min] - p[P_u_op]) / Du;
+    }
+    block_shift(mw->shift, r, N, 1);
+    r += N;
+#if HAS_RATE
+    {
+        int sign;
+        for (sign = 1; sign >= -1; sign -= 2) {
+            for (i = 0; i < N; i++) {
+                mw->C[(r + i) * N + i] = sign;
+                if (i > 0) mw->C[(r + i) * N + i - 1] = -sign;
+                mw->Hp[(r + i) * NP + I_ONE] = p[P_dF_max] / Du;
+            }
+            mw->Hp[r * NP + I_UL] = sign;
+            block_shift(mw->shift, r, N, 1);
+            r += N;
+        }
+    }
+#endif
+#if NS > 0
+    {
+        int sign;
+        for (sign = 1; sign >= -1; sign -= 2) {
+            for (k = 1; k <= N; k++)
+                for (j = 0; j < NS; j++) {
+                    const int st = SOFT_INDEX_OF[j], row = r + (k - 1) * NS + j;
+                    const double b = p[P_soft_bound + j] / Dx[st];
+                    for (c = 0; c < N; c++) mw->C[row * N + c] = sign * Gam[k * NX * N + st * N + c];
+                    for (l = 0; l < NX; l++) mw->Hp[row * NP + l] = -sign * Phi[k * NX * NX + st * NX + l];
+                    mw->Hp[row * NP + I_ONE] = b;
+                    mw->e[row] = b;
+                }
+            block_shift(mw->shift, r, N * NS, NS);
+            r += N * NS;
+        }
+    }
+#endif
+}
+
+/* dual_data(cq): G, Wp, Zp, Yt, breakpoints; 0, or 2 when H is not positive definite. */
+static int dual_data(MpcWork *mw, const double p[])
+{
+    const double rho1 = p[P_slack_l1], rho2 = p[P_slack_l2];
+    int i, j, k;
+    if (cholesky(mw->H, N) != 0) return 2;
+    for (i = 0; i < N; i++)
+        for (j = 0; j < M; j++) mw->Y[i * M + j] = mw->C[j * N + i];
+    cholesky_solve(mw->H, N, mw->Y, M);             /* H^-1 C' */
+    memcpy(mw->HiF, mw->Fp, sizeof mw->HiF);
+    cholesky_solve(mw->H, N, mw->HiF, NP);          /* H^-1 Fp */
+    for (i = 0; i < M; i++)
+        for (j = 0; j < M; j++) {
+            double v = 0.0;
+            for (k = 0; k < N; k++) v += mw->C[i * N + k] * mw->Y[k * M + j];
+            mw->G[i * M + j] = v;
+        }
+    for (i = 0; i < M; i++)
+        for (j = 0; j < i; j++) mw->G[i * M + j] = mw->G[j * M + i] = 0.5 * (mw->G[i * M + j] + mw->G[j * M + i]);
+    for (i = 0; i < M; i++) {
+        for (j = 0; j < NP; j++) {
+            double v = mw->Hp[i * NP + j];
+            for (k = 0; k < N; k++) v += mw->C[i * N + k] * mw->HiF[k * NP + j];
+            mw->Wp[i * NP + j] = v;
+        }
+        for (k = 0; k < N; k++) mw->Yt[i * N + k] = mw->Y[k * M + i];
+        if (mw->e[i] > 0.0) {
+            mw->brk[i] = rho1 / mw->e[i];
+            mw->curv[i] = mw->e[i] * mw->e[i] / (2.0 * rho2);
+            mw->sgain[i] = mw->e[i] / (2.0 * rho2);
+        } else {
+            mw->brk[i] = HUGE_VAL;
+            mw->curv[i] = mw->sgain[i] = 0.0;
+        }
+    }
+    for (i = 0; i < N; i++)
+        for (j = 0; j < NP; j++) mw->Zp[i * NP + j] = -mw->HiF[i * NP + j];
+    /* variables: the m rows, then one beta per soft row */
+    k = M;
+    for (i = 0; i < M; i++) {
+        mw->vrow[i] = i;
+        mw->vbeta[i] = mw->e[i] > 0.0 && k < NV ? k : -1;
+        if (mw->e[i] > 0.0 && k < NV) mw->vrow[k++] = i;
+    }
+    return k == NV ? 0 : 3;
 }
 
 int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALLOC],
                      double z[N_DISCRETE_ALLOC], double work[MODEL_WORK_ALLOC])
 {
     MpcWork *mw = (MpcWork *)work;
-    QpWork *qp = &mw->qp;
-    double (*Pm)[NX] = mw->Pm;
-    double (*Ak)[NX][NX] = mw->Ak;
-    int i, l, k, j, r;
+    mpc_das *s = &mw->das;
+    int i, code;
     (void)u;
 
     if (!(p[P_F_min] < p[P_F_max]) || !(p[P_F_min] <= p[P_u_op] && p[P_u_op] <= p[P_F_max])) {
         return 1;
     }
-    powers(p, Pm, Ak);
-    memset(mw->H, 0, sizeof mw->H);
-    /* ---- cost: inputs */
-    for (i = 0; i < N; i++) {
-        for (l = 0; l <= i; l++) {
-            double sum = i == l ? 2.0 * p[P_R] : 0.0;
-            for (k = i + 1; k <= N; k++) sum += 2.0 * quad(p, k, Pm[k - 1 - i], Pm[k - 1 - l]);
-            mw->H[i * NW + l] = mw->H[l * NW + i] = sum;
-        }
-        for (j = 0; j < NX; j++) {
-            double sum = 0.0;
-            for (k = i + 1; k <= N; k++) {
-                double column[NX];
-                int m;
-                for (m = 0; m < NX; m++) column[m] = Ak[k][m][j];
-                sum += 2.0 * quad(p, k, Pm[k - 1 - i], column);
-            }
-            mw->Fx[i * NX + j] = sum;
-        }
-        {
-            double e[NX] = {0};
-            double sum = 0.0;
-            e[REF_STATE] = 1.0;
-            for (k = i + 1; k <= N; k++) sum -= 2.0 * quad(p, k, Pm[k - 1 - i], e);
-            mw->Fr[i] = sum;
-        }
+    condense(mw, p);
+    code = dual_data(mw, p);
+    if (code != 0) {
+        return code;
     }
-    /* ---- cost: slacks */
-    for (i = N; i < NW; i++) mw->H[i * NW + i] = 2.0 * p[P_slack_l2];
-    for (i = 0; i < N; i++)
-        for (l = 0; l < N; l++) mw->L_uu[i * N + l] = mw->H[i * NW + l];
-    if (qp_cholesky(mw->L_uu, N) != 0) {
-        return 2;
-    }
-    memcpy(mw->L, mw->H, sizeof mw->L);
-    if (qp_cholesky(mw->L, NW) != 0) {
-        return 2;
-    }
-
-    /* ---- constraints, row by row */
-    qp->n = NW;
-    qp->n_dense = N;  /* the slacks are separable: diagonal in H, one per row of G */
-    qp->nnz = 0;
-    memset(mw->Hx, 0, sizeof mw->Hx);
-    r = 0;
-    for (i = 0; i < N; i++) {   /* u_op + u_i <= F_max, -(u_op + u_i) <= -F_min */
-        qp->row_start[r] = qp->nnz; add_entry(qp, i, 1.0); mw->h0[r++] = p[P_F_max] - p[P_u_op];
-        qp->row_start[r] = qp->nnz; add_entry(qp, i, -1.0); mw->h0[r++] = p[P_u_op] - p[P_F_min];
-    }
+    bind(mw);
+    s->n = N;
+    s->m = M;
+    s->n_p = NP;
+    s->n_xp = 0;  /* no predicted states: the FMU has no output for them */
+    s->n_v = NV;
+    s->max_iter = (int)p[P_qp_max_iter];
+    s->tol = p[P_qp_tol];
+    memset(mw->x_prev, 0, sizeof mw->x_prev);
+    for (i = 0; i < M; i++) mw->w_on[i] = mw->w_first[i] = 0.0;
 #if HAS_RATE
-    for (i = 1; i < N; i++) {   /* |u_i - u_{i-1}| <= dF_max */
-        qp->row_start[r] = qp->nnz; add_entry(qp, i - 1, -1.0); add_entry(qp, i, 1.0); mw->h0[r++] = p[P_dF_max];
-        qp->row_start[r] = qp->nnz; add_entry(qp, i - 1, 1.0); add_entry(qp, i, -1.0); mw->h0[r++] = p[P_dF_max];
-    }
+    mw->w_first[2 * N] = ROW_OFF;       /* before the first move: the rate rows of u_0 off */
+    mw->w_first[3 * N] = ROW_OFF;
 #endif
-#if NS > 0
-    for (k = 1; k <= N; k++) {
-        for (j = 0; j < NS; j++) {
-            const int state = SOFT_INDEX_OF[j];
-            const double b = p[P_soft_bound + j];
-            const int slack = N + (k - 1) * NS + j;
-            int sign_row;
-            for (sign_row = 1; sign_row >= -1; sign_row -= 2) {
-                /* sign x_k - b sigma <= b, x_k = A^k x(t) + sum_i A^(k-1-i) B u_i (deviations) */
-                qp->row_start[r] = qp->nnz;
-                for (i = 0; i < k; i++) add_entry(qp, i, sign_row * Pm[k - 1 - i][state]);
-                add_entry(qp, slack, -b);
-                mw->h0[r] = b;
-                for (l = 0; l < NX; l++) mw->Hx[r * NX + l] = -sign_row * Ak[k][state][l];
-                r++;
-            }
-            qp->row_start[r] = qp->nnz; add_entry(qp, slack, -1.0); mw->h0[r++] = 0.0;  /* sigma >= 0 */
-        }
-    }
-#endif
-#if HAS_RATE
-    mw->row_rate0 = r;          /* |u_0 - u_prev| <= dF_max, enabled once a command was given */
-    qp->row_start[r] = qp->nnz; add_entry(qp, 0, 1.0); mw->h0[r++] = p[P_dF_max];
-    qp->row_start[r] = qp->nnz; add_entry(qp, 0, -1.0); mw->h0[r++] = p[P_dF_max];
-#else
-    mw->row_rate0 = -1;
-#endif
-    qp->row_start[r] = qp->nnz;
-    qp->m = r;
-    /* warm start: a constraint of stage i now is the one of stage i - 1 at the next sample */
-    for (i = 0; i < r; i++) mw->shift[i] = -1;
-    for (i = 2; i < 2 * N; i++) mw->shift[i] = i - 2;                 /* force bounds */
-#if HAS_RATE
-    for (i = 2; i < 2 * (N - 1); i++) mw->shift[2 * N + i] = 2 * N + i - 2;  /* rate bounds */
-    mw->shift[mw->row_rate0] = mw->row_rate0;
-    mw->shift[mw->row_rate0 + 1] = mw->row_rate0 + 1;
-#endif
-#if NS > 0
-    {
-        const int soft_base = 2 * N + (HAS_RATE ? 2 * (N - 1) : 0);  /* the rate rows of u_0 come last */
-        for (i = 3 * NS; i < 3 * N * NS; i++) mw->shift[soft_base + i] = soft_base + i - 3 * NS;
-    }
-#endif
-    mw->n_warm = 0;
+    memset(mw->p, 0, sizeof mw->p);
+    mw->p[I_ONE] = 1.0;
+    mw->warm = 0;
+    mw->status = 0;
     z[Z_u_prev] = p[P_u_op];
     z[Z_has_prev] = 0.0;
     z[Z_solver_status] = 0.0;
     z[Z_iterations] = 0.0;
-    return r == NC && qp->nnz <= NNZ_MAX ? 0 : 3;
+    return 0;
 }
 
 static double lqr_fallback(const double u[], const double p[])
@@ -248,61 +353,33 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
                  const double z[N_DISCRETE_ALLOC], double y[N_OUTPUTS_ALLOC], double work[MODEL_WORK_ALLOC])
 {
     MpcWork *mw = (MpcWork *)work;
-    QpWork *qp = &mw->qp;
-    const double r_dev = u[U_ref] - p[P_x_op + REF_STATE];
-    double x0[NX], command;
-    int i, j, m = qp->m, status, feasible = 1;
+    const double *w_add = mw->w_on;
+    double command;
+    int j, code;
 
-    for (j = 0; j < NX; j++) x0[j] = u[j] - p[P_x_op + j];
-    for (i = 0; i < N; i++) {
-        double sum = mw->Fr[i] * r_dev;
-        for (j = 0; j < NX; j++) sum += mw->Fx[i * NX + j] * x0[j];
-        mw->g[i] = sum;
-    }
-    for (i = N; i < NW; i++) mw->g[i] = p[P_slack_l1];
-    for (i = 0; i < qp->m; i++) {
-        double sum = mw->h0[i];
-        for (j = 0; j < NX; j++) sum += mw->Hx[i * NX + j] * x0[j];
-        mw->h[i] = sum;
-    }
-    if (mw->row_rate0 >= 0) {
-        if (z[Z_has_prev] != 0.0) {
-            const double last = z[Z_u_prev] - p[P_u_op];
-            mw->h[mw->row_rate0] += last;
-            mw->h[mw->row_rate0 + 1] -= last;
-        } else {
-            m = mw->row_rate0;  /* no command yet: the rows of u_0's rate are left out */
-        }
-    }
-    /* the unconstrained optimum (sigma = 0): the exact solution when it violates no bound */
-    for (i = 0; i < N; i++) mw->w[i] = -mw->g[i];
-    qp_cholesky_solve(mw->L_uu, N, mw->w);
-    for (i = N; i < NW; i++) mw->w[i] = 0.0;
-    for (i = 0; i < m && feasible; i++) {
-        double row = 0.0;
-        int e;
-        for (e = qp->row_start[i]; e < qp->row_start[i + 1]; e++) row += qp->val[e] * mw->w[qp->col[e]];
-        feasible = row <= mw->h[i];
-    }
-    if (feasible) {
-        status = 1;
-        qp->iterations = 0;
-        mw->n_warm = 0;
+    (void)z;  /* read only with a rate bound */
+    bind(mw);
+    for (j = 0; j < NX; j++) mw->p[j] = (u[j] - p[P_x_op + j]) / p[P_x_scale + j];
+    mw->p[I_R] = u[U_ref] - p[P_x_op + REF_STATE];
+#if HAS_RATE
+    if (z[Z_has_prev] != 0.0) {
+        mw->p[I_UL] = (z[Z_u_prev] - p[P_u_op]) / p[P_u_scale];
     } else {
-        status = qp_solve_warm(qp, mw->H, mw->L, mw->g, mw->h, m, mw->w, mw->warm, mw->n_warm) == 0
-                     ? (qp->polished ? 0 : 3) : 2;
+        mw->p[I_UL] = 0.0;
+        w_add = mw->w_first;
     }
-    if (status == 0) {  /* the exact optimum's active set, one stage on, starts the next solve */
-        int a, k2 = 0;
-        for (a = 0; a < qp->polished_count; a++) {
-            const int s2 = mw->shift[qp->active[a]];
-            if (s2 >= 0) mw->warm[k2++] = s2;
-        }
-        mw->n_warm = k2;
+#endif
+    code = mpc_das_solve(&mw->das, mw->p, w_add, mw->warm, mw->z, NULL, mw->info);
+    if (code == DAS_OK) {
+        mw->warm = 1;
+        mw->status = mw->info[0] == 0.0 ? 1 : 0;
+        command = p[P_u_op] + mw->z[0] * p[P_u_scale];
+    } else {
+        mw->warm = 0;
+        mw->status = 2;
+        command = lqr_fallback(u, p);
     }
-    command = status == 2 ? lqr_fallback(u, p) : p[P_u_op] + mw->w[0];
     y[Y_COMMAND] = clip(command, p[P_F_min], p[P_F_max]);
-    mw->w[0] = status;  /* w is scratch now: hands the status to model_update */
     return 0;
 }
 
@@ -313,6 +390,6 @@ void model_update(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_AL
     (void)u; (void)p;
     z[Z_u_prev] = y[Y_COMMAND];
     z[Z_has_prev] = 1.0;
-    z[Z_solver_status] = mw->w[0];
-    z[Z_iterations] = mw->qp.iterations;
+    z[Z_solver_status] = mw->status;
+    z[Z_iterations] = mw->info[0];
 }

@@ -95,7 +95,7 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
                                {"identifier": ident, "kind": "sampled", "description": f"{c.name}: {g.description}",
                                 "author": "cartpole-cosim", "version": "1.0.0", "sources": list(g.sources),
                                 "sample_period": "dt"},
-                               g.groups, C_DIR, constants=g.constants, work_size=g.work_size,
+                               g.groups, C_DIR, constants=g.constants, work_size=g.work_size, includes=g.includes,
                                default_step=config.comm_step, default_stop=config.duration)
         except ValueError as exc:
             skipped.append({"name": c.name, "kind": c.kind, "reason": str(exc)})

@@ -18,6 +18,8 @@ from typing import Any, Callable
 import numpy as np
 
 C_DIR = Path(__file__).resolve().parents[1].parent / "designs" / "c"
+#: The dual active-set kernel of the Python ``mpc-active-set``, included as it is by ``mpc.c``.
+MPC_KERNEL = C_DIR.parent / "csrc" / "mpc_dual_as.c"
 #: Force limit written when the design has none (the largest double): no saturation.
 NO_LIMIT = sys.float_info.max
 
@@ -34,6 +36,8 @@ class ControllerGroups:
     inputs: tuple[str, ...]
     output: str
     description: str
+    includes: tuple[Path, ...] = ()   # files the sources #include, shipped next to them
+
 
 
 def _scalar(name: str, value: float, description: str, unit: str = "", **bounds) -> dict:
@@ -191,11 +195,13 @@ def pid_table(built, ctx, measured_fmu, output) -> ControllerGroups:
                             "cascade PID: angle loop inside a cart-position loop")
 
 
-def _mpc_work_doubles(N: int, n_soft: int, rate: bool) -> int:
+def _mpc_work_doubles(N: int, n_x: int, n_soft: int, rate: bool) -> int:
     """An upper bound of sizeof(MpcWork) in doubles (mpc.c checks it when compiling)."""
-    nw, nc = N * (1 + n_soft), 2 * N + (2 * N if rate else 0) + 3 * N * n_soft
-    nnz = 2 * N + (4 * N if rate else 0) + 2 * n_soft * (N * (N + 1) // 2 + N) + N * n_soft + 1
-    return 6 * nw * nw + N * N + 20 * nc + 2 * nnz + 10 * nw + 20 * N + 16 * (N + 1) + 256
+    n_p = n_x + 3
+    m = 2 * N + (2 * N if rate else 0) + 2 * N * n_soft
+    n_v = m + 2 * N * n_soft
+    return (m * m + n_v * n_v + 3 * m * N + 2 * m * n_p + 3 * N * n_p + N * N + 12 * m + 8 * n_v
+            + (N + 1) * n_x * (n_x + N) + 4 * N + 256)
 
 
 def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
@@ -206,6 +212,7 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
     d = getattr(built.controller, "design", None)
     if not isinstance(d, MPCDesign):
         raise ValueError("mpc: the controller carries no MPCDesign to export")
+    max_iter, tol = _kernel_settings(built.controller)
     inputs, outputs = _io(ctx, measured_fmu, output)
     m = d.model
     params = [
@@ -225,6 +232,11 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
                 min=0.0, min_exclusive=True),
         _scalar("slack_l1", d.slack_l1, "L1 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
         _scalar("slack_l2", d.slack_l2, "L2 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
+        *_array("x_scale", d.x_scale, "scaling of the states in the QP (x~ = (x - x_op) / x_scale)"),
+        _scalar("u_scale", float(d.u_scale[0]), "scaling of the force in the QP", "N", min=0.0, min_exclusive=True),
+        _scalar("qp_max_iter", max_iter, "active-set iterations per sample before the LQR fallback", min=1.0),
+        _scalar("qp_tol", tol, "largest accepted violation of a QP row (scaled units)", min=0.0,
+                min_exclusive=True),
     ]
     if len(d.soft_index):
         params += _array("soft_bound", d.soft_bound, "soft bounds |x_j - x_op,j| <= b_j of the soft states "
@@ -233,20 +245,34 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
         {"name": "u_prev", "start": 0.0, "unit": "N", "description": "the last command"},
         {"name": "has_prev", "start": 0.0, "description": "1 once a command was given"},
         {"name": "solver_status", "start": 0.0,
-         "description": "0 QP solved (polished), 1 the unconstrained optimum was feasible, 2 LQR fallback, "
-                        "3 QP solved to the interior-point tolerance"},
-        {"name": "iterations", "start": 0.0, "description": "interior-point iterations of the last sample"},
+         "description": "0 QP solved with active rows, 1 the unconstrained optimum was feasible, 2 LQR fallback"},
+        {"name": "iterations", "start": 0.0, "description": "active-set iterations of the last sample"},
     ]
     if d.position_index != ctx.plant.states.index(_reference_state(ctx)):
         raise ValueError("mpc: the design's reference state is not the plant's position")
     constants = _constants(ctx, len(measured_fmu), HORIZON=d.horizon, NSOFT=len(d.soft_index),
                            HAS_RATE=int(d.dF_max is not None))
     constants.update({f"SOFT_INDEX_{j}": int(i) for j, i in enumerate(d.soft_index)})
-    return ControllerGroups(("mpc.c", "qp_ipm.c"), {"inputs": inputs, "outputs": outputs, "parameters": params,
-                                                    "discrete": discrete},
-                            constants, _mpc_work_doubles(d.horizon, len(d.soft_index), d.dF_max is not None),
+    return ControllerGroups(("mpc.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
+                                         "discrete": discrete},
+                            constants, _mpc_work_doubles(d.horizon, d.n_x, len(d.soft_index), d.dF_max is not None),
                             d.dt, tuple(measured_fmu), output,
-                            f"linear MPC, horizon {d.horizon}, condensed QP solved by a C interior-point method")
+                            f"linear MPC, horizon {d.horizon}, condensed QP solved by the dual active-set kernel",
+                            includes=(MPC_KERNEL,))
+
+
+def _kernel_settings(controller) -> tuple[float, float]:
+    """The active-set kernel's iteration limit and tolerance: the controller's own when it is an
+    ActiveSetMPC, else ActiveSetMPC's defaults (``mpc-osqp`` exports to the same kernel)."""
+    import inspect
+
+    from designs.mpc_active_set import ActiveSetMPC
+
+    if isinstance(controller, ActiveSetMPC):
+        k = controller._kernel
+        return float(k.max_iter), float(k.tol)
+    sig = inspect.signature(ActiveSetMPC.__init__).parameters
+    return float(sig["max_iter"].default), float(sig["tol"].default)
 
 
 #: kind -> table builder; kinds not listed are not exported (the reason: :func:`not_exported`).
