@@ -1,13 +1,16 @@
 """Exported controller FMUs against their Python twins: per-sample cost and agreement.
 
 For the seed case and the large tilt: export every controller (timed), then run each one in
-the master loop twice, once as the Python controller and once as its FMI 2 FMU
-(:class:`cosim.FmuController`: setReal of the inputs, doStep over one sample period, getReal of
-the command), and record per kind the median time of one controller step as the master loop
-measures it (``Trajectory.solve_time``; also the mean and the largest, which for the MPC are
-the samples with active bounds) and the ratio Python / FMU, plus the largest state and
-force differences of the two runs; then the largest state differences of libcosim and
-fmpy's SSP runner against our master in Jacobi coupling.
+the master loop as the Python controller and as its FMI 2 FMU (:class:`cosim.FmuController`:
+setReal of the inputs, doStep over one sample period, getReal of the command), each warmed up
+once and then run ``REPEATS`` times; a sample's cost is its fastest run (the shared machine's
+interruptions removed). Recorded per kind: the median cost of one controller step as the
+master loop measures it (``Trajectory.solve_time``), the mean, the 99th percentile and the
+largest (for the MPC, samples with active bounds), the first sample apart (the FMU's includes
+its initialization, e.g. the MPC's condensing) with the largest after it, the ratio
+Python / FMU of the medians, and the largest state and force differences of the two runs;
+then the largest state differences of libcosim and fmpy's SSP runner against our master in
+Jacobi coupling.
 
 Usage: ``python -m benchmarks.export [OUT_DIR]`` (writes ``OUT_DIR/export.json``).
 """
@@ -23,6 +26,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("seed_case", "large_tilt")
+#: Timed runs per controller and side; a sample's cost is its fastest of them.
+REPEATS = 3
 
 
 def measure(out_dir: Path) -> dict:
@@ -40,18 +45,28 @@ def measure(out_dir: Path) -> dict:
         for e in manifest["controllers"]:
             s = setup(config, e["name"])
             closed_loop(s)  # warm up both (first calls load libraries, build caches)
-            python = closed_loop(s)
+            runs_py = [closed_loop(s) for _ in range(REPEATS)]
             fmu_ctrl = fmu_controller(s, e)
             closed_loop(s, fmu_ctrl)
-            fmu = closed_loop(s, fmu_ctrl)
-            t_py, t_fmu = float(np.median(python.solve_time)), float(np.median(fmu.solve_time))
+            runs_fmu = [closed_loop(s, fmu_ctrl) for _ in range(REPEATS)]
+            python, fmu = runs_py[-1], runs_fmu[-1]
+            # per sample, the fastest of the runs: the shared machine's interruptions removed
+            py_t = np.min([r.solve_time for r in runs_py], axis=0)
+            fmu_t = np.min([r.solve_time for r in runs_fmu], axis=0)
+            t_py, t_fmu = float(np.median(py_t)), float(np.median(fmu_t))
             kinds[e["kind"]] = {
-                "controller": e["name"], "samples": int(python.solve_time.size),
+                "controller": e["name"], "samples": int(py_t.size),
                 "python_step_us": 1e6 * t_py, "fmu_step_us": 1e6 * t_fmu, "ratio_python_over_fmu": t_py / t_fmu,
-                "python_step_mean_us": 1e6 * float(np.mean(python.solve_time)),
-                "fmu_step_mean_us": 1e6 * float(np.mean(fmu.solve_time)),
-                "python_step_max_us": 1e6 * float(np.max(python.solve_time)),
-                "fmu_step_max_us": 1e6 * float(np.max(fmu.solve_time)),
+                "python_step_mean_us": 1e6 * float(np.mean(py_t)),
+                "fmu_step_mean_us": 1e6 * float(np.mean(fmu_t)),
+                "python_step_max_us": 1e6 * float(np.max(py_t)),
+                "fmu_step_max_us": 1e6 * float(np.max(fmu_t)),
+                "python_first_step_us": 1e6 * float(py_t[0]),
+                "fmu_first_step_us": 1e6 * float(fmu_t[0]),
+                "python_step_max_after_first_us": 1e6 * float(np.max(py_t[1:])),
+                "fmu_step_max_after_first_us": 1e6 * float(np.max(fmu_t[1:])),
+                "python_step_p99_us": 1e6 * float(np.percentile(py_t, 99)),
+                "fmu_step_p99_us": 1e6 * float(np.percentile(fmu_t, 99)),
                 "max_state_difference": float(np.abs(python.x - fmu.x).max()),
                 "max_force_difference_N": float(np.abs(python.u - fmu.u).max()),
             }
@@ -107,7 +122,9 @@ def main(out_dir: str | Path = REPO / "build" / "bench") -> dict:
         for kind, r in kinds.items():
             print(f"{name:10s} {kind:15s} median: python {r['python_step_us']:6.1f} us, fmu {r['fmu_step_us']:6.1f} us, "
                   f"ratio {r['ratio_python_over_fmu']:5.2f}; mean {r['python_step_mean_us']:7.1f} / "
-                  f"{r['fmu_step_mean_us']:6.1f} us; max {r['python_step_max_us']:7.0f} / {r['fmu_step_max_us']:6.0f} us")
+                  f"{r['fmu_step_mean_us']:6.1f} us; max after the first sample {r['python_step_max_after_first_us']:7.0f} / "
+                  f"{r['fmu_step_max_after_first_us']:6.0f} us; first {r['python_first_step_us']:6.0f} / "
+                  f"{r['fmu_first_step_us']:6.0f} us")
     for name, kinds in result["engines"].items():
         for kind, r in kinds.items():
             print(f"{name:10s} {kind:15s} vs our master (jacobi): " + ", ".join(f"{k} {v:.1e}" for k, v in r.items()))

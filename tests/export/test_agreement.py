@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import clarabel
 import numpy as np
@@ -149,3 +150,34 @@ def test_libcosim_and_fmpy_ssp_equal_our_master_in_jacobi_coupling(exported, ent
     for (name, x), got, spec in zip(expected, results, specs):
         assert got.shape == x.shape, (name, spec["engine"])
         np.testing.assert_allclose(got, x, rtol=0, atol=1e-9, err_msg=f"{name} in {spec['engine']}")
+
+
+def test_mpc_fmu_with_a_rate_bound_equals_the_python_mpc(tmp_path, cartpole_fmu):
+    """The rate rows of the condensed QP (off before the first move, then bound to the last
+    command): the large tilt with an actuator rate limit, which the MPC takes as its bound;
+    the applied force agrees to 1e-6 N."""
+    from experiments.config import load_experiment
+    from experiments.export import export_experiment
+
+    repo = Path(__file__).resolve().parents[2]
+    text = (repo / "experiments" / "large_tilt.toml").read_text()
+    head, scenarios = text[:text.index("[[controllers]]")], text[text.index("[[scenarios]]"):]
+    head = head.replace('name = "large_tilt"', 'name = "rate_tilt"').replace("angle = 0.5\n", "angle = 0.5\nrate = 300.0\n")
+    source = tmp_path / "rate_tilt.toml"
+    source.write_text(head.replace('"build/fmus/CartPole.fmu"', f'"{cartpole_fmu}"')
+                      + '[[controllers]]\nname = "MPC"\nkind = "mpc-active-set"\nhorizon = 40\n\n' + scenarios)
+    config = load_experiment(source, root=repo)
+    manifest = export_experiment(config, tmp_path / "out")
+    entry = manifest["controllers"][0]
+    s = setup(config, "MPC")
+    d = s.built.controller.design
+    assert d.dF_max == pytest.approx(300.0 * config.control_period)
+    python = closed_loop(s)
+    fmu = closed_loop(s, fmu_controller(s, entry))
+    assert python.success and fmu.success
+    np.testing.assert_allclose(fmu.u, python.u, rtol=0, atol=1e-6)
+    # the FMU bounds its command's change from its own last command (the Python controller from
+    # the applied force the master reports, so their commands differ at the first move, which
+    # the actuator's rate limit then clips to the same force)
+    steps = np.abs(np.diff(fmu.u_cmd[::round(config.control_period / config.comm_step), 0]))
+    assert d.dF_max - 1e-6 < steps.max() < d.dF_max + 1e-6  # the rate bound is active, and holds

@@ -75,6 +75,23 @@ def test_every_fmu_passes_fmpy_validate_and_fmutool_check(exported, entries):
             assert "No semantic error" in text and "seems to be compliant" in text, (fmu, text)
 
 
+def test_the_mpc_fmus_carry_the_python_controllers_qp_kernel(exported, entries):
+    """One solver source: every MPC FMU (FMI 2 and 3) ships designs/csrc/mpc_dual_as.c as it is,
+    its mpc.c includes it, and designs/c keeps no copy of it."""
+    repo = Path(__file__).resolve().parents[2]
+    kernel = (repo / "designs" / "csrc" / "mpc_dual_as.c").read_bytes()
+    assert not (repo / "designs" / "c" / "mpc_dual_as.c").exists()
+    for experiment in exported:
+        for e in entries(experiment).values():
+            if e["kind"] not in ("mpc-osqp", "mpc-active-set"):
+                continue
+            for fmu in (e["fmu"], e["fmu3"]):
+                with zipfile.ZipFile(fmu) as zf:
+                    assert zf.read("sources/mpc_dual_as.c") == kernel, fmu
+                    assert b'#include "mpc_dual_as.c"' in zf.read("sources/mpc.c")
+                    assert "sources/qp_ipm.c" not in zf.namelist()
+
+
 def test_fmpy_compile_rebuilds_the_mpc_from_its_sources(exported, entries, tmp_path, monkeypatch):
     """The sources inside are complete: ``fmpy compile`` (CMake, warnings as errors) rebuilds the
     binary, and the rebuilt FMU computes the same commands."""
