@@ -57,7 +57,8 @@ VIOLATION_RTOL = 1e-6
 NOT_SETTLED = "not settled"
 NOT_CONFIGURED = "not configured"
 RUN_FAILED = "run failed"
-UNDEFINED_REASONS = (NOT_SETTLED, NOT_CONFIGURED, RUN_FAILED)
+NO_SUCH_ROLE = "no such role"
+UNDEFINED_REASONS = (NOT_SETTLED, NOT_CONFIGURED, RUN_FAILED, NO_SUCH_ROLE)
 
 
 @dataclass(frozen=True)
@@ -493,14 +494,39 @@ def undefined_reasons(row: dict, limits: dict[str, float | None]) -> dict[str, s
     out = {}
     for name in METRIC_COLUMNS:
         reason = undefined_reason(name, float(row.get(name, math.nan)), success=bool(row["success"]),
-                                  limits=limits)
+                                  limits=limits, roles=row_roles(row))
         if reason is not None:
             out[name] = reason
     return out
 
 
+def row_roles(row: dict) -> dict[str, bool] | None:
+    """{role: whether the plant has it} from a metrics row's ``position``/``angle`` columns
+    (empty when the plant has no such role); None for a row without those columns."""
+    if "position" not in row and "angle" not in row:
+        return None
+    return {role: bool(row.get(role, "")) for role in ROLES}
+
+
 #: Metrics that a run may leave undefined, and why (besides ``run failed``).
 _CAN_BE_UNSETTLED = ("settling_time_x", "settling_time_theta")
+
+
+#: The plant roles, and the metrics that read each (besides ``viol_track_*``: the position,
+#: ``viol_angle_*``: the angle).
+ROLES = ("position", "angle")
+_ROLE_OF = {"settling_time_x": "position", "overshoot_x": "position", "ss_error_x": "position",
+            "settling_time_theta": "angle"}
+
+
+def role_of(column: str) -> str | None:
+    """The plant role (``position``, ``angle``) a metric column reads, or None."""
+    c = constraint_of(column)
+    if c == "track":
+        return "position"
+    if c == "angle":
+        return "angle"
+    return _ROLE_OF.get(column)
 
 
 def constraint_of(column: str) -> str | None:
@@ -512,15 +538,19 @@ def constraint_of(column: str) -> str | None:
 
 
 def undefined_reason(column: str, value: float, *, success: bool,
-                     limits: dict[str, float | None]) -> str | None:
+                     limits: dict[str, float | None], roles: dict[str, bool] | None = None) -> str | None:
     """Why ``value`` of ``column`` is undefined, or None when it is a number.
 
-    ``not configured`` for a violation metric whose limit (``limits[force|track|angle]``) is
+    ``no such role`` for a metric of a role (position, angle) that the plant does not have
+    (``roles[role]`` false; ``roles`` None: every role present); ``not configured`` for a violation metric whose limit (``limits[force|track|angle]``) is
     not set; ``run failed`` for any other undefined value of a failed run; ``not settled``
     for a settling time of a successful run whose error is still outside its band at the end.
     """
     if not (isinstance(value, float) and math.isnan(value)):
         return None
+    role = role_of(column)
+    if roles is not None and role is not None and not roles.get(role, True):
+        return NO_SUCH_ROLE
     c = constraint_of(column)
     if c is not None and limits.get(c) is None:
         return NOT_CONFIGURED
@@ -543,6 +573,8 @@ def metric_definitions() -> dict[str, dict[str, object]]:
             c = name.split("_")[1]
             doc = f"[{c}] {doc}"
         reasons = []
+        if role_of(name):
+            reasons.append(NO_SUCH_ROLE)
         if constraint_of(name):
             reasons.append(NOT_CONFIGURED)
         if name in _CAN_BE_UNSETTLED:

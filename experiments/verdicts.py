@@ -37,7 +37,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from experiments.metrics import NOT_SETTLED, undefined_reason
+from experiments.metrics import NOT_SETTLED, row_roles, undefined_reason
 from experiments.requirements import Bound, Requirements
 
 #: Two passing controllers whose objective medians differ by less than this fraction of the
@@ -54,7 +54,8 @@ def run_value(row: Mapping[str, Any], metric: str, limits: Mapping[str, float | 
     (+∞, ``not settled``); any other undefined value is (NaN, its reason).
     """
     value = float(row.get(metric, math.nan))
-    reason = undefined_reason(metric, value, success=bool(row["success"]), limits=dict(limits))
+    reason = undefined_reason(metric, value, success=bool(row["success"]), limits=dict(limits),
+                              roles=row_roles(dict(row)))
     if reason == NOT_SETTLED:
         return math.inf, reason
     return value, reason

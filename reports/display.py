@@ -15,7 +15,7 @@ import numpy as np
 
 #: The mark of each reason an undefined metric has (reports.aggregate): distinct, so a reader
 #: never takes "never settled" for "no limit configured".
-UNDEFINED_MARKS = {"not settled": "∞", "not configured": "—", "run failed": "✕"}
+UNDEFINED_MARKS = {"not settled": "∞", "not configured": "—", "run failed": "✕", "no such role": "∅"}
 
 
 def fmt(value: Any, digits: int = 4) -> str:

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import subprocess
 import sys
@@ -128,6 +129,12 @@ def test_an_fmu_without_inputs_runs_open_loop_and_equals_fmpy(vanderpol_fmu, tmp
     # a limit cycle, not a decay: it is still far from the origin at the end
     assert np.max(np.abs(traj.x[-100:, 0])) > 1.5
     assert traj.u.shape == (501, 0)
+    # the oscillator has a position role (its first state) but no angle: the angle's metrics say so
+    assert rows[0]["position"] and not rows[0]["angle"]
+    manifest = json.loads((tmp_path / "out" / "vanderpol" / "manifest.json").read_text())
+    undefined = manifest["runs"][0]["undefined"]
+    assert undefined["settling_time_theta"] == "no such role"
+    assert "settling_time_x" not in undefined or undefined["settling_time_x"] != "no such role"
 
 
 def _write(tmp_path: Path, name: str, text: str) -> Path:

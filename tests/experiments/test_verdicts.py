@@ -18,7 +18,8 @@ from experiments.capture import record_text
 from experiments.config import expand_runs, load_experiment
 from experiments.execute import metric_settings
 from experiments.metrics import (
-    NOT_CONFIGURED, NOT_SETTLED, RUN_FAILED, METRIC_COLUMNS, metric_definitions, undefined_reason, violation_stats,
+    NO_SUCH_ROLE, NOT_CONFIGURED, NOT_SETTLED, RUN_FAILED, METRIC_COLUMNS, metric_definitions, row_roles,
+    undefined_reason, violation_stats,
 )
 from experiments.requirements import Bound, Requirements
 from experiments.verdicts import compute_verdicts, rank, tied
@@ -63,6 +64,12 @@ def test_undefined_metrics_say_why():
     assert undefined_reason("settling_time_x", nan, success=False, limits=LIMITS) == RUN_FAILED
     assert undefined_reason("cost_J", nan, success=False, limits=LIMITS) == RUN_FAILED
     assert undefined_reason("settling_time_x", 1.2, success=True, limits=LIMITS) is None
+    no_angle = {"position": True, "angle": False}
+    assert undefined_reason("settling_time_theta", nan, success=True, limits=LIMITS, roles=no_angle) == NO_SUCH_ROLE
+    assert undefined_reason("viol_angle_max", nan, success=True, limits=LIMITS, roles=no_angle) == NO_SUCH_ROLE
+    assert undefined_reason("settling_time_x", nan, success=True, limits=LIMITS, roles=no_angle) == NOT_SETTLED
+    assert undefined_reason("settling_time_theta", 0.5, success=True, limits=LIMITS, roles=no_angle) is None
+    assert row_roles({"position": "x [m]", "angle": ""}) == no_angle and row_roles({}) is None
     assert {NOT_SETTLED, NOT_CONFIGURED, RUN_FAILED} <= {r for d in metric_definitions().values()
                                                           for r in d["undefined"]}
 
