@@ -7,7 +7,7 @@ FMU := build/fmus/CartPole.fmu
 FMU3 := build/fmus/CartPole-fmi3.fmu
 PLANT_SOURCES := $(wildcard plants/*.py plants/fmi/* plants/cartpole/*)
 
-.PHONY: all setup fmu test experiments reports bench clean
+.PHONY: all setup fmu native test experiments reports bench clean
 
 all: experiments
 
@@ -25,14 +25,18 @@ $(FMU) $(FMU3) &: $(STAMP) $(PLANT_SOURCES)
 
 fmu: $(FMU) $(FMU3)
 
-test: $(FMU) $(FMU3)
+# The designs' C kernels (the MPC's active-set solver), compiled into build/native/.
+native: $(STAMP)
+	$(PY) -c 'import sys, designs.native as native; sys.exit(native.main())'
+
+test: $(FMU) $(FMU3) native
 	$(PY) -m pytest -q
 
-experiments: $(FMU) $(FMU3)
+experiments: $(FMU) $(FMU3) native
 	$(PY) -m experiments run experiments/*.toml --out build/results
 	$(PY) -m reports build build/results --out build/reports
 
-bench: $(FMU) $(FMU3)
+bench: $(FMU) $(FMU3) native
 	$(PY) -m benchmarks
 
 clean:
