@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import socket
 import sys
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from experiments.config import ConfigError, load_experiment
+
+#: Seconds the command line waits for the scheduler's TCP port before giving up.
+CONNECT_TIMEOUT_S = 5.0
+#: Exit code of a batch ended by Ctrl-C (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
 
 DEFAULT_DIR = Path(__file__).resolve().parent
 
@@ -22,6 +29,11 @@ def _parser() -> argparse.ArgumentParser:
                      help="Dask distributed scheduler address (e.g. tcp://host:8786); runs go there")
     run.add_argument("--out", default="build/results", help="results folder (default build/results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--rerun-failed", action="store_true",
+                     help="run every failed run again (environmental failures always are)")
+    run.add_argument("--worker-timeout", type=float, default=60.0, metavar="SECONDS",
+                     help="with --scheduler: stop when no worker has been connected for this long "
+                          "(default 60), keeping the finished results")
     val = sub.add_parser("validate", help="check experiment files without running anything")
     val.add_argument("files", nargs="+")
     lst = sub.add_parser("list", help="list the experiment files shipped in experiments/ (and large/)")
@@ -31,19 +43,40 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.command == "validate":
-        bad = 0
-        for f in args.files:
-            try:
-                cfg = load_experiment(f)
-            except ConfigError as exc:
-                print(f"invalid: {exc}", file=sys.stderr)
-                bad += 1
-            else:
-                from experiments.config import expand_runs
+    try:
+        return _command(args, argv)
+    except KeyboardInterrupt:
+        where = f"; finished runs are kept under {args.out}, run the same command again to complete " \
+                "the batch" if args.command == "run" else ""
+        print(f"interrupted{where}", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
-                print(f"ok: {f}: {cfg.name}: {len(expand_runs(cfg))} runs")
-        return 1 if bad else 0
+
+def _validate(files) -> int:
+    from experiments.config import expand_runs
+    from experiments.runner import duplicate_names
+
+    bad = 0
+    configs = []
+    for f in files:
+        try:
+            cfg = load_experiment(f)
+        except ConfigError as exc:
+            print(f"invalid: {exc}", file=sys.stderr)
+            bad += 1
+        else:
+            configs.append(cfg)
+            print(f"ok: {f}: {cfg.name}: {len(expand_runs(cfg))} runs")
+    problem = duplicate_names(configs)
+    if problem:
+        print(f"invalid: {problem}", file=sys.stderr)
+        bad += 1
+    return 1 if bad else 0
+
+
+def _command(args, argv) -> int:
+    if args.command == "validate":
+        return _validate(args.files)
     if args.command == "list":
         from experiments.config import expand_runs
 
@@ -55,21 +88,87 @@ def main(argv: list[str] | None = None) -> int:
             except ConfigError as exc:
                 print(f"{f}\tINVALID\t{exc}")
         return 0
-    from experiments.runner import load_all, run_batch
+    return _run(args, argv)
 
-    if args.jobs is not None and args.jobs < 1:
-        print(f"invalid: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+
+def check_out(out: str) -> str | None:
+    """A message when ``--out`` cannot be the results folder, else None."""
+    path = Path(out)
+    for parent in [path, *path.parents]:
+        if parent.exists():
+            if not parent.is_dir():
+                what = "is" if parent == path else f"is inside {str(parent)!r}, which is"
+                return (f"--out: {out!r} {what} a file, not a directory; "
+                        "allowed: an existing directory or a new path")
+            break
+    return None
+
+
+def check_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> str | None:
+    """Parse a Dask scheduler address and open its TCP port within ``timeout`` seconds;
+    a message saying where it tried when that fails, else None."""
+    allowed = "the address of a running Dask scheduler, tcp://host:port (e.g. tcp://127.0.0.1:8786)"
+    text = address if "://" in address else f"tcp://{address}"
+    try:
+        parts = urlsplit(text)
+        host, port = parts.hostname, parts.port
+    except ValueError as exc:
+        return f"--scheduler: {address!r} is not an address ({exc}); allowed: {allowed}"
+    if parts.scheme != "tcp" or not host or port is None or parts.path not in ("", "/"):
+        return f"--scheduler: {address!r} is not a tcp://host:port address; allowed: {allowed}"
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except socket.timeout:
+        return (f"--scheduler: no answer from {host}:{port} within {timeout:g} s "
+                f"(tried {text}); allowed: {allowed}")
+    except OSError as exc:
+        return (f"--scheduler: cannot connect to {host}:{port} (tried {text}: "
+                f"{exc.strerror or exc}); allowed: {allowed}")
+    return None
+
+
+def _run(args, argv) -> int:
+    from experiments.lock import FolderLocked
+    from experiments.runner import duplicate_names, load_all, run_batch
+
+    def invalid(message: str) -> int:
+        print(f"invalid: {message}", file=sys.stderr)
         return 2
 
+    if args.jobs is not None and args.jobs < 1:
+        return invalid(f"--jobs must be >= 1, got {args.jobs}")
+    if not args.worker_timeout > 0:
+        return invalid(f"--worker-timeout must be > 0 seconds, got {args.worker_timeout}")
+    problem = check_out(args.out)
+    if problem:
+        return invalid(problem)
     try:
         configs = load_all(args.files)
     except ConfigError as exc:
-        print(f"invalid: {exc}", file=sys.stderr)
-        return 2
+        return invalid(str(exc))
+    problem = duplicate_names(configs)
+    if problem:
+        return invalid(problem)
+    if args.scheduler is not None:
+        problem = check_scheduler(args.scheduler)
+        if problem:
+            return invalid(problem)
     command = " ".join(["python -m experiments", *(argv if argv is not None else sys.argv[1:])])
-    report = run_batch(configs, args.out, jobs=args.jobs, scheduler=args.scheduler,
-                       progress=not args.no_progress, command=command,
-                       log=lambda s: print(s, file=sys.stderr))
+    try:
+        report = run_batch(configs, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                           progress=not args.no_progress, command=command,
+                           log=lambda s: print(s, file=sys.stderr), rerun_failed=args.rerun_failed,
+                           worker_timeout=args.worker_timeout)
+    except FolderLocked as exc:
+        print(f"busy: {exc}", file=sys.stderr)
+        return 3
+    except OSError as exc:
+        print(f"error: cannot write the results under {args.out}: {exc}", file=sys.stderr)
+        return 1
     for d in report.out_dirs:
         print(d)
+    if report.stopped:
+        print(f"stopped: {report.stopped}", file=sys.stderr)
+        return 1
     return 0

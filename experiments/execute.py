@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.failures import classify_exception, classify_reason
 from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
 from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignContext
 
@@ -133,7 +134,9 @@ def execute_run(task: dict) -> dict:
     """Run one task ``{"key", "run", "fmu_path", "fmu_sha256"}``; never raises.
 
     Returns ``{"key", "metrics": {metric column: value}, "success", "failure_reason",
-    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s"}``.
+    "failure_class", "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None,
+    "wall_time_s"}``; ``failure_class`` is None for a success, else "permanent" or "environment"
+    (:mod:`experiments.failures`).
     """
     from cosim import Schedule, run_closed_loop
 
@@ -162,12 +165,15 @@ def execute_run(task: dict) -> dict:
         )
         metrics = compute_metrics(traj, metric_settings(run))
         success, reason = bool(traj.success), str(traj.failure_reason)
-    except Exception as exc:  # a design that cannot be made, a bad combination, ...
+        failure_class = classify_reason(success, reason)
+    except Exception as exc:  # a design that cannot be made, a bad combination, memory, ...
         metrics = failed_metrics()
         success = False
         reason = f"setup_error: {type(exc).__name__}: {exc}"
+        failure_class = classify_exception(exc)
         design_info.setdefault("error", traceback.format_exc(limit=4))
         traj = None
     return {"key": task["key"], "metrics": metrics, "success": success, "failure_reason": reason,
-            "design": design_info, "trajectory": traj, "wall_time_s": time.perf_counter() - wall}
+            "failure_class": failure_class, "design": design_info, "trajectory": traj,
+            "wall_time_s": time.perf_counter() - wall}
 

@@ -10,7 +10,11 @@ Results of an experiment ``E`` under ``OUT`` (the layout the reports read)::
 
 Cache. A run's key is the sha256 of its resolved description, the FMU's sha256 and the code
 version (sha256 of the sources of plants/, designs/, cosim/, experiments/). A run whose
-``result.json`` exists is not run again. Every file is written to a temporary file in the same
+``result.json`` exists, verifies (:mod:`experiments.integrity`: sizes and sha256 of its files
+and of its own row) and is a success or a ``permanent`` failure (:mod:`experiments.failures`)
+is not run again; a damaged one is run again, and the batch says which and why; an
+``environment`` failure (memory, files, a missing binary) is always retried, and
+``rerun_failed`` retries every failure. Every file is written to a temporary file in the same
 folder and moved into place with ``os.replace``, and ``result.json`` only after the
 trajectory, so a batch killed at any moment leaves complete runs or nothing; the next batch
 reruns exactly the missing ones, and ``metrics.csv`` is rebuilt from the result files of the
@@ -18,7 +22,11 @@ expanded runs, so no run is lost or counted twice.
 
 Parallelism. Local runs go to a ``ProcessPoolExecutor`` (``forkserver`` start method; each
 worker extracts an FMU once and resets it per run); ``scheduler="tcp://host:port"`` sends them
-to a Dask distributed cluster instead. Only the parent process writes files.
+to a Dask distributed cluster instead. Only the parent process writes files, and it holds the
+lock of each experiment folder (:mod:`experiments.lock`) for the whole batch. Local workers
+end with the main process however it ends, and extract FMUs under ``OUT/.tmp/<pid>/``
+(:mod:`experiments.workers`); with Dask, a batch with no worker for ``worker_timeout``
+seconds stops with :class:`NoWorkers`, keeping every finished result.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ import math
 import multiprocessing
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -44,7 +53,10 @@ from typing import Any, Callable, Iterable, Sequence
 from cosim.fmu_plant import file_sha256
 from cosim.trajectory import atomic_write_bytes as _atomic_write_file, json_default
 from experiments.config import ExperimentConfig, expand_runs, load_experiment
+from experiments import integrity, workers
 from experiments.execute import close_plants, execute_run
+from experiments.failures import ENVIRONMENT, PERMANENT, classify_reason
+from experiments.lock import FolderLock
 from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -174,12 +186,16 @@ def store_result(p: Planned, result: dict) -> dict:
     traj = result.get("trajectory")
     if traj is not None:
         traj.save(p.run_dir / "trajectory")
+    failure_class = None if result["success"] else (
+        result.get("failure_class") or classify_reason(False, result["failure_reason"]))
     record = {
         "key": p.key, "run": p.run, "row": _row(p, result), "design": result["design"],
         "wall_time_s": result["wall_time_s"], "has_trajectory": traj is not None,
+        "failure_class": failure_class,
     }
-    atomic_write_json(p.result_path, _nan_to_none(record))
-    return record
+    stored = integrity.seal(json.loads(json.dumps(_nan_to_none(record), default=json_default)), p.run_dir)
+    atomic_write_json(p.result_path, stored)
+    return _none_to_nan(stored)
 
 
 def _nan_to_none(obj):
@@ -202,12 +218,24 @@ def _none_to_nan(obj):
     return obj
 
 
-def load_result(p: Planned) -> dict | None:
-    """The stored record of a run, or None if it has not completed."""
-    try:
-        return _none_to_nan(json.loads(p.result_path.read_text()))
-    except (FileNotFoundError, json.JSONDecodeError):
+def load_result(p: Planned) -> tuple[dict | None, str | None]:
+    """(record, None) for a completed run whose files verify, (None, None) for a run not
+    stored yet, (None, reason) for a damaged one (:func:`experiments.integrity.check_record`)."""
+    stored, problem = integrity.read_stored(p.result_path)
+    if stored is not None:
+        problem = integrity.check_record(stored, p.run_dir, p.key)
+    if problem is not None:
+        return None, problem
+    return (None, None) if stored is None else (_none_to_nan(stored), None)
+
+
+def failure_class(record: dict) -> str | None:
+    """``permanent`` / ``environment`` for a failed run's record, None for a success (records
+    written before the classes existed are classified from their reason)."""
+    row = record["row"]
+    if row.get("success"):
         return None
+    return record.get("failure_class") or classify_reason(False, row.get("failure_reason", ""))
 
 
 def format_value(v: Any) -> str:
@@ -295,7 +323,10 @@ def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_ti
 
 @dataclass
 class BatchReport:
-    """What a batch did: totals and per-experiment output folders."""
+    """What a batch did: totals and per-experiment output folders.
+
+    ``damaged`` lists (run folder, reason) of cached runs that did not verify and were run
+    again; ``stopped`` is the reason the batch stopped before its end ("" when it did not)."""
 
     total: int
     cached: int
@@ -304,11 +335,18 @@ class BatchReport:
     lost: int
     wall_time_s: float
     out_dirs: list[Path]
+    damaged: list[tuple[Path, str]] = field(default_factory=list)
+    stopped: str = ""
 
     def summary(self) -> str:
         return (f"{self.total} runs: {self.cached} cached, {self.executed} run, {self.failed} failed"
-                + (f", {self.lost} lost (worker crashed; rerun to retry)" if self.lost else "")
+                + (f", {len(self.damaged)} damaged in the cache and run again" if self.damaged else "")
+                + (f", {self.lost} lost (rerun to retry)" if self.lost else "")
                 + f" in {self.wall_time_s:.1f} s")
+
+
+class NoWorkers(RuntimeError):
+    """The Dask scheduler had no worker for longer than the batch's ``worker_timeout``."""
 
 
 def _lost(p: Planned, reason: str) -> dict:
@@ -316,7 +354,7 @@ def _lost(p: Planned, reason: str) -> dict:
 
     return {"key": p.key, "run": p.run, "row": _row(p, {"success": False, "failure_reason": reason,
                                                         "metrics": failed_metrics()}),
-            "design": {}, "wall_time_s": 0.0, "has_trajectory": False}
+            "design": {}, "wall_time_s": 0.0, "has_trajectory": False, "failure_class": ENVIRONMENT}
 
 
 def _progress(total: int, enabled: bool):
@@ -326,9 +364,23 @@ def _progress(total: int, enabled: bool):
                 dynamic_ncols=True, smoothing=0.1)
 
 
+def duplicate_names(configs: Sequence[ExperimentConfig]) -> str | None:
+    """A message naming the files of experiments that share a name, or None."""
+    by_name: dict[str, list[str]] = {}
+    for c in configs:
+        by_name.setdefault(c.name, []).append(c.source)
+    dups = {n: fs for n, fs in by_name.items() if len(fs) > 1}
+    if not dups:
+        return None
+    name, files = sorted(dups.items())[0]
+    return (f"{', '.join(files)}: name: {name!r} is used by {len(files)} experiment files of this batch "
+            "(they would overwrite each other's results); allowed: a name unique in the batch")
+
+
 def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jobs: int | None = None,
               scheduler: str | None = None, progress: bool = True, command: str | None = None,
-              log: Callable[[str], None] | None = None, code: str | None = None) -> BatchReport:
+              log: Callable[[str], None] | None = None, code: str | None = None,
+              rerun_failed: bool = False, worker_timeout: float = 60.0) -> BatchReport:
     """Run every run of ``configs`` that is not cached under ``out`` and write the results.
 
     Parameters
@@ -339,36 +391,66 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
     scheduler : address of a Dask distributed scheduler; when given, runs go there
     progress : show a tqdm progress bar with ETA on stderr
     command : the command line recorded in the provenance
-    log : called with the one-line summary at the end
+    log : called with each damaged run found in the cache and with the one-line summary
     code : code version for the cache keys (default :func:`code_version` of the sources now);
         pin it to keep keys stable while the sources are being edited
+    rerun_failed : run every failed run again, permanent failures included
+    worker_timeout : with a scheduler, stop after this many seconds without any worker
+
+    Raises
+    ------
+    ValueError : two experiments share a name
+    experiments.lock.FolderLocked : another process is writing one of the experiment folders
     """
     t0 = time.perf_counter()
     out = Path(out)
-    names = [c.name for c in configs]
-    dup = {n for n in names if names.count(n) > 1}
+    say = log or (lambda _msg: None)
+    dup = duplicate_names(configs)
     if dup:
-        raise ValueError(f"experiment names must be unique in a batch; repeated: {sorted(dup)}")
+        raise ValueError(dup)
+    locks: list[FolderLock] = []
+    try:
+        for c in configs:
+            locks.append(FolderLock(out / c.name).acquire())
+        workers.clean_stale(out)
+        return _run_locked(configs, out, jobs, scheduler, progress, command, say, code, rerun_failed,
+                           worker_timeout, t0)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _run_locked(configs, out: Path, jobs, scheduler, progress, command, say, code, rerun_failed,
+                worker_timeout, t0) -> BatchReport:
     code = code_version() if code is None else code
     shas: dict[Path, str] = {}
     plans = [plan_experiment(c, out, code, shas) for c in configs]
     records: dict[str, dict] = {}
     pending: list[Planned] = []
+    damaged: list[tuple[Path, str]] = []
     total = 0
     for plan in plans:
         for p in plan.runs:
             total += 1
-            rec = load_result(p)
-            if rec is not None:
-                records[p.key] = rec
-            else:
+            rec, problem = load_result(p)
+            if problem is not None:
+                damaged.append((p.run_dir, problem))
+                say(f"rerun {p.run_dir}: {problem}")
                 pending.append(p)
+            elif rec is None:
+                pending.append(p)
+            elif failure_class(rec) == ENVIRONMENT or (rerun_failed and failure_class(rec) == PERMANENT):
+                pending.append(p)
+            else:
+                records[p.key] = rec
     cached = total - len(pending)
     pending.sort(key=lambda p: -p.cost())
     failed = lost = 0
+    stopped = ""
     bar = _progress(len(pending), progress)
+    tmp = workers.batch_tmp(out)
     try:
-        for p, result in _execute(pending, jobs, scheduler):
+        for p, result in _execute(pending, jobs, scheduler, tmp, worker_timeout):
             if not result.get("lost") and _fmu_changed(p, result):
                 result = {"lost": True, "failure_reason": "fmu_changed: the FMU file was replaced or "
                           f"removed during the batch ({result['failure_reason']})"}
@@ -379,16 +461,25 @@ def run_batch(configs: Sequence[ExperimentConfig], out: str | os.PathLike, *, jo
                 records[p.key] = store_result(p, result)
                 failed += not result["success"]
             bar.update(1)
+    except NoWorkers as exc:
+        stopped = str(exc)
+        for p in pending:
+            if p.key not in records:
+                records[p.key] = _lost(p, f"not_run: {stopped}")
+                lost += 1
     finally:
         bar.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp.parent.is_dir() and not any(tmp.parent.iterdir()):
+            tmp.parent.rmdir()
     wall = time.perf_counter() - t0
     command = command or " ".join([Path(sys.executable).name, "-m", "experiments", *sys.argv[1:]])
     for plan in plans:
         write_experiment(plan, records, command, wall)
     report = BatchReport(total=total, cached=cached, executed=len(pending) - lost, failed=failed,
-                         lost=lost, wall_time_s=wall, out_dirs=[p.out_dir for p in plans])
-    if log is not None:
-        log(report.summary())
+                         lost=lost, wall_time_s=wall, out_dirs=[p.out_dir for p in plans],
+                         damaged=damaged, stopped=stopped)
+    say(report.summary())
     return report
 
 
@@ -406,23 +497,28 @@ def _task_for(p: Planned) -> dict:
     return {"key": p.key, "run": p.run, "fmu_path": str(p.fmu), "fmu_sha256": p.fmu_sha256}
 
 
-def _execute(pending, jobs: int | None, scheduler: str | None):
+def _execute(pending, jobs: int | None, scheduler: str | None, tmp: Path, worker_timeout: float):
     """Yield (Planned, result) as runs finish, locally or on a Dask cluster."""
     if not pending:
         return
     tasks = [(p, _task_for(p)) for p in pending]
     if scheduler is not None:
-        yield from _execute_dask(tasks, scheduler)
+        yield from _execute_dask(tasks, scheduler, worker_timeout)
         return
     if jobs is None:
         jobs = os.cpu_count() or 1
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
+    tmp.mkdir(parents=True, exist_ok=True)
     if jobs == 1:
+        import tempfile
+
+        saved, tempfile.tempdir = tempfile.tempdir, str(tmp)   # FMUs extracted here extract under out/
         try:
             for p, task in tasks:
                 yield p, execute_run(task)
         finally:
+            tempfile.tempdir = saved
             close_plants()   # the plants were opened in this process: free them with the batch
         return
     # One process per core: keep BLAS/OpenMP in the workers single-threaded (they inherit the
@@ -430,30 +526,72 @@ def _execute(pending, jobs: int | None, scheduler: str | None):
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     ctx = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool:
+    pool = cf.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
+                                  initializer=workers.init_worker, initargs=(os.getpid(), str(tmp)))
+    finished = False
+    try:
         futures = {pool.submit(execute_run, task): p for p, task in tasks}
         for fut in cf.as_completed(futures):
             p = futures[fut]
             try:
-                yield p, fut.result()
+                result = fut.result()
             except Exception as exc:  # the worker died (BrokenProcessPool) or could not pickle
-                yield p, {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+                result = {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+            yield p, result
+        finished = True
+    finally:
+        if finished:
+            pool.shutdown(wait=True)
+        else:   # interrupted (Ctrl-C, an error in the caller): end the workers now
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                if proc.is_alive():
+                    proc.terminate()
+            for proc in procs:
+                proc.join(timeout=5)
 
 
-def _execute_dask(tasks, scheduler: str):
-    from distributed import Client, as_completed
+def _execute_dask(tasks, scheduler: str, worker_timeout: float):
+    import asyncio
+
+    from distributed import Client, wait
 
     with Client(scheduler, timeout="20s") as client:
         futures = {}
         for p, task in tasks:
             fut = client.submit(execute_run, task, key=f"run-{p.key}", pure=False)
             futures[fut] = p
-        for fut in as_completed(list(futures)):
-            p = futures[fut]
-            try:
-                yield p, fut.result()
-            except Exception as exc:
-                yield p, {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+        remaining = set(futures)
+        no_worker_since = None
+        try:
+            while remaining:
+                try:
+                    done, _ = wait(list(remaining), timeout=0.5, return_when="FIRST_COMPLETED")
+                except (asyncio.TimeoutError, TimeoutError):
+                    done = set()
+                for fut in done:
+                    remaining.discard(fut)
+                    p = futures[fut]
+                    try:
+                        result = fut.result()
+                    except Exception as exc:   # KilledWorker after Dask's own retries, ...
+                        result = {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+                    yield p, result
+                if done:
+                    no_worker_since = None
+                    continue
+                if client.nthreads():
+                    no_worker_since = None
+                elif no_worker_since is None:
+                    no_worker_since = time.monotonic()
+                elif time.monotonic() - no_worker_since > worker_timeout:
+                    raise NoWorkers(
+                        f"no Dask worker connected to {scheduler} for {worker_timeout:g} s "
+                        f"(--worker-timeout); {len(remaining)} runs not run, finished results kept")
+        finally:
+            if remaining:
+                client.cancel(list(remaining))
 
 
 def load_all(files: Iterable[str | os.PathLike], root: str | os.PathLike | None = None) -> list[ExperimentConfig]:

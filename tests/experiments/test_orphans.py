@@ -1,0 +1,109 @@
+"""No orphans: a batch's processes and extracted FMUs end with its main process, however it ends."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from experiments.workers import clean_stale, process_alive
+
+REPO = Path(__file__).resolve().parents[2]
+
+BODY = '''[[controllers]]
+name = "MPC"
+kind = "mpc-osqp"
+horizon = 10
+
+[[scenarios]]
+name = "tilt"
+x0 = { theta = 0.05 }
+'''
+
+
+def group_members(pgid: int) -> list[str]:
+    """Live processes of process group ``pgid`` ("pid state command"), zombies excluded."""
+    out = subprocess.run(["ps", "-eo", "pid=,pgid=,stat=,args="], capture_output=True, text=True).stdout
+    rows = []
+    for line in out.splitlines():
+        pid, group, stat, *args = line.split(None, 3)
+        if int(group) == pgid and not stat.startswith("Z"):
+            rows.append(f"{pid} {stat} {' '.join(args)}")
+    return rows
+
+
+def extracted_dirs(out: Path) -> list[Path]:
+    """Folders holding an extracted FMU (its modelDescription.xml) under ``out``."""
+    return [p.parent for p in out.rglob("modelDescription.xml")]
+
+
+def start_batch(f: Path, out: Path, code: str, jobs: int = 2) -> subprocess.Popen:
+    script = ("import sys; from experiments.config import load_experiment; from experiments.runner import run_batch; "
+              "run_batch([load_experiment(sys.argv[1])], sys.argv[2], jobs=int(sys.argv[4]), progress=False, code=sys.argv[3])")
+    return subprocess.Popen([sys.executable, "-c", script, str(f), str(out), code, str(jobs)], cwd=REPO,
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def wait_for(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_path, cartpole_fmu,
+                                                                           experiment_file, code):
+    f = experiment_file(tmp_path, "orphans", cartpole_fmu, BODY, duration=3.0, seeds=range(8))
+    out = tmp_path / "out"
+    proc = start_batch(f, out, code)
+    try:
+        # workers are busy: results are arriving and each worker has extracted the FMU
+        assert wait_for(lambda: len(list((out / "orphans" / "runs").glob("*/result.json"))) >= 1
+                        and len(extracted_dirs(out)) >= 2, 90), proc.stderr.read1().decode() if proc.poll() else ""
+        members = group_members(proc.pid)
+        assert len(members) >= 3, members            # main + forkserver/workers
+        assert all(str(d).startswith(str(out / ".tmp")) for d in extracted_dirs(out))
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)           # the main process only, no cleanup of its own
+        proc.wait()
+    time.sleep(10)
+    left = group_members(proc.pid)
+    assert left == [], left
+    assert extracted_dirs(out) == []
+    # a later batch completes the results and removes what is left of the dead batch's folder
+    clean_stale(out)
+    assert not (out / ".tmp").exists() or list((out / ".tmp").iterdir()) == []
+
+
+def test_ctrl_c_ends_with_one_line_and_code_130(tmp_path, cartpole_fmu, experiment_file):
+    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, BODY, duration=3.0, seeds=range(8))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "experiments", "run", str(f), "--out", str(out), "--jobs", "2",
+                             "--no-progress"], cwd=REPO, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: len(list((out / "ctrlc" / "runs").glob("*/result.json"))) >= 1, 90)
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)          # what the terminal sends on Ctrl-C: the whole group
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("interrupted"), stderr
+    assert "Traceback" not in stderr
+    assert wait_for(lambda: group_members(proc.pid) == [], 10), group_members(proc.pid)
+    assert extracted_dirs(out) == []
+
+
+def test_clean_stale_removes_only_dead_batches(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    assert not process_alive(dead.pid)
+    (tmp_path / ".tmp" / str(dead.pid) / "worker-1").mkdir(parents=True)
+    (tmp_path / ".tmp" / "1").mkdir()            # pid 1 is alive: kept
+    assert clean_stale(tmp_path) == [tmp_path / ".tmp" / str(dead.pid)]
+    assert (tmp_path / ".tmp" / "1").is_dir()
