@@ -289,7 +289,8 @@ class Signals:
     delay_periods : computation delay in controller periods (0 or more): the command computed
         at sample j reaches the plant at sample j + delay_periods.
     u_initial : input held before the first command reaches the plant (with a delay), scalar or
-        one per control input; default 0. It is also the start of the rate limiter.
+        one per control input; default 0. It is also the start of the rate limiter, so it must
+        satisfy ``|u_initial| <= u_max`` (ValueError otherwise).
     safe_set : bounds per state name, ``b`` for ``|x| <= b`` or ``(lo, hi)``; the run stops and
         is marked failed when a state leaves them. None = :data:`DEFAULT_SAFE_SET` for the
         states the plant has (|theta| <= pi/2); ``{}`` = no safe set.
@@ -345,6 +346,14 @@ class Signals:
         if u0.ndim != 1 or u0.size == 0 or np.any(~np.isfinite(u0)):
             raise ValueError(f"Signals.u_initial must be finite number(s), got {self.u_initial!r}")
         object.__setattr__(self, "u_initial", tuple(u0.tolist()) if u0.size > 1 else float(u0[0]))
+        if self.u_max is not None:
+            # the rate limiter starts from u_initial: beyond the saturation it would walk the
+            # applied input back at the slew rate, outside |u| <= u_max for several periods
+            bound = np.atleast_1d(np.asarray(self.u_max, dtype=float))
+            if u0.size == bound.size or 1 in (u0.size, bound.size):
+                if np.any(np.abs(u0) > bound):
+                    raise ValueError(f"Signals.u_initial = {self.u_initial!r} is outside the saturation "
+                                     f"|u| <= u_max = {self.u_max!r}; allowed: |u_initial| <= u_max")
 
         if self.safe_set is not None:
             object.__setattr__(

@@ -23,6 +23,7 @@ from typing import Any, Mapping, NoReturn
 
 import numpy as np
 
+from experiments.limits import check_limits
 from experiments.registry import KINDS, ParamSpec
 
 #: Keys allowed at each level of an experiment file.
@@ -51,6 +52,9 @@ DESIGN_MODELS = ("casadi", "fmu")
 CONTROLLER_ERROR_POLICIES = ("fail", "hold_last")
 #: The CartPole FMU's parameters and the CasADi twin's: only these can feed design.model = "casadi".
 CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
+
+#: Longest experiment name [bytes of UTF-8]: ``.<name>.html.tmp`` must fit a 255-byte file name.
+MAX_NAME_BYTES = 240
 
 #: Design-order roles of the four states: cart position, cart velocity, pole angle, angular rate.
 N_STATES = 4
@@ -364,7 +368,10 @@ def _type_name(v: Any) -> str:
 def check_number(t: _Table, path: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         t.fail(path, f"must be a number, got {_type_name(v)} {v!r}", "a finite number")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:
+        t.fail(path, f"{v} is too large for a float", "a finite number")
     if not math.isfinite(v):
         t.fail(path, f"must be finite, got {v!r}", "a finite number")
     if positive and v <= 0:
@@ -384,7 +391,7 @@ def check_matrix(t: _Table, path: str, v: Any, n: int, *, definite: bool) -> tup
         if isinstance(v, bool):
             raise TypeError
         arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         t.fail(path, f"must be a numeric matrix, got {v!r}", what)
     if arr.ndim == 0:
         arr = arr * np.eye(n)
@@ -456,6 +463,12 @@ def load_experiment(path: str | os.PathLike, root: str | os.PathLike | None = No
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: <file>: not valid TOML ({exc}); allowed: TOML 1.0") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{file}: <file>: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                          f"{exc.start}); allowed: a TOML file encoded in UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(f"{file}: <file>: cannot be read ({exc.strerror or exc}); "
+                          "allowed: a readable TOML file") from None
     return parse_experiment(data, file, Path.cwd() if root is None else Path(root))
 
 
@@ -466,6 +479,10 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     name = top.string("name", required=True)
     if not all(c.isalnum() or c in "-_" for c in name):
         top.fail("name", f"{name!r} is not usable as a folder name", "letters, digits, '-' and '_'")
+    if len(name.encode()) > MAX_NAME_BYTES:
+        top.fail("name", f"is {len(name.encode())} bytes long, too long for the file names made from it",
+                 f"at most {MAX_NAME_BYTES} bytes (the report <name>.html and its temporary file must fit "
+                 "the 255-byte limit of a file name)")
     question = top.string("question", default=f"How do the controllers compare in {name}?")
     duration = top.number("duration", required=True, positive=True)
     period = top.number("control_period", required=True, positive=True)
@@ -508,6 +525,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     )
     if sweep is not None:
         _check_sweep_paths(top, config)
+    check_limits(config, top.fail)
     return config
 
 
