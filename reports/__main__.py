@@ -7,6 +7,9 @@ import sys
 
 from reports.build import build_reports
 
+#: Exit code when every report was written but some runs or experiment folders were damaged.
+EXIT_DAMAGED = 1
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m reports", description=__doc__)
@@ -26,7 +29,9 @@ def main(argv: list[str] | None = None) -> int:
         size_kb = path.stat().st_size / 1024
         print(f"{path}  ({size_kb:.0f} KB, {seconds:.2f} s)")
     print(result.index)
-    return 0
+    for line in result.damaged:
+        print(f"damaged: {line}", file=sys.stderr)
+    return EXIT_DAMAGED if result.damaged else 0
 
 
 if __name__ == "__main__":

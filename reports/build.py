@@ -73,7 +73,7 @@ def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js
         metric_heads=table["heads"], table_rows=table["rows"], failures=table["failures"],
         failures_have_sweep=table["failures_have_sweep"],
         all_runs=table["all_runs"], metrics=ctx.metrics,
-        scenario_views=scenario_views, bounds=bounds,
+        scenario_views=scenario_views, bounds=bounds, damaged=results.damaged,
         charts=charts["ids"], quiet=charts["quiet"], distributions=charts["distributions"], envelopes=charts["envelopes"],
         box=charts["box"], max_seeds=charts["max_seeds"],
         solve_id=solver["id"], solve_rows=solver["rows"], period_ms=solver["period_ms"],
@@ -87,9 +87,16 @@ def render_report(results: ExperimentResults, env: jinja2.Environment, plotly_js
 
 def _index_row(results: ExperimentResults, report: Path, defs: dict) -> dict[str, Any]:
     metric, bests = sections.index_summary(results, defs)
+    n = len(results.damaged)
     return {"name": results.name, "href": report.name, "question": results.question or "n/a",
             "n_runs": len(results.runs), "n_failed": sum(not r.success for r in results.runs),
-            "metric": metric, "bests": bests, "date": results.provenance.get("date") or "n/a"}
+            "metric": metric, "bests": bests, "date": results.provenance.get("date") or "n/a",
+            "damaged": f"{n} run(s) left out" if n else ""}
+
+
+def _broken_row(folder: Path, reason: str) -> dict[str, Any]:
+    return {"name": folder.name, "href": "", "question": "n/a", "n_runs": 0, "n_failed": 0,
+            "metric": "", "bests": (), "date": "n/a", "damaged": f"no report ({reason})"}
 
 
 def _safe_name(name: str) -> str:
@@ -105,11 +112,13 @@ def _write_atomic(path: Path, text: str) -> None:
 
 @dataclass(frozen=True)
 class BuildResult:
-    """What :func:`build_reports` wrote: the index, the reports, and seconds spent per report."""
+    """What :func:`build_reports` wrote: the index, the reports, and seconds spent per report;
+    ``damaged`` says, one line each, which experiment folders or runs were damaged."""
 
     index: Path
     reports: tuple[Path, ...]
     seconds: tuple[float, ...]
+    damaged: tuple[str, ...] = ()
 
 
 def build_reports(paths: Sequence[str | Path], out_dir: str | Path) -> BuildResult:
@@ -127,12 +136,19 @@ def build_reports(paths: Sequence[str | Path], out_dir: str | Path) -> BuildResu
     env = environment()
     plotly_js = get_plotlyjs()
     defs = metric_definitions()
-    reports, seconds, rows = [], [], []
+    reports, seconds, rows, damaged = [], [], [], []
     for d in dirs:
         t0 = time.perf_counter()
-        results = load_experiment(d)
-        path = out / f"{_safe_name(results.name)}.html"
-        _write_atomic(path, render_report(results, env, plotly_js, defs))
+        try:   # one unreadable experiment must not cost the others their reports, nor the index
+            results = load_experiment(d)
+            path = out / f"{_safe_name(results.name)}.html"
+            _write_atomic(path, render_report(results, env, plotly_js, defs))
+        except Exception as exc:  # noqa: BLE001 -- reported in the index and by the exit code
+            reason = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc)
+            damaged.append(f"{d}: no report: {reason}")
+            rows.append(_broken_row(d, reason))
+            continue
+        damaged.extend(f"{d / x.file}: {x.reason}" for x in results.damaged)
         seconds.append(time.perf_counter() - t0)
         reports.append(path)
         rows.append(_index_row(results, path, defs))
@@ -140,4 +156,4 @@ def build_reports(paths: Sequence[str | Path], out_dir: str | Path) -> BuildResu
     _write_atomic(index, env.get_template("index.html").render(
         rows=rows, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
         generated=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())))
-    return BuildResult(index=index, reports=tuple(reports), seconds=tuple(seconds))
+    return BuildResult(index=index, reports=tuple(reports), seconds=tuple(seconds), damaged=tuple(damaged))

@@ -8,9 +8,16 @@ Layout (see the experiments README)::
       manifest.json     runs, designs, provenance
       runs/<key>/trajectory.npz + trajectory.json
 
-Everything optional is read leniently: a missing manifest, design or trajectory leaves an
-empty value that the report shows as "n/a"; only a folder with neither ``metrics.csv`` nor
-``manifest.json`` is rejected.
+Everything optional is read leniently: a missing manifest or design leaves an empty value that
+the report shows as "n/a"; only a folder with neither ``metrics.csv`` nor ``manifest.json`` is
+rejected.
+
+A run is *damaged* when what is on disk is not what the runner wrote: a metrics.csv row with
+the wrong number of fields, two rows for the same run, a trajectory listed but missing, or a
+run folder whose ``result.json`` does not verify (:func:`experiments.integrity.check_record`:
+truncated or changed files, an edited record) or disagrees with its metrics.csv row. A damaged
+run is kept out of :attr:`ExperimentResults.runs` (so out of every aggregate) and listed in
+:attr:`ExperimentResults.damaged` with the file and the reason.
 """
 
 from __future__ import annotations
@@ -69,8 +76,22 @@ class Run:
             return None
         try:
             return Trajectory.load(self.trajectory_path)
-        except (OSError, KeyError, ValueError, json.JSONDecodeError):
+        except Exception:  # noqa: BLE001 -- a truncated npz (BadZipFile), bad JSON, ...: not drawn
             return None
+
+
+@dataclass(frozen=True)
+class DamagedRun:
+    """A run left out of the report because its stored results are damaged.
+
+    ``file`` is the path (relative to the experiment folder) where the damage was found."""
+
+    key: str
+    controller: str
+    scenario: str
+    seed: str
+    file: str
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -86,6 +107,7 @@ class ExperimentResults:
     designs: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     manifest: dict[str, Any] = field(default_factory=dict)
+    damaged: tuple[DamagedRun, ...] = ()
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -186,11 +208,62 @@ def read_metrics_csv(path: Path) -> tuple[list[dict[str, str]], tuple[str, ...]]
     """Rows of ``metrics.csv`` as dicts of strings, and its metric columns (non-id, in order)."""
     if not path.is_file():
         return [], ()
-    with path.open(newline="") as f:
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
         reader = csv.DictReader(f)
-        rows = list(reader)
+        rows = []
+        for row in reader:
+            row["_line"] = str(reader.line_num)
+            rows.append(row)
         columns = tuple(reader.fieldnames or ())
     return rows, tuple(c for c in columns if c not in ID_COLUMNS and not c.startswith(SWEEP_PREFIX))
+
+
+def _row_problem(row: dict, n_columns: int) -> str | None:
+    """Why a metrics.csv row cannot be used, or None (csv.DictReader puts missing fields as
+    None and extra fields under the key None)."""
+    if None in row:
+        return f"line {row['_line']}: {n_columns + len(row[None])} fields, the header has {n_columns}"
+    missing = [k for k, v in row.items() if v is None]
+    if missing:
+        return f"line {row['_line']}: {n_columns - len(missing)} fields, the header has {n_columns}"
+    return None
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal as numbers (NaN equals NaN: a failed run's metric)."""
+    x, y = _to_float(a), _to_float(b)
+    return (math.isnan(x) and math.isnan(y)) or x == y
+
+
+def _verify_run(root: Path, key: str, row: dict, metric_columns) -> tuple[str, str] | None:
+    """(file, reason) when run ``key``'s folder does not verify against its result.json or
+    its metrics.csv row, else None (folders without result.json are not checked)."""
+    from experiments import integrity
+
+    run_dir = root / "runs" / key
+    stored, problem = integrity.read_stored(run_dir / "result.json")
+    if stored is None and problem is None:
+        return None
+    rel = f"runs/{key}"
+    if problem is None:
+        problem = integrity.check_record(stored, run_dir, key)
+    if problem is not None:
+        first = problem.split(" ", 1)[0].rstrip(":")
+        file = first if first in integrity.TRAJECTORY_FILES else "result.json"
+        return f"{rel}/{file}", problem
+    if row:
+        written = stored["row"]
+        for c in metric_columns:
+            if c in written and not _same(row.get(c), _metric_value(written[c])):
+                return "metrics.csv", (f"line {row.get('_line')}: {c} = {row.get(c)!r} differs from "
+                                       f"{rel}/result.json ({_metric_value(written[c])!r})")
+    return None
+
+
+def _metric_value(v: Any) -> Any:
+    if isinstance(v, dict) and set(v) == {"float"}:
+        return v["float"]
+    return v
 
 
 def load_experiment(path) -> ExperimentResults:
@@ -206,20 +279,59 @@ def load_experiment(path) -> ExperimentResults:
     config = _read_json(path / "experiment.json")
     manifest = _read_json(path / "manifest.json")
     rows, metric_columns = read_metrics_csv(path / "metrics.csv")
+    n_columns = _header_width(path / "metrics.csv")
+    damaged: list[DamagedRun] = []
+    good_rows: list[dict] = []
+    for r in rows:
+        problem = _row_problem(r, n_columns)
+        if problem:
+            damaged.append(DamagedRun(str(r.get("key") or ""), str(r.get("controller") or ""),
+                                      str(r.get("scenario") or ""), str(r.get("seed") or ""),
+                                      "metrics.csv", problem))
+        else:
+            good_rows.append(r)
+    rows = good_rows
+    lines_of: dict[str, list[str]] = {}
+    for r in rows:
+        if r.get("key"):
+            lines_of.setdefault(str(r["key"]), []).append(r["_line"])
+    duplicated = {k: v for k, v in lines_of.items() if len(v) > 1}
     by_key = {str(r["key"]): i for i, r in enumerate(rows) if r.get("key")}
     by_id = {_identity(r): i for i, r in enumerate(rows)}
 
     runs: list[Run] = []
     used: set[int] = set()
     for entry in manifest.get("runs", []) or []:
+        if not isinstance(entry, dict):
+            continue
         i = by_key.get(str(entry.get("key") or ""), by_id.get(_identity(entry)))
         row = rows[i] if i is not None and i not in used else {}
         if row:
+            used.update(j for j, r in enumerate(rows) if r.get("key") and r.get("key") == row.get("key"))
             used.add(i)
         runs.append(_make_run(path, entry, row, metric_columns))
     for i, row in enumerate(rows):
         if i not in used:
+            used.update(j for j, r in enumerate(rows) if r.get("key") and r.get("key") == row.get("key"))
             runs.append(_make_run(path, {}, row, metric_columns))
+
+    kept: list[Run] = []
+    for run in runs:
+        row = rows[by_key[run.key]] if run.key in by_key else {}
+        problem: tuple[str, str] | None = None
+        if run.key in duplicated:
+            problem = ("metrics.csv", f"lines {', '.join(duplicated[run.key])}: {len(duplicated[run.key])} "
+                                      "rows for the same run")
+        elif run.trajectory_path is None and _listed_trajectory(manifest, run.key):
+            traj = _listed_trajectory(manifest, run.key)
+            problem = (f"{traj}.npz", "the trajectory listed in manifest.json is missing")
+        elif run.key:
+            problem = _verify_run(path, run.key, row, metric_columns)
+        if problem is None:
+            kept.append(run)
+        else:
+            damaged.append(DamagedRun(run.key, run.controller, run.scenario, run.seed, *problem))
+    runs = kept
 
     name = str(manifest.get("experiment") or config.get("name") or path.name)
     question = str(manifest.get("question") or config.get("question") or "")
@@ -233,7 +345,22 @@ def load_experiment(path) -> ExperimentResults:
         designs=manifest.get("designs") or {},
         provenance=manifest.get("provenance") or {},
         manifest=manifest,
+        damaged=tuple(damaged),
     )
+
+
+def _header_width(path: Path) -> int:
+    if not path.is_file():
+        return 0
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        return len(next(csv.reader(f), []))
+
+
+def _listed_trajectory(manifest: dict, key: str) -> str | None:
+    for entry in manifest.get("runs", []) or []:
+        if isinstance(entry, dict) and str(entry.get("key") or "") == key and entry.get("trajectory"):
+            return str(entry["trajectory"])
+    return None
 
 
 def _identity(record: dict) -> tuple[str, ...]:

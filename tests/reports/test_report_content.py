@@ -197,7 +197,11 @@ def test_missing_optional_pieces_render_as_na(tmp_path, synthetic_results):
     built = build_reports([exp], tmp_path / "out")
     doc = lxml.html.fromstring(built.reports[0].read_text(encoding="utf-8"))
     assert "n/a: the manifest records no designs." in doc.text_content()
-    assert "No trajectory saved for: lqr" in doc.text_content()
+    # a trajectory listed in the manifest but gone is damage: those runs are listed, left out
+    damaged = doc.xpath('//table[@id="damaged-table"]/tbody/tr')
+    assert damaged and len(damaged) == len(built.damaged)
+    assert all(tr.xpath("string(td[1])") in ("lqr", "lqr-soft") and "trajectory.npz" in tr.xpath("string(td[4])") for tr in damaged)
+    assert not doc.xpath('//table[@id="metrics-table"]/tbody/tr[@data-controller="lqr"]')
     assert doc.xpath('string(//table[@id="provenance-table"])').count("n/a") >= 5
     lqg_cost = doc.xpath('//table[@id="metrics-table"]/tbody/tr[@data-controller="lqg"]/td')
     assert any(td.text_content().strip() == "n/a" for td in lqg_cost)
