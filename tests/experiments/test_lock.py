@@ -1,0 +1,88 @@
+"""One writer per experiment folder: a second batch on the same folder refuses, naming the
+holder's pid; the lock dies with its holder."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from experiments.lock import FolderLock, FolderLocked
+
+REPO = Path(__file__).resolve().parents[2]
+
+BODY = '''[[controllers]]
+name = "MPC"
+kind = "mpc-osqp"
+horizon = 10
+
+[[scenarios]]
+name = "tilt"
+x0 = { theta = 0.05 }
+'''
+
+
+def cli(*args, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "experiments", "run", "--no-progress", *map(str, args)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def wait_for(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_two_concurrent_runs_on_one_folder(tmp_path, cartpole_fmu, experiment_file):
+    f = experiment_file(tmp_path, "shared", cartpole_fmu, BODY, duration=3.0, seeds=range(20))
+    out = tmp_path / "out"
+    lock = out / "shared" / ".lock"
+    first = cli(f, "--out", out, "--jobs", "1")
+    try:
+        assert wait_for(lambda: lock.is_file() and lock.read_text().strip() == str(first.pid), 60)
+        second = cli(f, "--out", out, "--jobs", "1")
+        _, err = second.communicate(timeout=120)
+        assert second.returncode == 3, err
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert len(lines) == 1 and f"another run (pid {first.pid}) is writing these results" in lines[0], err
+        assert str(lock) in lines[0]
+        assert first.poll() is None        # refused at once, while the first is still computing
+    finally:
+        _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    rows = list(csv.DictReader(io.StringIO((out / "shared" / "metrics.csv").read_text())))
+    assert len(rows) == 20
+    for r in rows:       # every row is the one its result.json holds
+        rec = json.loads((out / "shared" / "runs" / r["key"] / "result.json").read_text())
+        assert r["cost_J"] == repr(rec["row"]["cost_J"]) and r["seed"] == str(rec["row"]["seed"])
+    # the lock was released: a third batch finds everything cached
+    third = cli(f, "--out", out, "--jobs", "1")
+    _, err = third.communicate(timeout=120)
+    assert third.returncode == 0 and "20 cached" in err, err
+
+
+def test_the_lock_dies_with_its_holder(tmp_path):
+    holder = subprocess.Popen([sys.executable, "-c",
+                               "import sys, time; from experiments.lock import FolderLock; "
+                               "FolderLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)",
+                               str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(FolderLocked, match=f"pid {holder.pid}"):
+            FolderLock(tmp_path).acquire()
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+    with FolderLock(tmp_path) as lock:        # released by the kernel with the dead holder
+        assert lock.path.read_text().strip() == str(os.getpid())
