@@ -280,6 +280,7 @@ def load_experiment(path) -> ExperimentResults:
     manifest = _read_json(path / "manifest.json")
     rows, metric_columns = read_metrics_csv(path / "metrics.csv")
     n_columns = _header_width(path / "metrics.csv")
+    has_csv = (path / "metrics.csv").is_file()
     damaged: list[DamagedRun] = []
     good_rows: list[dict] = []
     for r in rows:
@@ -291,37 +292,42 @@ def load_experiment(path) -> ExperimentResults:
         else:
             good_rows.append(r)
     rows = good_rows
-    lines_of: dict[str, list[str]] = {}
-    for r in rows:
-        if r.get("key"):
-            lines_of.setdefault(str(r["key"]), []).append(r["_line"])
+    lines_of: dict[Any, list[str]] = {}
+    rows_of: dict[Any, list[int]] = {}
+    for i, r in enumerate(rows):
+        lines_of.setdefault(_row_id(r), []).append(r["_line"])
+        rows_of.setdefault(_row_id(r), []).append(i)
     duplicated = {k: v for k, v in lines_of.items() if len(v) > 1}
     by_key = {str(r["key"]): i for i, r in enumerate(rows) if r.get("key")}
     by_id = {_identity(r): i for i, r in enumerate(rows)}
 
     runs: list[Run] = []
+    ids: list[Any] = []
     used: set[int] = set()
     for entry in manifest.get("runs", []) or []:
         if not isinstance(entry, dict):
             continue
         i = by_key.get(str(entry.get("key") or ""), by_id.get(_identity(entry)))
         row = rows[i] if i is not None and i not in used else {}
-        if row:
-            used.update(j for j, r in enumerate(rows) if r.get("key") and r.get("key") == row.get("key"))
-            used.add(i)
+        if row:   # a duplicated row is one run, not two
+            used.update(rows_of[_row_id(row)])
         runs.append(_make_run(path, entry, row, metric_columns))
+        ids.append(_row_id(row) if row else None)
     for i, row in enumerate(rows):
         if i not in used:
-            used.update(j for j, r in enumerate(rows) if r.get("key") and r.get("key") == row.get("key"))
+            used.update(rows_of[_row_id(row)])
             runs.append(_make_run(path, {}, row, metric_columns))
+            ids.append(_row_id(row))
 
     kept: list[Run] = []
-    for run in runs:
+    for run, row_id in zip(runs, ids):
         row = rows[by_key[run.key]] if run.key in by_key else {}
         problem: tuple[str, str] | None = None
-        if run.key in duplicated:
-            problem = ("metrics.csv", f"lines {', '.join(duplicated[run.key])}: {len(duplicated[run.key])} "
+        if row_id in duplicated:
+            problem = ("metrics.csv", f"lines {', '.join(duplicated[row_id])}: {len(duplicated[row_id])} "
                                       "rows for the same run")
+        elif row_id is None and has_csv:
+            problem = ("metrics.csv", "no usable row for this run of manifest.json")
         elif run.trajectory_path is None and _listed_trajectory(manifest, run.key):
             traj = _listed_trajectory(manifest, run.key)
             problem = (f"{traj}.npz", "the trajectory listed in manifest.json is missing")
@@ -361,6 +367,11 @@ def _listed_trajectory(manifest: dict, key: str) -> str | None:
         if isinstance(entry, dict) and str(entry.get("key") or "") == key and entry.get("trajectory"):
             return str(entry["trajectory"])
     return None
+
+
+def _row_id(row: dict) -> Any:
+    """What names a metrics.csv row's run: its key, else its identity."""
+    return ("key", str(row["key"])) if row.get("key") else _identity(row)
 
 
 def _identity(record: dict) -> tuple[str, ...]:
