@@ -393,6 +393,8 @@ def check_matrix(t: _Table, path: str, v: Any, n: int, *, definite: bool) -> tup
         arr = np.asarray(v, dtype=float)
     except (TypeError, ValueError, OverflowError):
         t.fail(path, f"must be a numeric matrix, got {v!r}", what)
+    if not np.all(np.isfinite(arr)):
+        t.fail(path, "has non-finite entries", what)
     if arr.ndim == 0:
         arr = arr * np.eye(n)
     elif arr.ndim == 1 and arr.shape == (n,):
@@ -487,6 +489,9 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     duration = top.number("duration", required=True, positive=True)
     period = top.number("control_period", required=True, positive=True)
     comm = top.number("comm_step", default=period, positive=True)
+    for key, steps in (("control_period", period / comm), ("duration", duration / comm)):
+        if not math.isfinite(steps):
+            top.fail(key, f"{steps!r} communication steps of {comm!r} s", "a finite number of steps")
     ratio = period / comm
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         top.fail("control_period", f"{period!r} s is not an integer multiple of comm_step {comm!r} s",

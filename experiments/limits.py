@@ -90,8 +90,9 @@ def horizon_bytes(horizon: int, n_x: int, n_u: int = 1) -> float:
     """Estimated bytes of a horizon-N predictive controller: its dense ``(n_z, N + 1)``
     reference table (``designs.mpc``, ``n_z = (N + 1) n_x + N n_u`` plus slacks, taken as
     ``N (n_x + n_u + 1) + n_x``) in doubles, twice (the table and one product of it)."""
-    n_z = horizon * (n_x + n_u + 1) + n_x
-    return 2.0 * 8.0 * n_z * (horizon + 1)
+    n = float(min(horizon, 10**18))    # an integer too large for a float needs too much anyway
+    n_z = n * (n_x + n_u + 1) + n_x
+    return 2.0 * 8.0 * n_z * (n + 1)
 
 
 def run_bytes(duration: float, comm_step: float, control_period: float, horizon: int | None,
