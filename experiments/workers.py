@@ -34,8 +34,9 @@ _PR_SET_PDEATHSIG = 1
 
 
 def batch_tmp(out: Path, pid: int | None = None) -> Path:
-    """``<out>/.tmp/<pid>``: the temporary folder of the batch whose main process is ``pid``."""
-    return Path(out) / TMP_NAME / str(os.getpid() if pid is None else pid)
+    """``<out>/.tmp/<pid>`` (absolute: an FMU extracted there is loaded by its file URI): the
+    temporary folder of the batch whose main process is ``pid``."""
+    return Path(out).resolve() / TMP_NAME / str(os.getpid() if pid is None else pid)
 
 
 def process_alive(pid: int) -> bool:
@@ -87,7 +88,7 @@ def _set_parent_death_signal(sig: int) -> None:
 
 def init_worker(main_pid: int, tmp: str) -> None:
     """Initializer of a local worker process (see the module docstring)."""
-    own = os.path.join(tmp, f"worker-{os.getpid()}")
+    own = os.path.join(os.path.abspath(tmp), f"worker-{os.getpid()}")
     os.makedirs(own, exist_ok=True)
     tempfile.tempdir = own
     signal.signal(signal.SIGINT, signal.SIG_IGN)

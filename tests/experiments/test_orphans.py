@@ -107,3 +107,18 @@ def test_clean_stale_removes_only_dead_batches(tmp_path):
     (tmp_path / ".tmp" / "1").mkdir()            # pid 1 is alive: kept
     assert clean_stale(tmp_path) == [tmp_path / ".tmp" / str(dead.pid)]
     assert (tmp_path / ".tmp" / "1").is_dir()
+
+
+def test_a_relative_out_folder_works_serially_and_in_parallel(tmp_path, cartpole_fmu, experiment_file,
+                                                              monkeypatch, capsys):
+    """The extraction folder under a relative --out is still an absolute path (fmpy loads the
+    FMU's resources through a file URI)."""
+    from experiments.cli import main
+
+    f = experiment_file(tmp_path, "relative", cartpole_fmu, BODY, seeds=range(2))
+    monkeypatch.chdir(tmp_path)
+    for jobs, out in (("1", "serial"), ("2", "parallel")):
+        assert main(["run", str(f), "--out", out, "--jobs", jobs, "--no-progress"]) == 0
+        assert "2 runs: 0 cached, 2 run, 0 failed" in capsys.readouterr().err
+        assert len(list((tmp_path / out / "relative" / "runs").glob("*/trajectory.npz"))) == 2
+        assert not (tmp_path / out / ".tmp").exists()
