@@ -1,4 +1,4 @@
-"""Command line: ``python -m experiments run|validate|list``."""
+"""Command line: ``python -m experiments run|validate|verify|list``."""
 
 from __future__ import annotations
 
@@ -36,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
                           "(default 60), keeping the finished results")
     val = sub.add_parser("validate", help="check experiment files without running anything")
     val.add_argument("files", nargs="+")
+    ver = sub.add_parser("verify", help="check every stored run of a results folder against its "
+                                        "result.json (sizes and sha256); exit 1 if one is damaged")
+    ver.add_argument("out", nargs="?", default="build/results", help="results folder (default build/results)")
     lst = sub.add_parser("list", help="list the experiment files shipped in experiments/ (and large/)")
     lst.add_argument("folder", nargs="?", default=str(DEFAULT_DIR))
     return ap
@@ -74,9 +77,29 @@ def _validate(files) -> int:
     return 1 if bad else 0
 
 
+def _verify(out: str) -> int:
+    import time
+
+    from experiments.integrity import verify_folder
+
+    if not Path(out).is_dir():
+        print(f"invalid: {out!r} is not a results folder; allowed: a folder written by "
+              "`python -m experiments run`", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    checked, hashed, damaged = verify_folder(Path(out))
+    for run_dir, reason in damaged:
+        print(f"damaged: {run_dir}: {reason}", file=sys.stderr)
+    print(f"{checked} runs checked, {hashed / 2**20:.1f} MiB hashed, {len(damaged)} damaged "
+          f"in {time.perf_counter() - t0:.2f} s")
+    return 1 if damaged else 0
+
+
 def _command(args, argv) -> int:
     if args.command == "validate":
         return _validate(args.files)
+    if args.command == "verify":
+        return _verify(args.out)
     if args.command == "list":
         from experiments.config import expand_runs
 

@@ -117,3 +117,23 @@ def check_record(record: dict, run_dir: Path, key: str | None = None) -> str | N
         if digest_file(path)["sha256"] != want.get("sha256"):
             return f"{name}: its sha256 differs from the one written (the file was changed)"
     return None
+
+
+def verify_folder(out: Path) -> tuple[int, int, list[tuple[Path, str]]]:
+    """Check every stored run under the results folder ``out`` (``<out>/<experiment>/runs/*``):
+    (runs checked, bytes of files hashed, [(run folder, reason) of the damaged ones])."""
+    checked, hashed, damaged = 0, 0, []
+    for run_dir in sorted(Path(out).glob("*/runs/*")):
+        if not run_dir.is_dir():
+            continue
+        checked += 1
+        record, problem = read_stored(run_dir / "result.json")
+        if record is None and problem is None:
+            problem = "result.json is missing (the run never completed)"
+        if problem is None:
+            problem = check_record(record, run_dir, run_dir.name)
+            hashed += sum(f.get("size", 0) for f in record.get("integrity", {}).get("files", {}).values()
+                          if isinstance(f, dict) and isinstance(f.get("size"), int))
+        if problem is not None:
+            damaged.append((run_dir, problem))
+    return checked, hashed, damaged

@@ -16,6 +16,7 @@ import pytest
 
 from cosim.trajectory import Trajectory
 from experiments import integrity
+from experiments.cli import main
 from experiments.failures import ENVIRONMENT, PERMANENT, classify_exception, classify_reason
 
 REPO = Path(__file__).resolve().parents[2]
@@ -95,15 +96,20 @@ def test_an_intact_cache_is_all_hits(copy, run_files):
     assert not [m for m in messages if m.startswith("rerun ")]
 
 
-def test_a_truncated_npz_is_run_again(copy, run_files):
+def test_a_truncated_npz_is_run_again(copy, run_files, capsys):
     f, out, run_dir = copy
     npz = run_dir / "trajectory.npz"
     data = npz.read_bytes()
     npz.write_bytes(data[: len(data) // 2])
     with pytest.raises(zipfile.BadZipFile):      # the damage is real: the file no longer loads
         Trajectory.load(run_dir / "trajectory")
+    assert main(["verify", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert f"damaged: {run_dir}: trajectory.npz has {len(data) // 2} bytes" in err
     report, messages = rerun(run_files, f, out)
     assert_rerun_once(report, messages, run_dir, f"trajectory.npz has {len(data) // 2} bytes, {len(data)} were written")
+    assert main(["verify", str(out)]) == 0
+    assert "4 runs checked" in capsys.readouterr().out
 
 
 def test_a_same_size_change_is_found_by_the_hash(copy, run_files):
