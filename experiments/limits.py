@@ -48,7 +48,9 @@ class Bounds:
         return (self.min is None or value >= self.min) and (self.max is None or value <= self.max)
 
     def text(self, name: str) -> str:
-        lo = "" if self.min is None else f"{self.min!r} <= "
+        # a strict "> 0" is declared as the next double above 0 (FMI bounds are inclusive)
+        strict_zero = self.min is not None and self.min > 0 and math.nextafter(self.min, -math.inf) == 0.0
+        lo = "" if self.min is None else "0 < " if strict_zero else f"{self.min!r} <= "
         hi = "" if self.max is None else f" <= {self.max!r}"
         return f"{lo}{name}{hi}"
 

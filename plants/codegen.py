@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import math
+
 import re
 from xml.sax.saxutils import quoteattr
 
@@ -71,7 +73,10 @@ def _units_xml(table: ModelTable) -> str:
 def _bounds(var: Variable) -> str:
     text = ""
     if var.min is not None:
-        text += f' min="{_fmt(var.min)}"'
+        # FMI bounds are inclusive: a strict lower bound is the next double above it (M > 0
+        # reads min="5e-324"), so an importer that checks min rejects exactly what the FMU does
+        low = math.nextafter(var.min, math.inf) if var.min_exclusive else var.min
+        text += f' min="{_fmt(low)}"'
     if var.max is not None:
         text += f' max="{_fmt(var.max)}"'
     return text

@@ -43,13 +43,15 @@ def one_message(err: str, *parts: str) -> None:
 
 
 @pytest.mark.parametrize("assignment,field,allowed", [
-    ("M = -1.0", "plant.parameters.M", "1e-06 <= M <= 1000000.0"),
-    ("m = 0.0", "plant.parameters.m", "1e-06 <= m"),
-    ("l = 0.0", "plant.parameters.l", "1e-06 <= l"),
-    ("h_int = -0.001", "plant.parameters.h_int", "1e-09 <= h_int <= 1.0"),
-    ("g = 1e9", "plant.parameters.g", "0.0 <= g <= 100.0"),
+    ("M = -1.0", "plant.parameters.M", "0 < M (min/max"),
+    ("m = 0.0", "plant.parameters.m", "0 < m (min/max"),
+    ("l = 0.0", "plant.parameters.l", "0 < l (min/max"),
+    ("h_int = -0.001", "plant.parameters.h_int", "0 < h_int (min/max"),
+    ("J = -1e-3", "plant.parameters.J", "0.0 <= J (min/max"),
 ])
 def test_parameters_outside_the_fmu_range_are_rejected(tmp_path, capsys, assignment, field, allowed):
+    """The FMU itself refuses these values (tests/plants/test_bad_input.py); its modelDescription
+    declares the same ranges, against which the file is checked on load."""
     f = variant(tmp_path, "p", 'input = "F"\n', f'input = "F"\nparameters = {{ {assignment} }}\n')
     code, err = validate(capsys, f)
     assert code == 1
