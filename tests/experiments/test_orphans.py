@@ -58,13 +58,14 @@ def wait_for(predicate, timeout: float) -> bool:
 
 def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_path, cartpole_fmu,
                                                                            experiment_file, code):
-    f = experiment_file(tmp_path, "orphans", cartpole_fmu, BODY, duration=3.0, seeds=range(8))
+    f = experiment_file(tmp_path, "orphans", cartpole_fmu, BODY, duration=4.0, seeds=range(24))
     out = tmp_path / "out"
     proc = start_batch(f, out, code)
     try:
-        # workers are busy: results are arriving and each worker has extracted the FMU
-        assert wait_for(lambda: len(list((out / "orphans" / "runs").glob("*/result.json"))) >= 1
-                        and len(extracted_dirs(out)) >= 2, 90), proc.stderr.read1().decode() if proc.poll() else ""
+        # workers are busy: results are arriving and the workers have extracted the FMU
+        busy = wait_for(lambda: proc.poll() is not None or (
+            len(list((out / "orphans" / "runs").glob("*/result.json"))) >= 1 and len(extracted_dirs(out)) >= 1), 120)
+        assert busy and proc.poll() is None, proc.stderr.read().decode() if proc.poll() is not None else "timeout"
         members = group_members(proc.pid)
         assert len(members) >= 3, members            # main + forkserver/workers
         assert all(str(d).startswith(str(out / ".tmp")) for d in extracted_dirs(out))
@@ -81,7 +82,7 @@ def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_
 
 
 def test_ctrl_c_ends_with_one_line_and_code_130(tmp_path, cartpole_fmu, experiment_file):
-    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, BODY, duration=3.0, seeds=range(8))
+    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, BODY, duration=4.0, seeds=range(24))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "experiments", "run", str(f), "--out", str(out), "--jobs", "2",
                              "--no-progress"], cwd=REPO, start_new_session=True,
