@@ -52,8 +52,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 from cosim.fmu_plant import file_sha256
 from cosim.trajectory import atomic_write_bytes as _atomic_write_file, json_default
-from experiments.config import ExperimentConfig, expand_runs, load_experiment
 from experiments import integrity, workers
+from experiments.config import ExperimentConfig, expand_runs, load_experiment
 from experiments.execute import close_plants, execute_run
 from experiments.failures import ENVIRONMENT, PERMANENT, classify_reason
 from experiments.lock import FolderLock
@@ -470,8 +470,10 @@ def _run_locked(configs, out: Path, jobs, scheduler, progress, command, say, cod
     finally:
         bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
-        if tmp.parent.is_dir() and not any(tmp.parent.iterdir()):
-            tmp.parent.rmdir()
+        try:
+            tmp.parent.rmdir()      # only when empty: another batch may use its own folder there
+        except OSError:
+            pass
     wall = time.perf_counter() - t0
     command = command or " ".join([Path(sys.executable).name, "-m", "experiments", *sys.argv[1:]])
     for plan in plans:
