@@ -16,8 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from experiments.capture import captured_output
 from experiments.failures import classify_exception, classify_reason
-from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
+from experiments.metrics import (
+    VIOLATION_RTOL, MetricSettings, compute_metrics, failed_metrics, setpoint_values,
+)
 from experiments.registry import DESIGN_INPUT, DESIGN_STATES, KINDS, DesignContext
 
 #: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
@@ -50,6 +53,7 @@ def metric_settings(run: dict) -> MetricSettings:
         R=float(run["cost"]["R"][0][0]),
         setpoints=tuple((float(a), float(b)) for a, b in run["scenario"]["setpoints"]),
         band=st["band"], x_abs=st["x_abs"], theta_abs=st["theta_abs"], final_window=st["final_window"],
+        violation_tolerance=c.get("violation_tolerance", VIOLATION_RTOL),
     )
 
 
@@ -135,9 +139,18 @@ def execute_run(task: dict) -> dict:
 
     Returns ``{"key", "metrics": {metric column: value}, "success", "failure_reason",
     "failure_class", "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None,
-    "wall_time_s"}``; ``failure_class`` is None for a success, else "permanent" or "environment"
-    (:mod:`experiments.failures`).
+    "wall_time_s", "output"}``; ``failure_class`` is None for a success, else "permanent" or
+    "environment" (:mod:`experiments.failures`); ``output`` is whatever the run printed on file
+    descriptors 1 and 2 (solver messages), captured (:mod:`experiments.capture`) instead of
+    reaching the terminal.
     """
+    with captured_output() as out:
+        result = _execute_run(task)
+    result["output"] = out.text
+    return result
+
+
+def _execute_run(task: dict) -> dict:
     from cosim import Schedule, run_closed_loop
 
     wall = time.perf_counter()

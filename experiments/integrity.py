@@ -4,7 +4,8 @@
 
     "integrity": {
       "files":  {"trajectory.npz":  {"sha256": "...", "size": 123456},
-                 "trajectory.json": {"sha256": "...", "size": 2345}},
+                 "trajectory.json": {"sha256": "...", "size": 2345},
+                 "output.log":      {...}},                when the run printed something
       "row":    {"sha256": "...", "size": 812},      canonical JSON of the metrics row
       "record": {"sha256": "...", "size": 9000}      canonical JSON of everything else
     }
@@ -26,6 +27,8 @@ from typing import Any
 
 #: Files of a run folder covered by the integrity block when the run saved a trajectory.
 TRAJECTORY_FILES = ("trajectory.npz", "trajectory.json")
+#: Files covered when they exist (what the run printed, :mod:`experiments.capture`).
+OPTIONAL_FILES = ("output.log",)
 #: Keys every stored record must have.
 RECORD_KEYS = ("key", "run", "row", "design", "has_trajectory", "integrity")
 _CHUNK = 1 << 20
@@ -57,7 +60,8 @@ def _body(record: dict) -> dict:
 
 def seal(record: dict, run_dir: Path) -> dict:
     """``record`` (JSON-ready, as it will be stored) with its ``integrity`` block added."""
-    files = TRAJECTORY_FILES if record.get("has_trajectory") else ()
+    files = (TRAJECTORY_FILES if record.get("has_trajectory") else ()) + tuple(
+        name for name in OPTIONAL_FILES if (run_dir / name).is_file())
     block = {
         "files": {name: digest_file(run_dir / name) for name in files},
         "row": digest_bytes(canonical(record["row"])),
@@ -104,7 +108,7 @@ def check_record(record: dict, run_dir: Path, key: str | None = None) -> str | N
     if digest_bytes(canonical(_body(record))) != block["record"]:
         return "result.json: the record differs from the one written (edited?)"
     expected = set(TRAJECTORY_FILES) if record["has_trajectory"] else set()
-    if set(block["files"]) != expected:
+    if not expected <= set(block["files"]) <= expected | set(OPTIONAL_FILES):
         return f"result.json: the integrity record lists {sorted(block['files'])}, expected {sorted(expected)}"
     for name, want in sorted(block["files"].items()):
         path = run_dir / name

@@ -5,7 +5,9 @@ Layout (see the experiments README)::
     <experiment>/
       experiment.json   resolved config + "question" + "source"
       metrics.csv       one row per run
-      manifest.json     runs, designs, provenance
+      manifest.json     runs (with the reason of each undefined metric), designs, provenance
+      definitions.json  metric definitions {column: {unit, doc, better, undefined}}
+      verdicts.json     requirements checked per scenario and controller, ranking
       runs/<key>/trajectory.npz + trajectory.json
 
 Everything optional is read leniently: a missing manifest or design leaves an empty value that
@@ -14,7 +16,7 @@ rejected.
 
 A run is *damaged* when what is on disk is not what the runner wrote: a metrics.csv row with
 the wrong number of fields, two rows for the same run, a trajectory listed but missing, or a
-run folder whose ``result.json`` does not verify (:func:`experiments.integrity.check_record`:
+run folder whose ``result.json`` does not verify (its ``integrity`` block, the runner's seal:
 truncated or changed files, an edited record) or disagrees with its metrics.csv row. A damaged
 run is kept out of :attr:`ExperimentResults.runs` (so out of every aggregate) and listed in
 :attr:`ExperimentResults.damaged` with the file and the reason.
@@ -23,6 +25,7 @@ run is kept out of :attr:`ExperimentResults.runs` (so out of every aggregate) an
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -60,6 +63,7 @@ class Run:
     trajectory_path: Path | None
     sweep_index: int = 0
     sweep: dict[str, Any] = field(default_factory=dict)
+    undefined: dict[str, str] = field(default_factory=dict)
 
     @property
     def order(self) -> tuple:
@@ -107,6 +111,8 @@ class ExperimentResults:
     designs: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     manifest: dict[str, Any] = field(default_factory=dict)
+    definitions: dict[str, Any] = field(default_factory=dict)
+    verdicts: dict[str, Any] = field(default_factory=dict)
     damaged: tuple[DamagedRun, ...] = ()
 
     @property
@@ -235,22 +241,65 @@ def _same(a: Any, b: Any) -> bool:
     return (math.isnan(x) and math.isnan(y)) or x == y
 
 
+def _digest(data: bytes) -> dict[str, Any]:
+    return {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+
+def _canonical(obj: Any) -> bytes:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True).encode()
+
+
+def _check_sealed(run_dir: Path, record: dict) -> tuple[str, str] | None:
+    """(file name, reason) where ``record``'s integrity block (the runner's seal: sha256 and
+    size of each file of the run, of its row and of the rest of the record; see the
+    experiments README) does not match what is on disk, else None. Records without a block
+    (written before runs were sealed) are not checked."""
+    block = record.get("integrity")
+    if not isinstance(block, dict):
+        return None
+    files, row, rest = block.get("files"), block.get("row"), block.get("record")
+    if not (isinstance(files, dict) and isinstance(row, dict) and isinstance(rest, dict)):
+        return "result.json", "its integrity record is malformed"
+    if _digest(_canonical(record.get("row"))) != row:
+        return "result.json", "the metrics row differs from the one written (edited?)"
+    body = {k: v for k, v in record.items() if k not in ("integrity", "row")}
+    if _digest(_canonical(body)) != rest:
+        return "result.json", "the record differs from the one written (edited?)"
+    for name, want in sorted(files.items()):
+        path = run_dir / name
+        if not path.is_file():
+            return name, f"{name} is missing"
+        size = path.stat().st_size
+        if not isinstance(want, dict) or size != want.get("size"):
+            return name, f"{name} has {size} bytes, {want.get('size') if isinstance(want, dict) else '?'} were written"
+        h = hashlib.sha256()
+        with path.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                h.update(chunk)
+        if h.hexdigest() != want.get("sha256"):
+            return name, f"{name}: its sha256 differs from the one written (the file was changed)"
+    return None
+
+
 def _verify_run(root: Path, key: str, row: dict, metric_columns) -> tuple[str, str] | None:
     """(file, reason) when run ``key``'s folder does not verify against its result.json or
     its metrics.csv row, else None (folders without result.json are not checked)."""
-    from experiments import integrity
-
     run_dir = root / "runs" / key
-    stored, problem = integrity.read_stored(run_dir / "result.json")
-    if stored is None and problem is None:
-        return None
     rel = f"runs/{key}"
-    if problem is None:
-        problem = integrity.check_record(stored, run_dir, key)
+    path = run_dir / "result.json"
+    if not path.is_file():
+        return None
+    try:
+        stored = json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        return f"{rel}/result.json", f"result.json cannot be read as JSON ({exc})"
+    if not isinstance(stored, dict) or not isinstance(stored.get("row"), dict):
+        return f"{rel}/result.json", "result.json holds no metrics row"
+    if stored.get("key") not in (None, key):
+        return f"{rel}/result.json", f"result.json belongs to run {stored.get('key')!r}"
+    problem = _check_sealed(run_dir, stored)
     if problem is not None:
-        first = problem.split(" ", 1)[0].rstrip(":")
-        file = first if first in integrity.TRAJECTORY_FILES else "result.json"
-        return f"{rel}/{file}", problem
+        return f"{rel}/{problem[0]}", problem[1]
     if row:
         written = stored["row"]
         for c in metric_columns:
@@ -351,6 +400,8 @@ def load_experiment(path) -> ExperimentResults:
         designs=manifest.get("designs") or {},
         provenance=manifest.get("provenance") or {},
         manifest=manifest,
+        definitions=_read_json(path / "definitions.json"),
+        verdicts=_read_json(path / "verdicts.json"),
         damaged=tuple(damaged),
     )
 
@@ -413,4 +464,6 @@ def _make_run(root: Path, entry: dict, row: dict, metric_columns) -> Run:
         trajectory_path=traj_path,
         sweep_index=sweep_index,
         sweep=dict(sweep),
+        undefined={str(k): str(v) for k, v in (entry.get("undefined") or {}).items()}
+        if isinstance(entry.get("undefined"), dict) else {},
     )

@@ -195,26 +195,27 @@ config = load_experiment(sys.argv[1])
 size = next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmSize"))
 limit = size + 100 * 2**20          # 100 MiB more address space than the loaded modules take
 resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-run_batch([config], sys.argv[2], jobs=1, progress=False, code=sys.argv[3])
+print(run_batch([config], sys.argv[2], jobs=1, progress=False, code=sys.argv[3]).summary())
 '''
 
 
-def test_a_memory_error_is_not_cached(tmp_path, cartpole_fmu, experiment_file, run_files, code):
+def test_a_memory_error_is_not_cached(tmp_path, cartpole_fmu, experiment_file, code):
     """A horizon-2000 MPC needs a 153 MiB dense table: with 100 MiB of address space to spare
-    it fails with a real MemoryError, recorded as an environmental failure; with the memory
-    back, the next batch runs it again instead of serving the failure."""
+    it fails with a real MemoryError, recorded as an environmental failure. The next batch
+    runs it again (here under the same limit, so it fails the same way, quickly) instead of
+    serving the failure from the cache."""
     f = experiment_file(tmp_path, "memory", cartpole_fmu, MEMORY_BODY, duration=0.04)
     out = tmp_path / "out"
-    done = subprocess.run([sys.executable, "-c", LIMITED, str(f), str(out), code], cwd=REPO,
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    (run_dir,) = (out / "memory" / "runs").iterdir()
-    rec = stored(run_dir)
-    assert rec["row"]["success"] is False and "MemoryError" in rec["row"]["failure_reason"]
-    assert rec["failure_class"] == ENVIRONMENT
-    report = run_files([f], out)
-    assert report.cached == 0 and report.executed == 1 and report.failed == 0
-    assert stored(run_dir)["row"]["success"] is True
+    for attempt in range(2):
+        done = subprocess.run([sys.executable, "-c", LIMITED, str(f), str(out), code], cwd=REPO,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.startswith("1 runs: 0 cached, 1 run, 1 failed in "), (attempt, done.stdout)
+        (run_dir,) = (out / "memory" / "runs").iterdir()
+        rec = stored(run_dir)
+        assert rec["row"]["success"] is False and "MemoryError" in rec["row"]["failure_reason"]
+        assert rec["failure_class"] == ENVIRONMENT
+        assert integrity.check_record(rec, run_dir, run_dir.name) is None    # whole, yet not a hit
 
 
 def test_a_missing_fmu_binary_is_an_environment_failure(tmp_path, cartpole_fmu, experiment_file, run_files):

@@ -109,3 +109,35 @@ def test_one_unreadable_experiment_keeps_the_others_and_the_index(exp, real_resu
     assert any(line.startswith(str(broken)) and "not valid JSON" in line for line in built.damaged)
     index = (tmp_path / "out" / "index.html").read_text()
     assert "no report" in index and "broken" in index
+
+
+@pytest.mark.parametrize("damage", ["intact", "truncate", "flip", "edit_row", "edit_design", "delete_json"])
+def test_the_report_and_the_runner_read_the_seal_alike(exp, damage):
+    """reports.results checks the runner's integrity block on its own (it imports nothing from
+    experiments); both checkers give the same verdict on the same folder."""
+    from experiments.integrity import check_record
+    from reports.results import _verify_run
+
+    header, rows = csv_rows(exp)
+    key = rows[0][header.index("key")]
+    run_dir = exp / "runs" / key
+    rec = json.loads((run_dir / "result.json").read_text())
+    npz = run_dir / "trajectory.npz"
+    if damage == "truncate":
+        npz.write_bytes(npz.read_bytes()[:-10])
+    elif damage == "flip":
+        data = bytearray(npz.read_bytes())
+        data[100] ^= 1
+        npz.write_bytes(bytes(data))
+    elif damage in ("edit_row", "edit_design"):
+        if damage == "edit_row":
+            rec["row"]["cost_J"] = 0.0
+        else:
+            rec["design"]["edited"] = True
+        (run_dir / "result.json").write_text(json.dumps(rec))
+    elif damage == "delete_json":
+        (run_dir / "trajectory.json").unlink()
+    rec = json.loads((run_dir / "result.json").read_text())
+    runner = check_record(rec, run_dir, key)
+    report = _verify_run(exp, key, {}, ())
+    assert (runner is None) == (report is None) == (damage == "intact"), (runner, report)
