@@ -1,5 +1,5 @@
 """``python -m benchmarks [OUT_DIR]``: the MPC benchmark, the hard-step MPC benchmark, then the
-co-simulation one if present."""
+co-simulation and the exported-FMU ones if present."""
 
 from __future__ import annotations
 
@@ -20,6 +20,11 @@ def main(argv: list[str] | None = None) -> int:
 
         print()
         cosim.main(out_dir)
+    if importlib.util.find_spec("benchmarks.export") is not None:
+        from benchmarks import export
+
+        print()
+        export.main(out_dir)
     return 0
 
 

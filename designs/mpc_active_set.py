@@ -162,12 +162,11 @@ def condense(design: MPCDesign) -> CondensedQP:
         Hc[:, i_one] = d
         Hc[0, i_ul] = -1.0
         block("rate_lower", -D, Hc, np.zeros(N), 1)
-    # soft bounds on x_1..x_N: ±(x̃_kj + x̃op_j) ≤ b̃_j (1 + σ)
+    # soft bounds on the deviations x_1..x_N from the operating point: ±x̃_kj ≤ b̃_j (1 + σ)
     n_s = len(design.soft_index)
     if n_s:
         si = list(design.soft_index)
         b_t = design.soft_bound / Dx[si]
-        xop_t = design.model.x_op[si] / Dx[si]
         for sign, name in ((1.0, "soft_upper"), (-1.0, "soft_lower")):
             C_b = np.zeros((N * n_s, N))
             H_b = np.zeros((N * n_s, n_p))
@@ -177,7 +176,7 @@ def condense(design: MPCDesign) -> CondensedQP:
                     i = (k - 1) * n_s + r_
                     C_b[i] = sign * Gam[k][j]
                     H_b[i, :n_x] = -sign * Phi[k][j]
-                    H_b[i, i_one] = b_t[r_] - sign * xop_t[r_]
+                    H_b[i, i_one] = b_t[r_]
                     e_b[i] = b_t[r_]
             block(name, C_b, H_b, e_b, n_s)
 

@@ -3,13 +3,14 @@
 At every sample it solves, with F(x, u) one control interval of RK4 (``substeps`` steps) on
 the nonlinear plant ẋ = f(x, u, p)::
 
-    minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + u_kᵀ R u_k + (x_N − r)ᵀ S (x_N − r)
+    minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + (u_k − u_op)ᵀ R (u_k − u_op) + (x_N − r)ᵀ S (x_N − r)
              + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
     subject to x_0 = x(t),  x_{k+1} = F(x_k, u_k),  F_min ≤ u_k ≤ F_max,
                |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied force   (optional)
-               |x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0         (soft: cart track, pole angle)
+               |x_{k,j} − x_op,j| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0  (soft: position, angle)
 
-S is the DARE solution of the model linearized upright and discretized (ZOH) with dt, so near
+with r the operating point x_op whose position entry is the setpoint. S is the DARE solution
+of the model linearized at (x_op, u_op) and discretized (ZOH) with dt, so near
 upright the problem is the linear MPC of :mod:`designs.mpc` up to the RK4-vs-ZOH difference
 and the nonlinearity. The NLP is built once, in Bryson-scaled variables (x̃ = x / x_scale,
 ũ = u / u_scale, as the linear MPC), with the measured state and the reference as parameters;
@@ -33,7 +34,7 @@ from cosim.protocol import STATUS_OK, STATUS_OK_RETRY, ControlStep
 from designs.linear_model import discretize
 from designs.linearize import linearize
 from designs.native import quiet_c_output
-from designs.mpc import TRACK_STATE, MPCDesign, apply_failure_policy, check_failure_policy, mpc_design
+from designs.mpc import ANGLE_STATE, TRACK_STATE, MPCDesign, apply_failure_policy, check_failure_policy, mpc_design
 from plants.casadi_model import NonlinearModel, rk4
 
 #: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
@@ -106,7 +107,8 @@ class NonlinearMPC:
 
     Parameters
     ----------
-    model : the CasADi twin (``plants.cartpole_model()``); only its control input is moved,
+    model : a NonlinearModel: the CasADi twin (``plants.cartpole_model()``) or CasADi's import
+        of an FMU (:func:`designs.fmu_casadi.fmu_model`); only its control input is moved,
         the other inputs are held at 0
     dt : control period [s]
     horizon : N ≥ 1
@@ -130,6 +132,10 @@ class NonlinearMPC:
         z_{k+1} = u_k, so the bound stays within one stage
     solver_options : extra options merged into the CasADi solver options (e.g. a tiny
         ``max_iter`` to force failures in tests)
+    x_op, u_op : operating point (default zeros: the cart-pole upright at rest), in the
+        model's state order and (1,) for the control input; the design linearizes there
+    track_state, angle_state : the states with the position and angle roles (default the
+        cart-pole's ``x``, ``theta``); ``x_max``, ``theta_max`` bound them about x_op
 
     ``step(t, y)`` takes the full state (x, v, θ, ω) and returns a ControlStep with extras
     ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x), ``slack_max`` (largest predicted
@@ -142,14 +148,16 @@ class NonlinearMPC:
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
                  slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
                  retry_solver: str | None = "sqp-osqp", dF_max: float | None = None,
-                 solver_options: dict | None = None) -> None:
+                 solver_options: dict | None = None, x_op=None, u_op=None,
+                 track_state: str = TRACK_STATE, angle_state: str | None = ANGLE_STATE) -> None:
         if not isinstance(model, NonlinearModel):
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
         if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        lin_d = discretize(linearize(model, inputs=(model.control_input,)), float(dt))
+        lin_d = discretize(linearize(model, x_op=x_op, u_op=u_op, inputs=(model.control_input,)), float(dt))
         design = mpc_design(lin_d, horizon, Q, R, F_max, x_max, theta_max, dF_max,
-                            control_input=model.control_input, slack_l1=slack_l1, slack_l2=slack_l2)
+                            control_input=model.control_input, slack_l1=slack_l1, slack_l2=slack_l2,
+                            track_state=track_state, angle_state=angle_state)
         self._init_from_design(model, design, solver, on_failure, reference, substeps, hessian,
                                retry_solver, solver_options)
 
@@ -182,9 +190,10 @@ class NonlinearMPC:
             raise ValueError(f"retry_solver must be None or one of {SOLVERS}, got {retry_solver!r}")
         if tuple(design.model.state_names) != tuple(model.state_names):
             raise ValueError(f"design states {design.model.state_names} differ from the model's {model.state_names}")
-        if np.any(np.asarray(design.model.x_op) != 0.0) or np.any(np.asarray(design.model.u_op) != 0.0):
-            raise ValueError("design: the NMPC works in absolute states; its design must be linearized at upright rest")
         self.design = design
+        self.x_op = np.asarray(design.model.x_op, float)
+        self.u_op = np.asarray(design.model.u_op, float).reshape(1)
+        self.track_state = design.track_state
         self.hessian = hessian
         self.retry_solver = None if retry_solver == solver else retry_solver
         self.on_failure = check_failure_policy(on_failure)
@@ -203,6 +212,13 @@ class NonlinearMPC:
         n_xa = n_x + (1 if self.dF_max is not None else 0)   # + previous force, scaled
         self.layout = StageLayout(self.horizon, n_xa, 1, len(self.soft_index))
         self._build(float(slack_l1), float(slack_l2), solver_options or {})
+        # the cold start's first guess: the linear MPC of the same design (not with ρ₂ = 0,
+        # which the active-set kernel does not take)
+        self._linear = None
+        if slack_l2 > 0 or not self.soft_index:
+            from designs.mpc_active_set import ActiveSetMPC
+
+            self._linear = ActiveSetMPC(design, reference=reference, on_failure="hold_last", retry=False)
         self._shift = self.layout.shift()
         self._x_idx = self.layout.all_x()
         self._s_idx = self.layout.all_slack()
@@ -237,9 +253,12 @@ class NonlinearMPC:
         w = ca.SX.sym("w", L.n_w)
         p = ca.SX.sym("p", 1)                  # r̃; x̃_0 = x̃(t) is fixed through its bounds
         r_t = p[0]
-        ipos = self.model.state_names.index(TRACK_STATE)
+        ipos = self.model.state_names.index(self.track_state)
         e = ca.DM.zeros(n_x)
         e[ipos] = 1.0
+        xop_t = self.x_op / xs
+        uop_t = float(self.u_op[0] / us)
+        x_ref = ca.DM(xop_t) + e * (r_t - float(xop_t[ipos]))   # x_op with the position at r
         Qt = ca.DM(self.Q * np.outer(xs, xs))
         St = ca.DM(self.S * np.outer(xs, xs))
         Rt = float(self.R[0, 0] * us * us)
@@ -251,8 +270,8 @@ class NonlinearMPC:
         for k in range(N):
             xa_k, uk_ = w[L.x(k)], w[L.u(k)]
             xk_ = xa_k[:n_x]
-            dev = xk_ - e * r_t
-            J += ca.bilin(Qt, dev, dev) + Rt * uk_[0] ** 2
+            dev = xk_ - x_ref
+            J += ca.bilin(Qt, dev, dev) + Rt * (uk_[0] - uop_t) ** 2
             xnext = F(xk_, uk_)
             g.append(w[L.x(k + 1)][:n_x] - xnext)
             if rate:
@@ -264,10 +283,10 @@ class NonlinearMPC:
                 sk = w[L.slack(k + 1)]
                 J += rho1 * ca.sum1(sk) + rho2 * ca.sumsqr(sk)
                 for r_, i in enumerate(self.soft_index):
-                    g.append(xnext[i] - bt[r_] * sk[r_])
+                    g.append(xnext[i] - float(xop_t[i]) - bt[r_] * sk[r_])
                     lbg.append(-np.inf)
                     ubg.append(bt[r_])
-                    g.append(xnext[i] + bt[r_] * sk[r_])
+                    g.append(xnext[i] - float(xop_t[i]) + bt[r_] * sk[r_])
                     lbg.append(-bt[r_])
                     ubg.append(np.inf)
                     equality += [False, False]
@@ -276,7 +295,7 @@ class NonlinearMPC:
                 lbg.append(-dFt)
                 ubg.append(dFt)
                 equality.append(False)
-        devN = w[L.x(N)][:n_x] - e * r_t
+        devN = w[L.x(N)][:n_x] - x_ref
         J += ca.bilin(St, devN, devN)
         g = ca.vertcat(*g)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
@@ -362,7 +381,10 @@ class NonlinearMPC:
             lbg[self._row_rate0] = -window
             ubg[self._row_rate0] = window
         r = 0.0 if self.reference is None else float(self.reference(t))
-        p = r / self.x_scale[self.model.state_names.index(TRACK_STATE)]
+        ipos = self.model.state_names.index(self.track_state)
+        if self.reference is None:
+            r = float(self.x_op[ipos])
+        p = r / self.x_scale[ipos]
         lbw, ubw = self._lbw, self._ubw
         lbw[self._x0] = xt0
         ubw[self._x0] = xt0
@@ -371,9 +393,7 @@ class NonlinearMPC:
             lam_x0 = self._lam_x[self._shift]
             lam_g0 = self._shift_dual(self._lam_g)
         else:
-            w0 = np.zeros(self.layout.n_w)
-            for k in range(self.horizon + 1):
-                w0[self.layout.x(k)] = xt0
+            w0 = self._cold_guess(t, x, xt0)
             lam_x0 = self._cold_bound_multipliers(w0, p)
             lam_g0 = self._lam_g
         w0[self.layout.x(0)] = xt0
@@ -406,6 +426,36 @@ class NonlinearMPC:
         return ControlStep(u=u, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
 
     # ---- helpers --------------------------------------------------------------------------
+    def _cold_guess(self, t: float, x: np.ndarray, xt0: np.ndarray) -> np.ndarray:
+        """The first guess without a previous solution: the linear MPC's optimum on the same
+        design (mpc-active-set, exact in ~0.1 ms) — its predicted states, moves and soft-bound
+        violations — or, if that fails, the measured state held over the horizon."""
+        L, n = self.layout, self._n_plant
+        w0 = np.zeros(L.n_w)
+        lin = self._linear
+        if lin is not None and (self.reference is None) == (lin.reference is None):
+            lin.reset()
+            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+            if last is not None:
+                lin.observe_applied(t, last)
+            s = lin.step(t, x)
+            if s.extras.get("solver") == lin.solver_label:
+                xs = s.extras["x_pred"] / self.x_scale
+                u = lin._z
+                for k in range(self.horizon + 1):
+                    w0[L.x(k)][:n] = xs[k]
+                    if L.n_x > n:                     # previous force of the rate bound
+                        w0[L.x(k)][n] = u[k - 1] if k > 0 else xt0[n]
+                for k in range(self.horizon):
+                    w0[L.u(k)] = u[k]
+                    if L.n_soft:
+                        xk = s.extras["x_pred"][k + 1]
+                        w0[L.slack(k + 1)] = np.maximum(np.abs(xk[list(self.soft_index)]) / self.soft_bound - 1.0, 0.0)
+                return w0
+        for k in range(self.horizon + 1):
+            w0[L.x(k)] = xt0
+        return w0
+
     def _shifted_guess(self, xt0: np.ndarray) -> np.ndarray:
         """The previous solution one stage on, the last stage repeated."""
         return self._w[self._shift]
@@ -454,7 +504,8 @@ class NonlinearMPC:
     def _violation(self, x: np.ndarray) -> float:
         if not self.soft_index:
             return 0.0
-        return float(max(0.0, np.max(np.abs(x[list(self.soft_index)]) / self.soft_bound - 1.0)))
+        dev = x[list(self.soft_index)] - self.x_op[list(self.soft_index)]
+        return float(max(0.0, np.max(np.abs(dev) / self.soft_bound - 1.0)))
 
     def _failure(self, t0: float, x: np.ndarray, status: str, iterations: int) -> ControlStep:
         extras = {"iterations": int(iterations), "solver_status": status, "solver": "none",
@@ -462,7 +513,7 @@ class NonlinearMPC:
                   "slack_max": float("nan"), "violation_now": float("nan")}
         x0 = x if x.shape == (self._n_plant,) else np.full(self._n_plant, np.nan)
         return apply_failure_policy(
-            self.on_failure, status, x0, self.lqr.K, np.zeros(1), self.F_min, self.F_max,
+            self.on_failure, status, x0 - self.x_op, self.lqr.K, self.u_op, self.F_min, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
 
 

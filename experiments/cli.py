@@ -1,4 +1,4 @@
-"""Command line: ``python -m experiments run|validate|verify|list``."""
+"""Command line: ``python -m experiments run|validate|verify|list|export``."""
 
 from __future__ import annotations
 
@@ -39,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     ver = sub.add_parser("verify", help="check every stored run of a results folder against its "
                                         "result.json (sizes and sha256); exit 1 if one is damaged")
     ver.add_argument("out", nargs="?", default="build/results", help="results folder (default build/results)")
+    exp = sub.add_parser("export", help="export the designed controllers as FMUs and the closed loops as SSP")
+    exp.add_argument("files", nargs="+", help="experiment TOML files")
+    exp.add_argument("--out", default="build/export", help="export folder (default build/export)")
     lst = sub.add_parser("list", help="list the experiment files shipped in experiments/ (and large/)")
     lst.add_argument("folder", nargs="?", default=str(DEFAULT_DIR))
     return ap
@@ -111,7 +114,24 @@ def _command(args, argv) -> int:
             except ConfigError as exc:
                 print(f"{f}\tINVALID\t{exc}")
         return 0
+    if args.command == "export":
+        return _export(args)
     return _run(args, argv)
+
+
+def _export(args) -> int:
+    from experiments.export import export_experiment
+    from experiments.runner import load_all
+
+    try:
+        configs = load_all(args.files)
+    except ConfigError as exc:
+        print(f"invalid: {exc}", file=sys.stderr)
+        return 2
+    for cfg in configs:
+        export_experiment(cfg, args.out, log=lambda s: print(s, file=sys.stderr))
+        print(Path(args.out) / cfg.name / "export.json")
+    return 0
 
 
 def check_out(out: str) -> str | None:

@@ -161,25 +161,26 @@ def _check_memory(config: "ExperimentConfig", fail) -> None:
              f"an estimate <= {_gib(MAX_RUN_BYTES)} per run: a shorter duration or horizon, a larger comm_step")
 
 
+def check_parameter_values(fmu: Path, items, fail) -> None:
+    """Each ``(key path prefix, {name: value})`` of ``items`` against the ranges ``fmu``
+    declares; raise through ``fail`` on the first value outside."""
+    bounds = parameter_bounds(fmu)
+    for prefix, params in items:
+        for name, value in params.items():
+            b = bounds.get(name)
+            if b is not None and not b.allows(float(value)):
+                fail(f"{prefix}.{name}" if not prefix.startswith("sweep.") else prefix,
+                     f"{float(value)!r} is outside the range the FMU declares for {name!r}",
+                     b.text(name) + f" (min/max of {name} in {Path(fmu).name}'s modelDescription.xml)")
+
+
 def _check_parameters(config: "ExperimentConfig", fail) -> None:
-    bounds = parameter_bounds(config.plant.fmu)
-
-    def check(path: str, name: str, value: float) -> None:
-        b = bounds.get(name)
-        if b is not None and not b.allows(value):
-            fail(path, f"{value!r} is outside the range the FMU declares for {name!r}",
-                 b.text(name) + f" (min/max of {name} in {config.plant.fmu.name}'s modelDescription.xml)")
-
     items: list[tuple[str, Mapping[str, float]]] = [("plant.parameters", config.plant.parameters),
                                                     ("design.parameters", config.design.parameters)]
     items += [(f"scenarios[{i}].plant_parameters", s.plant_parameters) for i, s in enumerate(config.scenarios)]
-    for prefix, params in items:
-        for name, value in params.items():
-            check(f"{prefix}.{name}", name, float(value))
-    if config.sweep is None:
-        return
-    for path in config.sweep.parameters:
-        parts = path.split(".")
-        if len(parts) == 3 and parts[:2] in (["plant", "parameters"], ["design", "parameters"]):
-            for value in _sweep_values(config, path):
-                check(f"sweep.parameters.{path!r}", parts[2], float(value))
+    if config.sweep is not None:
+        for path in config.sweep.parameters:
+            parts = path.split(".")
+            if len(parts) == 3 and parts[:2] in (["plant", "parameters"], ["design", "parameters"]):
+                items += [(f"sweep.parameters.{path!r}", {parts[2]: v}) for v in _sweep_values(config, path)]
+    check_parameter_values(config.plant.fmu, items, fail)

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from cosim.trajectory import Trajectory
+from experiments.config import load_experiment
 from experiments import integrity
 from experiments.cli import main
 from experiments.failures import ENVIRONMENT, PERMANENT, classify_exception, classify_reason
@@ -218,22 +219,31 @@ def test_a_memory_error_is_not_cached(tmp_path, cartpole_fmu, experiment_file, c
         assert integrity.check_record(rec, run_dir, run_dir.name) is None    # whole, yet not a hit
 
 
-def test_a_missing_fmu_binary_is_an_environment_failure(tmp_path, cartpole_fmu, experiment_file, run_files):
+def test_a_missing_fmu_binary_is_not_cached(tmp_path, cartpole_fmu, experiment_file, run_files, code):
+    """A run whose worker finds no binary in the extracted FMU (loading checks the FMU, so the
+    binary went missing afterwards: here the run is executed on a copy without binaries/) is
+    an environmental failure; once the binary is back, the next batch runs it again."""
+    from experiments.execute import execute_run
+    from experiments.runner import _task_for, plan_experiment, store_result
+
     broken = tmp_path / "NoBinary.fmu"
     with zipfile.ZipFile(cartpole_fmu) as src, zipfile.ZipFile(broken, "w") as dst:
         for item in src.infolist():
             if not item.filename.startswith("binaries/"):
                 dst.writestr(item, src.read(item))
-    f = experiment_file(tmp_path, "nobinary", broken, BODY.split("[[controllers]]\nname = \"LQI\"")[0]
-                        + '[[scenarios]]\nname = "tilt"\nx0 = { theta = 0.05 }\n', )
+    body = '[[controllers]]\nname = "LQR"\nkind = "lqr"\n[[scenarios]]\nname = "tilt"\nx0 = { theta = 0.05 }\n'
+    f = experiment_file(tmp_path, "nobinary", cartpole_fmu, body)
     out = tmp_path / "out"
-    first = run_files([f], out)
-    assert first.executed == 1 and first.failed == 1
-    (run_dir,) = (out / "nobinary" / "runs").iterdir()
-    rec = stored(run_dir)
-    assert "shared library" in rec["row"]["failure_reason"] and rec["failure_class"] == ENVIRONMENT
+    (planned,) = plan_experiment(load_experiment(f), out, code, {}).runs
+    task = _task_for(planned)
+    task["fmu_path"] = str(broken)
+    result = execute_run(task)
+    assert not result["success"] and "Cannot find shared library" in result["failure_reason"]
+    assert result["failure_class"] == ENVIRONMENT
+    store_result(planned, result)
+    assert stored(planned.run_dir)["failure_class"] == ENVIRONMENT
     again = run_files([f], out)
-    assert again.cached == 0 and again.executed == 1
+    assert again.cached == 0 and again.executed == 1 and again.failed == 0
 
 
 def test_permanent_failures_are_cached_and_rerun_failed_reruns_them(tmp_path, cartpole_fmu, experiment_file,

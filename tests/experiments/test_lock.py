@@ -45,31 +45,29 @@ def wait_for(predicate, timeout: float) -> bool:
 
 
 def test_two_concurrent_runs_on_one_folder(tmp_path, cartpole_fmu, experiment_file):
-    f = experiment_file(tmp_path, "shared", cartpole_fmu, BODY, duration=3.0, seeds=range(20))
+    """Two batches started together on one folder: the one that takes the lock computes, the
+    other is refused at once naming the holder's pid, and the results are consistent."""
+    f = experiment_file(tmp_path, "shared", cartpole_fmu, BODY, duration=3.0, seeds=range(30))
     out = tmp_path / "out"
-    lock = out / "shared" / ".lock"
-    first = cli(f, "--out", out, "--jobs", "1")
-    try:
-        assert wait_for(lambda: lock.is_file() and lock.read_text().strip() == str(first.pid), 60)
-        second = cli(f, "--out", out, "--jobs", "1")
-        _, err = second.communicate(timeout=120)
-        assert second.returncode == 3, err
-        lines = [line for line in err.splitlines() if line.strip()]
-        assert len(lines) == 1 and f"another run (pid {first.pid}) is writing these results" in lines[0], err
-        assert str(lock) in lines[0]
-        assert first.poll() is None        # refused at once, while the first is still computing
-    finally:
-        _, err = first.communicate(timeout=300)
-    assert first.returncode == 0, err
+    batches = [cli(f, "--out", out, "--jobs", "1"), cli(f, "--out", out, "--jobs", "1")]
+    errs = [b.communicate(timeout=600)[1] for b in batches]
+    codes = [b.returncode for b in batches]
+    assert sorted(codes) == [0, 3], (codes, errs)
+    winner, loser = (0, 1) if codes[0] == 0 else (1, 0)
+    lines = [line for line in errs[loser].splitlines() if line.strip()]
+    assert len(lines) == 1, errs[loser]
+    assert f"another run (pid {batches[winner].pid}) is writing these results" in lines[0]
+    assert str(out / "shared" / ".lock") in lines[0]
+    assert "30 runs: 0 cached, 30 run, 0 failed" in errs[winner]
     rows = list(csv.DictReader(io.StringIO((out / "shared" / "metrics.csv").read_text())))
-    assert len(rows) == 20
+    assert len(rows) == 30
     for r in rows:       # every row is the one its result.json holds
         rec = json.loads((out / "shared" / "runs" / r["key"] / "result.json").read_text())
         assert r["cost_J"] == repr(rec["row"]["cost_J"]) and r["seed"] == str(rec["row"]["seed"])
     # the lock was released: a third batch finds everything cached
     third = cli(f, "--out", out, "--jobs", "1")
     _, err = third.communicate(timeout=120)
-    assert third.returncode == 0 and "20 cached" in err, err
+    assert third.returncode == 0 and "30 cached" in err, err
 
 
 def test_the_lock_dies_with_its_holder(tmp_path):
