@@ -43,9 +43,15 @@ def results(out: Path, name: str) -> list[Path]:
     return sorted((out / name / "runs").glob("*/result.json"))
 
 
-def start(args: list[str]) -> subprocess.Popen:
+#: The scheduler drops a worker whose connection closed at once, and one that stopped
+#: answering after distributed.scheduler.worker-ttl (5 min by default): short here, so that a
+#: killed worker is gone within seconds however its connection ended.
+SCHEDULER_ENV = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL": "3s"}
+
+
+def start(args: list[str], env: dict | None = None) -> subprocess.Popen:
     return subprocess.Popen(args, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, env=env)
 
 
 def batch(f: Path, out: Path, address: str, timeout_s: float) -> subprocess.Popen:
@@ -57,7 +63,7 @@ def batch(f: Path, out: Path, address: str, timeout_s: float) -> subprocess.Pope
 def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole_fmu, experiment_file):
     sched_file = tmp_path / "scheduler.json"
     procs = [start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
-                    "--no-dashboard", "--scheduler-file", str(sched_file)])]
+                    "--no-dashboard", "--scheduler-file", str(sched_file)], env=SCHEDULER_ENV)]
     try:
         assert wait_for(sched_file.is_file, 60)
         address = json.loads(sched_file.read_text())["address"]
