@@ -24,6 +24,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from experiments.checks import ConfigError, Table, check_matrix, check_number, check_weight, freeze, thaw, type_name
+from experiments.limits import check_limits, check_parameter_values
 from experiments.metrics import VIOLATION_RTOL
 from experiments.registry import KINDS, ParamSpec
 from experiments.requirements import Requirements, parse_requirements
@@ -64,6 +65,8 @@ CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 TRIM_TOLERANCE = 1e-6
 #: Default [cost] Q of a plant with the cart-pole's layout (Bryson: 0.5 m, 2 m/s, 0.1 rad, 1 rad/s).
 CARTPOLE_Q = (4.0, 0.25, 100.0, 1.0)
+#: Longest experiment name [bytes of UTF-8]: ``.<name>.html.tmp`` must fit a 255-byte file name.
+MAX_NAME_BYTES = 240
 #: Sweep paths below this prefix apply only to the controllers that have the parameter.
 CONTROLLER_PARAMS = "controller.params."
 
@@ -367,6 +370,12 @@ def load_experiment(path: str | os.PathLike, root: str | os.PathLike | None = No
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: <file>: not valid TOML ({exc}); allowed: TOML 1.0") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{file}: <file>: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                          f"{exc.start}); allowed: a TOML file encoded in UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(f"{file}: <file>: cannot be read ({exc.strerror or exc}); "
+                          "allowed: a readable TOML file") from None
     return parse_experiment(data, file, Path.cwd() if root is None else Path(root))
 
 
@@ -377,10 +386,17 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     name = top.string("name", required=True)
     if not all(c.isalnum() or c in "-_" for c in name):
         top.fail("name", f"{name!r} is not usable as a folder name", "letters, digits, '-' and '_'")
+    if len(name.encode()) > MAX_NAME_BYTES:
+        top.fail("name", f"is {len(name.encode())} bytes long, too long for the file names made from it",
+                 f"at most {MAX_NAME_BYTES} bytes (the report <name>.html and its temporary file must fit "
+                 "the 255-byte limit of a file name)")
     question = top.string("question", default=f"How do the controllers compare in {name}?")
     duration = top.number("duration", required=True, positive=True)
     period = top.number("control_period", required=True, positive=True)
     comm = top.number("comm_step", default=period, positive=True)
+    for key, steps in (("control_period", period / comm), ("duration", duration / comm)):
+        if not math.isfinite(steps):
+            top.fail(key, f"{steps!r} communication steps of {comm!r} s", "a finite number of steps")
     ratio = period / comm
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         top.fail("control_period", f"{period!r} s is not an integer multiple of comm_step {comm!r} s",
@@ -405,6 +421,9 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
 
     plant, fmu_vars = _parse_plant(top, root)
     design = _parse_design(top, plant, fmu_vars)
+    # the FMU's declared ranges first: the operating point below evaluates the FMU with them
+    check_parameter_values(plant.fmu, [("plant.parameters", plant.parameters),
+                                       ("design.parameters", design.parameters)], top.fail)
     plant = _operating_point(top, plant, fmu_vars)
     constraints = _parse_constraints(top)
     cost = _parse_cost(top, plant)
@@ -422,6 +441,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     )
     if sweep is not None:
         _check_sweep_paths(top, config)
+    check_limits(config, top.fail)
     return config
 
 

@@ -10,14 +10,22 @@ Layout (see the experiments README)::
       verdicts.json     requirements checked per scenario and controller, ranking
       runs/<key>/trajectory.npz + trajectory.json
 
-Everything optional is read leniently: a missing manifest, design or trajectory leaves an
-empty value that the report shows as "n/a"; only a folder with neither ``metrics.csv`` nor
-``manifest.json`` is rejected.
+Everything optional is read leniently: a missing manifest or design leaves an empty value that
+the report shows as "n/a"; only a folder with neither ``metrics.csv`` nor ``manifest.json`` is
+rejected.
+
+A run is *damaged* when what is on disk is not what the runner wrote: a metrics.csv row with
+the wrong number of fields, two rows for the same run, a trajectory listed but missing, or a
+run folder whose ``result.json`` does not verify (its ``integrity`` block, the runner's seal:
+truncated or changed files, an edited record) or disagrees with its metrics.csv row. A damaged
+run is kept out of :attr:`ExperimentResults.runs` (so out of every aggregate) and listed in
+:attr:`ExperimentResults.damaged` with the file and the reason.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -72,8 +80,22 @@ class Run:
             return None
         try:
             return Trajectory.load(self.trajectory_path)
-        except (OSError, KeyError, ValueError, json.JSONDecodeError):
+        except Exception:  # noqa: BLE001 -- a truncated npz (BadZipFile), bad JSON, ...: not drawn
             return None
+
+
+@dataclass(frozen=True)
+class DamagedRun:
+    """A run left out of the report because its stored results are damaged.
+
+    ``file`` is the path (relative to the experiment folder) where the damage was found."""
+
+    key: str
+    controller: str
+    scenario: str
+    seed: str
+    file: str
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -91,6 +113,7 @@ class ExperimentResults:
     manifest: dict[str, Any] = field(default_factory=dict)
     definitions: dict[str, Any] = field(default_factory=dict)
     verdicts: dict[str, Any] = field(default_factory=dict)
+    damaged: tuple[DamagedRun, ...] = ()
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -191,11 +214,105 @@ def read_metrics_csv(path: Path) -> tuple[list[dict[str, str]], tuple[str, ...]]
     """Rows of ``metrics.csv`` as dicts of strings, and its metric columns (non-id, in order)."""
     if not path.is_file():
         return [], ()
-    with path.open(newline="") as f:
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
         reader = csv.DictReader(f)
-        rows = list(reader)
+        rows = []
+        for row in reader:
+            row["_line"] = str(reader.line_num)
+            rows.append(row)
         columns = tuple(reader.fieldnames or ())
     return rows, tuple(c for c in columns if c not in ID_COLUMNS and not c.startswith(SWEEP_PREFIX))
+
+
+def _row_problem(row: dict, n_columns: int) -> str | None:
+    """Why a metrics.csv row cannot be used, or None (csv.DictReader puts missing fields as
+    None and extra fields under the key None)."""
+    if None in row:
+        return f"line {row['_line']}: {n_columns + len(row[None])} fields, the header has {n_columns}"
+    missing = [k for k, v in row.items() if v is None]
+    if missing:
+        return f"line {row['_line']}: {n_columns - len(missing)} fields, the header has {n_columns}"
+    return None
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal as numbers (NaN equals NaN: a failed run's metric)."""
+    x, y = _to_float(a), _to_float(b)
+    return (math.isnan(x) and math.isnan(y)) or x == y
+
+
+def _digest(data: bytes) -> dict[str, Any]:
+    return {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+
+def _canonical(obj: Any) -> bytes:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True).encode()
+
+
+def _check_sealed(run_dir: Path, record: dict) -> tuple[str, str] | None:
+    """(file name, reason) where ``record``'s integrity block (the runner's seal: sha256 and
+    size of each file of the run, of its row and of the rest of the record; see the
+    experiments README) does not match what is on disk, else None. Records without a block
+    (written before runs were sealed) are not checked."""
+    block = record.get("integrity")
+    if not isinstance(block, dict):
+        return None
+    files, row, rest = block.get("files"), block.get("row"), block.get("record")
+    if not (isinstance(files, dict) and isinstance(row, dict) and isinstance(rest, dict)):
+        return "result.json", "its integrity record is malformed"
+    if _digest(_canonical(record.get("row"))) != row:
+        return "result.json", "the metrics row differs from the one written (edited?)"
+    body = {k: v for k, v in record.items() if k not in ("integrity", "row")}
+    if _digest(_canonical(body)) != rest:
+        return "result.json", "the record differs from the one written (edited?)"
+    for name, want in sorted(files.items()):
+        path = run_dir / name
+        if not path.is_file():
+            return name, f"{name} is missing"
+        size = path.stat().st_size
+        if not isinstance(want, dict) or size != want.get("size"):
+            return name, f"{name} has {size} bytes, {want.get('size') if isinstance(want, dict) else '?'} were written"
+        h = hashlib.sha256()
+        with path.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                h.update(chunk)
+        if h.hexdigest() != want.get("sha256"):
+            return name, f"{name}: its sha256 differs from the one written (the file was changed)"
+    return None
+
+
+def _verify_run(root: Path, key: str, row: dict, metric_columns) -> tuple[str, str] | None:
+    """(file, reason) when run ``key``'s folder does not verify against its result.json or
+    its metrics.csv row, else None (folders without result.json are not checked)."""
+    run_dir = root / "runs" / key
+    rel = f"runs/{key}"
+    path = run_dir / "result.json"
+    if not path.is_file():
+        return None
+    try:
+        stored = json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        return f"{rel}/result.json", f"result.json cannot be read as JSON ({exc})"
+    if not isinstance(stored, dict) or not isinstance(stored.get("row"), dict):
+        return f"{rel}/result.json", "result.json holds no metrics row"
+    if stored.get("key") not in (None, key):
+        return f"{rel}/result.json", f"result.json belongs to run {stored.get('key')!r}"
+    problem = _check_sealed(run_dir, stored)
+    if problem is not None:
+        return f"{rel}/{problem[0]}", problem[1]
+    if row:
+        written = stored["row"]
+        for c in metric_columns:
+            if c in written and not _same(row.get(c), _metric_value(written[c])):
+                return "metrics.csv", (f"line {row.get('_line')}: {c} = {row.get(c)!r} differs from "
+                                       f"{rel}/result.json ({_metric_value(written[c])!r})")
+    return None
+
+
+def _metric_value(v: Any) -> Any:
+    if isinstance(v, dict) and set(v) == {"float"}:
+        return v["float"]
+    return v
 
 
 def load_experiment(path) -> ExperimentResults:
@@ -211,20 +328,65 @@ def load_experiment(path) -> ExperimentResults:
     config = _read_json(path / "experiment.json")
     manifest = _read_json(path / "manifest.json")
     rows, metric_columns = read_metrics_csv(path / "metrics.csv")
+    n_columns = _header_width(path / "metrics.csv")
+    has_csv = (path / "metrics.csv").is_file()
+    damaged: list[DamagedRun] = []
+    good_rows: list[dict] = []
+    for r in rows:
+        problem = _row_problem(r, n_columns)
+        if problem:
+            damaged.append(DamagedRun(str(r.get("key") or ""), str(r.get("controller") or ""),
+                                      str(r.get("scenario") or ""), str(r.get("seed") or ""),
+                                      "metrics.csv", problem))
+        else:
+            good_rows.append(r)
+    rows = good_rows
+    lines_of: dict[Any, list[str]] = {}
+    rows_of: dict[Any, list[int]] = {}
+    for i, r in enumerate(rows):
+        lines_of.setdefault(_row_id(r), []).append(r["_line"])
+        rows_of.setdefault(_row_id(r), []).append(i)
+    duplicated = {k: v for k, v in lines_of.items() if len(v) > 1}
     by_key = {str(r["key"]): i for i, r in enumerate(rows) if r.get("key")}
     by_id = {_identity(r): i for i, r in enumerate(rows)}
 
     runs: list[Run] = []
+    ids: list[Any] = []
     used: set[int] = set()
     for entry in manifest.get("runs", []) or []:
+        if not isinstance(entry, dict):
+            continue
         i = by_key.get(str(entry.get("key") or ""), by_id.get(_identity(entry)))
         row = rows[i] if i is not None and i not in used else {}
-        if row:
-            used.add(i)
+        if row:   # a duplicated row is one run, not two
+            used.update(rows_of[_row_id(row)])
         runs.append(_make_run(path, entry, row, metric_columns))
+        ids.append(_row_id(row) if row else None)
     for i, row in enumerate(rows):
         if i not in used:
+            used.update(rows_of[_row_id(row)])
             runs.append(_make_run(path, {}, row, metric_columns))
+            ids.append(_row_id(row))
+
+    kept: list[Run] = []
+    for run, row_id in zip(runs, ids):
+        row = rows[by_key[run.key]] if run.key in by_key else {}
+        problem: tuple[str, str] | None = None
+        if row_id in duplicated:
+            problem = ("metrics.csv", f"lines {', '.join(duplicated[row_id])}: {len(duplicated[row_id])} "
+                                      "rows for the same run")
+        elif row_id is None and has_csv:
+            problem = ("metrics.csv", "no usable row for this run of manifest.json")
+        elif run.trajectory_path is None and _listed_trajectory(manifest, run.key):
+            traj = _listed_trajectory(manifest, run.key)
+            problem = (f"{traj}.npz", "the trajectory listed in manifest.json is missing")
+        elif run.key:
+            problem = _verify_run(path, run.key, row, metric_columns)
+        if problem is None:
+            kept.append(run)
+        else:
+            damaged.append(DamagedRun(run.key, run.controller, run.scenario, run.seed, *problem))
+    runs = kept
 
     name = str(manifest.get("experiment") or config.get("name") or path.name)
     question = str(manifest.get("question") or config.get("question") or "")
@@ -240,7 +402,27 @@ def load_experiment(path) -> ExperimentResults:
         manifest=manifest,
         definitions=_read_json(path / "definitions.json"),
         verdicts=_read_json(path / "verdicts.json"),
+        damaged=tuple(damaged),
     )
+
+
+def _header_width(path: Path) -> int:
+    if not path.is_file():
+        return 0
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        return len(next(csv.reader(f), []))
+
+
+def _listed_trajectory(manifest: dict, key: str) -> str | None:
+    for entry in manifest.get("runs", []) or []:
+        if isinstance(entry, dict) and str(entry.get("key") or "") == key and entry.get("trajectory"):
+            return str(entry["trajectory"])
+    return None
+
+
+def _row_id(row: dict) -> Any:
+    """What names a metrics.csv row's run: its key, else its identity."""
+    return ("key", str(row["key"])) if row.get("key") else _identity(row)
 
 
 def _identity(record: dict) -> tuple[str, ...]:
