@@ -124,7 +124,10 @@ def type_name(v: Any) -> str:
 def check_number(t: Table, path: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         t.fail(path, f"must be a number, got {type_name(v)} {v!r}", "a finite number")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:
+        t.fail(path, f"{v} is too large for a float", "a finite number")
     if not math.isfinite(v):
         t.fail(path, f"must be finite, got {v!r}", "a finite number")
     if positive and v <= 0:
@@ -144,8 +147,10 @@ def check_matrix(t: Table, path: str, v: Any, n: int, *, definite: bool) -> tupl
         if isinstance(v, bool):
             raise TypeError
         arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         t.fail(path, f"must be a numeric matrix, got {v!r}", what)
+    if not np.all(np.isfinite(arr)):
+        t.fail(path, "has non-finite entries", what)
     if arr.ndim == 0:
         arr = arr * np.eye(n)
     elif arr.ndim == 1 and arr.shape == (n,):

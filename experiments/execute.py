@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from experiments.capture import captured_output
+from experiments.failures import classify_exception, classify_reason
 from experiments.metrics import (
     VIOLATION_RTOL, MetricSettings, compute_metrics, failed_metrics, setpoint_values,
 )
@@ -166,11 +167,12 @@ def execute_run(task: dict) -> dict:
     """Run one task ``{"key", "run", "fmu_path", "fmu_sha256"}``; never raises.
 
     Returns ``{"key", "metrics": {metric column: value}, "success", "failure_reason",
-    "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None, "wall_time_s",
-    "roles": {"position": label, "angle": label}, "output"}``: role labels as
-    :meth:`plants.interface.PlantInterface.deviation_label` writes them; ``output`` is whatever
-    the run printed on file descriptors 1 and 2 (solver messages), captured
-    (:mod:`experiments.capture`) instead of reaching the terminal.
+    "failure_class", "design": {kind, gains, poles, margins, ...}, "trajectory": Trajectory | None,
+    "wall_time_s", "roles": {"position": label, "angle": label}, "output"}``: ``failure_class``
+    is None for a success, else "permanent" or "environment" (:mod:`experiments.failures`);
+    role labels as :meth:`plants.interface.PlantInterface.deviation_label` writes them;
+    ``output`` is whatever the run printed on file descriptors 1 and 2 (solver messages),
+    captured (:mod:`experiments.capture`) instead of reaching the terminal.
     """
     with captured_output() as out:
         result = _execute_run(task)
@@ -211,13 +213,15 @@ def _execute_run(task: dict) -> dict:
         )
         metrics = compute_metrics(traj, metric_settings(run))
         success, reason = bool(traj.success), str(traj.failure_reason)
-    except Exception as exc:  # a design that cannot be made, a bad combination, ...
+        failure_class = classify_reason(success, reason)
+    except Exception as exc:  # a design that cannot be made, a bad combination, memory, ...
         metrics = failed_metrics()
         success = False
         reason = f"setup_error: {type(exc).__name__}: {exc}"
+        failure_class = classify_exception(exc)
         design_info.setdefault("error", traceback.format_exc(limit=4))
         traj = None
     return {"key": task["key"], "metrics": metrics, "success": success, "failure_reason": reason,
-            "design": design_info, "trajectory": traj, "wall_time_s": time.perf_counter() - wall,
-            "roles": roles}
+            "failure_class": failure_class, "design": design_info, "trajectory": traj,
+            "wall_time_s": time.perf_counter() - wall, "roles": roles}
 
