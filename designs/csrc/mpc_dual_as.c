@@ -15,7 +15,8 @@
  * bound holds exactly, the row is "hard-active") and quadratic with curvature curv_i =
  * e_i²/(2ρ₂) beyond it (the bound is violated by σ_i = (e_i/2ρ₂)(λ_i − brk_i)). The primal
  * solution is z = −H⁻¹(f + Cᵀλ). Everything that does not depend on p (G, H⁻¹Cᵀ, the maps
- * of p) is computed once, at design time, by the Python side.
+ * of p) is computed once by the caller: at design time by designs/mpc_active_set.py, when
+ * initialization ends by the exported MPC FMU (designs/c/mpc.c, which includes this file).
  *
  * The breakpoint becomes a bound: a soft row's multiplier is split, λ_i = α_i + β_i with
  * 0 ≤ α_i ≤ brk_i (no curvature of its own) and β_i ≥ 0 (curvature curv_i), which is the same
