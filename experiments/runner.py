@@ -573,41 +573,43 @@ def _execute_dask(tasks, scheduler: str, worker_timeout: float):
 
     from distributed import Client, wait
 
-    with Client(scheduler, timeout="20s") as client:
+    client = Client(scheduler, timeout="20s")
+    try:
         futures = {}
         for p, task in tasks:
             fut = client.submit(execute_run, task, key=f"run-{p.key}", pure=False)
             futures[fut] = p
         remaining = set(futures)
         no_worker_since = None
-        try:
-            while remaining:
+        while remaining:
+            try:
+                done, _ = wait(list(remaining), timeout=0.5, return_when="FIRST_COMPLETED")
+            except (asyncio.TimeoutError, TimeoutError):
+                done = set()
+            for fut in done:
+                remaining.discard(fut)
+                p = futures[fut]
                 try:
-                    done, _ = wait(list(remaining), timeout=0.5, return_when="FIRST_COMPLETED")
-                except (asyncio.TimeoutError, TimeoutError):
-                    done = set()
-                for fut in done:
-                    remaining.discard(fut)
-                    p = futures[fut]
-                    try:
-                        result = fut.result()
-                    except Exception as exc:   # KilledWorker after Dask's own retries, ...
-                        result = {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
-                    yield p, result
-                if done:
-                    no_worker_since = None
-                    continue
-                if client.nthreads():
-                    no_worker_since = None
-                elif no_worker_since is None:
-                    no_worker_since = time.monotonic()
-                elif time.monotonic() - no_worker_since > worker_timeout:
-                    raise NoWorkers(
-                        f"no Dask worker connected to {scheduler} for {worker_timeout:g} s "
-                        f"(--worker-timeout); {len(remaining)} runs not run, finished results kept")
-        finally:
-            if remaining:
-                client.cancel(list(remaining))
+                    result = fut.result()
+                except Exception as exc:   # KilledWorker after Dask's own retries, ...
+                    result = {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+                yield p, result
+            if done:
+                no_worker_since = None
+                continue
+            if client.nthreads():
+                no_worker_since = None
+            elif no_worker_since is None:
+                no_worker_since = time.monotonic()
+            elif time.monotonic() - no_worker_since > worker_timeout:
+                raise NoWorkers(
+                    f"no Dask worker connected to {scheduler} for {worker_timeout:g} s "
+                    f"(--worker-timeout); {len(remaining)} runs not run, finished results kept")
+    finally:
+        try:   # closing the client releases its unfinished runs on the scheduler
+            client.close(timeout=10)
+        except Exception:  # noqa: BLE001 -- a scheduler that does not answer must not hang the batch
+            pass
 
 
 def load_all(files: Iterable[str | os.PathLike], root: str | os.PathLike | None = None) -> list[ExperimentConfig]:

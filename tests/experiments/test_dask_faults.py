@@ -55,7 +55,7 @@ def start(args: list[str], env: dict | None = None) -> subprocess.Popen:
 
 
 def batch(f: Path, out: Path, address: str, timeout_s: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "experiments", "run", str(f), "--out", str(out), "--no-progress",
+    return subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "experiments", "run", str(f), "--out", str(out), "--no-progress",
                              "--scheduler", address, "--worker-timeout", str(timeout_s)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -92,7 +92,11 @@ def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole
         os.kill(b.pid, signal.SIGKILL)
         b.wait()
         killed_at = time.monotonic()
-        _, err = second.communicate(timeout=120)
+        try:
+            _, err = second.communicate(timeout=120)
+        except subprocess.TimeoutExpired:     # show where it waits (faulthandler), then fail
+            os.kill(second.pid, signal.SIGABRT)
+            raise AssertionError(second.communicate(timeout=30)[1][-8000:]) from None
         assert second.returncode == 1, err
         assert time.monotonic() - killed_at < 60
         assert "Traceback" not in err
