@@ -39,6 +39,14 @@ def wait_for(predicate, timeout: float) -> bool:
     return False
 
 
+def _scheduler_address(path: Path) -> str | None:
+    """The address in a Dask scheduler file, or None while it is missing or half written."""
+    try:
+        return json.loads(path.read_text())["address"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def results(out: Path, name: str) -> list[Path]:
     return sorted((out / name / "runs").glob("*/result.json"))
 
@@ -65,8 +73,9 @@ def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole
     procs = [start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                     "--no-dashboard", "--scheduler-file", str(sched_file)], env=SCHEDULER_ENV)]
     try:
-        assert wait_for(sched_file.is_file, 60)
-        address = json.loads(sched_file.read_text())["address"]
+        # the scheduler creates its file before it has written it: wait until it parses
+        assert wait_for(lambda: _scheduler_address(sched_file) is not None, 60)
+        address = _scheduler_address(sched_file)
         worker_cmd = [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(sched_file),
                       "--nthreads", "1", "--no-nanny", "--no-dashboard", "--death-timeout", "60"]
         a, b = start(worker_cmd), start(worker_cmd)
