@@ -37,6 +37,7 @@ import datetime as _dt
 import hashlib
 import io
 import json
+import logging
 import math
 import multiprocessing
 import os
@@ -568,11 +569,24 @@ def _execute(pending, jobs: int | None, scheduler: str | None, tmp: Path, worker
                 proc.join(timeout=5)
 
 
+class _DropAbandonedGathers(logging.Filter):
+    """Drops asyncio's "Task exception was never retrieved" for a gather that the batch stopped
+    waiting for (``AllExit``: its data was lost with a worker and Dask recomputes it)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        return type(exc).__name__ != "AllExit"
+
+
+_ABANDONED_GATHERS = _DropAbandonedGathers()
+
+
 def _execute_dask(tasks, scheduler: str, worker_timeout: float):
     import asyncio
 
     from distributed import Client, wait
 
+    logging.getLogger("asyncio").addFilter(_ABANDONED_GATHERS)   # idempotent
     client = Client(scheduler, timeout="20s")
     try:
         futures = {}
@@ -586,15 +600,21 @@ def _execute_dask(tasks, scheduler: str, worker_timeout: float):
                 done, _ = wait(list(remaining), timeout=0.5, return_when="FIRST_COMPLETED")
             except (asyncio.TimeoutError, TimeoutError):
                 done = set()
+            gathered = False
             for fut in done:
-                remaining.discard(fut)
                 p = futures[fut]
                 try:
-                    result = fut.result()
+                    # bounded: a result held by a worker that just died is recomputed by Dask, and
+                    # an unbounded wait for it would never see that no worker is left
+                    result = fut.result(timeout=1.0)
+                except (asyncio.TimeoutError, TimeoutError):
+                    continue
                 except Exception as exc:   # KilledWorker after Dask's own retries, ...
                     result = {"lost": True, "failure_reason": f"worker_error: {type(exc).__name__}: {exc}"}
+                remaining.discard(fut)
+                gathered = True
                 yield p, result
-            if done:
+            if gathered:
                 no_worker_since = None
                 continue
             if client.nthreads():
