@@ -16,17 +16,6 @@
 /* Upper bound on RK4 sub-steps in one doStep, so a huge step cannot hang the caller. */
 #define MAX_SUBSTEPS 100000000L
 
-static int all_finite(const double *v, size_t n)
-{
-    size_t i;
-    for (i = 0; i < n; i++) {
-        if (!isfinite(v[i])) {
-            return 0;
-        }
-    }
-    return 1;
-}
-
 /* Evaluates f at the current state and caches it; fails on a non-finite result. */
 static CoreStatus update_derivatives(Instance *inst, const char *function)
 {
@@ -35,7 +24,7 @@ static CoreStatus update_derivatives(Instance *inst, const char *function)
         return CORE_OK;
     }
     model_derivatives(s->x, s->u, s->p, s->dx);
-    if (!all_finite(s->dx, N_STATES)) {
+    if (!core_all_finite(s->dx, N_STATES)) {
         return core_fail(inst, function, "the state derivatives are not finite at t = %g", s->time);
     }
     s->dx_valid = 1;
@@ -186,7 +175,7 @@ CoreStatus core_do_step(Instance *inst, double t_comm, double step_size)
     for (k = 0; k < n_sub; k++) {
         s->time = t_comm + (double)k * h_sub;
         rk4_step(s, h_sub);
-        if (!all_finite(s->x, N_STATES)) {
+        if (!core_all_finite(s->x, N_STATES)) {
             s->dx_valid = 0;
             return core_fail(inst, "DoStep", "the state became non-finite at t = %g", s->time + h_sub);
         }

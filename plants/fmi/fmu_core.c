@@ -41,6 +41,17 @@ void core_log(Instance *inst, CoreStatus status, const char *category, const cha
     va_end(args);
 }
 
+int core_all_finite(const double *v, size_t n)
+{
+    size_t i;
+    for (i = 0; i < n; i++) {
+        if (!isfinite(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
 CoreStatus core_fail(Instance *inst, const char *function, const char *format, ...)
 {
     char detail[900];

@@ -90,6 +90,9 @@ CoreStatus core_fail(Instance *inst, const char *function, const char *format, .
 #endif
     ;
 
+/* 1 when every v[0..n) is finite, else 0. */
+int core_all_finite(const double *v, size_t n);
+
 /* Values by value reference */
 CoreStatus core_get_float64(Instance *inst, const unsigned int vr[], size_t n, double values[]);
 CoreStatus core_set_float64(Instance *inst, const unsigned int vr[], size_t n, const double values[]);

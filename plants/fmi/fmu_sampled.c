@@ -34,17 +34,6 @@
 /* Upper bound on samples in one doStep, so a huge step cannot hang the caller. */
 #define MAX_SAMPLES_PER_STEP 100000000L
 
-static int all_finite(const double *v, size_t n)
-{
-    size_t i;
-    for (i = 0; i < n; i++) {
-        if (!isfinite(v[i])) {
-            return 0;
-        }
-    }
-    return 1;
-}
-
 /* Takes sample number inst->s.samples at its instant. */
 static CoreStatus take_sample(Instance *inst, const char *function)
 {
@@ -52,11 +41,11 @@ static CoreStatus take_sample(Instance *inst, const char *function)
     const double t_n = s->start_time + (double)s->samples * s->p[P_SAMPLE_PERIOD];
     const double *u = s->samples == 0 ? s->u_latched : s->u;
     int code = model_output(u, s->p, s->z, s->y, inst->work);
-    if (code != 0 || !all_finite(s->y, N_OUTPUTS_ALLOC)) {
+    if (code != 0 || !core_all_finite(s->y, N_OUTPUTS_ALLOC)) {
         return core_fail(inst, function, "the outputs at the sample t = %.17g are not usable (code %d)", t_n, code);
     }
     model_update(u, s->p, s->y, s->z, inst->work);
-    if (!all_finite(s->z, N_DISCRETE_ALLOC)) {
+    if (!core_all_finite(s->z, N_DISCRETE_ALLOC)) {
         return core_fail(inst, function, "the discrete states became non-finite at the sample t = %.17g", t_n);
     }
     s->samples++;
