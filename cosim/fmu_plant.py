@@ -65,6 +65,33 @@ _LOG_KEYS = itertools.count(1)
 _FMI2_LOGGER = fmi2.fmi2CallbackLoggerTYPE(_fmi2_log)
 
 
+def fmi2_logging_callbacks(messages: "collections.deque[str]") -> fmi2.fmi2CallbackFunctions:
+    """FMI 2 callbacks whose logger appends the FMU's messages to ``messages`` (formatted
+    ``[status] text``) instead of printing them. The caller keeps ``messages`` alive for as
+    long as the instance lives (the registry holds it weakly) and the returned structure too
+    (fmpy's ``instantiate`` keeps it on the FMU object)."""
+    callbacks = fmi2.fmi2CallbackFunctions()
+    callbacks.logger = _FMI2_LOGGER
+    callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    # The component environment names this instance's log (see _fmi2_log).
+    key = next(_LOG_KEYS)
+    _FMI2_LOGS[key] = messages
+    callbacks.componentEnvironment = ctypes.c_void_p(key)
+    if addLoggerProxy is not None:
+        addLoggerProxy(ctypes.byref(callbacks))  # formats the printf-style arguments
+    return callbacks
+
+
+def fmi3_log_message(messages: "collections.deque[str]") -> Callable:
+    """An FMI 3 ``logMessage`` callback for fmpy's ``instantiate`` that appends to ``messages``."""
+
+    def log(env, status: int, category, message: bytes) -> None:
+        messages.append(f"[{_label(status)}] {message.decode('utf-8', 'replace')}")
+
+    return log
+
+
 class FmuError(RuntimeError):
     """The FMU returned an error status (or refused a call) at run time."""
 
@@ -327,27 +354,12 @@ class FmuPlant:
             instanceName=self._instance_name,
         )
         messages = self.messages  # the FMU's log; the callbacks do not hold a reference to self
-
-        def log(status: int, message: bytes) -> None:
-            messages.append(f"[{_label(status)}] {message.decode('utf-8', 'replace')}")
-
         if self.fmi_version.startswith("2."):
             fmu = FMU2Slave(**kwargs)
-            callbacks = fmi2.fmi2CallbackFunctions()
-            callbacks.logger = _FMI2_LOGGER
-            callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-            callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
-            # The component environment names this instance's log (see _fmi2_log).
-            key = next(_LOG_KEYS)
-            _FMI2_LOGS[key] = messages
-            callbacks.componentEnvironment = ctypes.c_void_p(key)
-            self._log_key = key
-            if addLoggerProxy is not None:
-                addLoggerProxy(ctypes.byref(callbacks))  # formats the printf-style arguments
-            fmu.instantiate(callbacks=callbacks)
+            fmu.instantiate(callbacks=fmi2_logging_callbacks(messages))
         else:
             fmu = FMU3Slave(**kwargs)
-            fmu.instantiate(logMessage=lambda env, status, category, message: log(status, message))
+            fmu.instantiate(logMessage=fmi3_log_message(messages))
         self._fmu = fmu
 
     def _free(self) -> None:

@@ -15,6 +15,7 @@ Both return a continuous model (``dt = 0``) in deviation variables around ``(x_o
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import shutil
 import tempfile
@@ -168,6 +169,8 @@ class _MeSession:
         self.provides_directional = False
         self._x = (ctypes.c_double * self.nx)()
         self._dx = (ctypes.c_double * self.nx)()
+        #: the FMU's log messages ("[status] text"), kept instead of printed
+        self.messages: collections.deque[str] = collections.deque(maxlen=20)
 
     def expand(self, names: Sequence[str], what: str) -> tuple[str, ...]:
         """Element names of ``names`` (an array's own name stands for all its elements)."""
@@ -226,14 +229,16 @@ class _MeSession:
         for n in parameters:
             if n not in self.elements:
                 raise ValueError(f"parameters: the FMU has no variable {n!r}")
-        self.fmu.instantiate()
+        self._instantiate_logged()
         try:
             self._initialize(list(parameters), [float(v) for v in parameters.values()])
-        except Exception:
+        except Exception as exc:
+            if self.messages and exc.args and isinstance(exc.args[0], str):
+                exc.args = (f"{exc.args[0]} FMU log: {self.messages[-1]}",) + exc.args[1:]
             try:
                 self.fmu.freeInstance()
-            except Exception as exc:  # noqa: BLE001 -- the initialization error is the one to see
-                _log_cleanup(exc)
+            except Exception as free_error:  # noqa: BLE001 -- the initialization error is the one to see
+                _log_cleanup(free_error)
             raise
 
     def set_states(self, x_fmu_order: np.ndarray) -> None:
@@ -271,6 +276,11 @@ class _Fmi2Session(_MeSession):
                              modelIdentifier=md.modelExchange.modelIdentifier, instanceName="linearize")
         self._start(parameters)
 
+    def _instantiate_logged(self) -> None:
+        from cosim.fmu_plant import fmi2_logging_callbacks
+
+        self.fmu.instantiate(callbacks=fmi2_logging_callbacks(self.messages))
+
     def _initialize(self, names: list[str], values: list[float]) -> None:
         self.fmu.setupExperiment(startTime=0.0)
         if names:
@@ -304,6 +314,11 @@ class _Fmi3Session(_MeSession):
         self.fmu = FMU3Model(guid=md.guid, unzipDirectory=extract(str(fmu_path), unzipdir=workdir),
                              modelIdentifier=md.modelExchange.modelIdentifier, instanceName="linearize")
         self._start(parameters)
+
+    def _instantiate_logged(self) -> None:
+        from cosim.fmu_plant import fmi3_log_message
+
+        self.fmu.instantiate(logMessage=fmi3_log_message(self.messages))
 
     def _initialize(self, names: list[str], values: list[float]) -> None:
         if names:

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from experiments.checks import check_number
 from experiments.metrics import METRIC_COLUMNS, constraint_of
 
 #: The keys of a metric requirement's table.
@@ -129,10 +130,7 @@ def _bound(table: Any, path: str, metric: str, value: Any, constraints) -> Bound
     limits = {}
     for k in BOUND_KEYS:
         if k in value:
-            v = value[k]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-                table.fail(f"{path}.{k}", f"must be a finite number, got {v!r}", "a finite number")
-            limits[k] = float(v)
+            limits[k] = check_number(table, f"{path}.{k}", value[k])
     if "min" in limits and "max" in limits and limits["min"] > limits["max"]:
         table.fail(path, f"min {limits['min']!r} is above max {limits['max']!r}", "min <= max")
     c = constraint_of(metric)

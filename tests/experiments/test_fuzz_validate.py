@@ -36,9 +36,10 @@ NUMBER = re.compile(rb"(?<![\w.])-?\d+(\.\d+)?([eE][-+]?\d+)?(?![\w.])")
 
 
 def base_texts() -> list[bytes]:
-    """The shipped files with their FMU path made absolute (validate reads the FMU)."""
-    fmu = str(REPO / "build" / "fmus" / "CartPole.fmu")
-    return [p.read_text().replace('"build/fmus/CartPole.fmu"', f'"{fmu}"').encode() for p in BASES]
+    """The shipped files as they are: their relative FMU path is resolved against the
+    repository root, the working directory of every check below. The generated cases depend
+    only on these bytes, so a clone anywhere tries the same ones."""
+    return [p.read_bytes() for p in BASES]
 
 
 TEXTS = base_texts()
@@ -85,7 +86,51 @@ def mutated_file(draw) -> bytes:
     return data
 
 
-def test_validate_never_prints_a_traceback(tmp_path_factory, cartpole_fmu):
+def _validate_in_process(path: Path) -> tuple[int, str, list]:
+    """``validate path`` through :func:`experiments.cli.main`: (exit code, all output, warnings)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
+            warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code = main(["validate", str(path)])
+    return code, out.getvalue() + err.getvalue(), caught
+
+
+def _assert_one_answer(path: Path, data: bytes, code: int, text: str, caught: list) -> None:
+    assert code in (0, 1), (path, code, text)
+    assert not caught, [str(w.message) for w in caught]      # a warning is a second line too
+    assert "Traceback" not in text, text
+    lines = [line for line in text.splitlines() if line.strip()]
+    assert len(lines) == 1, (text, data[:2000])
+    assert lines[0].startswith("ok: " if code == 0 else "invalid: "), text
+
+
+#: Values put in place of every number of every shipped file, one at a time: an integer beyond
+#: any float, and a mass so small that the FMU refuses to initialize (its log must not reach
+#: the terminal as a second line).
+EVERY_NUMBER = ["9" * 400, "1e-300"]
+
+
+def test_every_number_of_every_file_replaced_by_an_extreme_one(tmp_path, cartpole_fmu, monkeypatch):
+    monkeypatch.chdir(REPO)
+    path = tmp_path / "case.toml"
+    cases = 0
+    for data in TEXTS:
+        for m in NUMBER.finditer(data):
+            for value in EVERY_NUMBER:
+                mutated = data[:m.start()] + value.encode() + data[m.end():]
+                path.write_bytes(mutated)
+                try:
+                    code, text, caught = _validate_in_process(path)
+                except BaseException:  # noqa: BLE001 -- the property: nothing escapes the command
+                    raise AssertionError(f"validate raised\n{traceback.format_exc()}\n{mutated[:2000]!r}") from None
+                _assert_one_answer(path, mutated, code, text, caught)
+                cases += 1
+    assert cases > 200 * len(EVERY_NUMBER)       # the shipped files hold a few hundred numbers
+
+
+def test_validate_never_prints_a_traceback(tmp_path_factory, cartpole_fmu, monkeypatch):
+    monkeypatch.chdir(REPO)
     folder = tmp_path_factory.mktemp("fuzz")
     seen: list[Path] = []
     outcomes = {0: 0, 1: 0}
@@ -97,21 +142,11 @@ def test_validate_never_prints_a_traceback(tmp_path_factory, cartpole_fmu):
         path = folder / f"case{len(seen):04d}.toml"
         path.write_bytes(data)
         seen.append(path)
-        out, err = io.StringIO(), io.StringIO()
         try:
-            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
-                    warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                code = main(["validate", str(path)])
+            code, text, caught = _validate_in_process(path)
         except BaseException:  # noqa: BLE001 -- the property: nothing escapes the command
             raise AssertionError(f"{path}: validate raised\n{traceback.format_exc()}\n{data[:2000]!r}") from None
-        assert code in (0, 1), (code, err.getvalue())
-        assert not caught, [str(w.message) for w in caught]      # a warning is a second line too
-        text = out.getvalue() + err.getvalue()
-        assert "Traceback" not in text, text
-        lines = [line for line in text.splitlines() if line.strip()]
-        assert len(lines) == 1, text
-        assert lines[0].startswith("ok: " if code == 0 else "invalid: "), text
+        _assert_one_answer(path, data, code, text, caught)
         outcomes[code] += 1
 
     check()
