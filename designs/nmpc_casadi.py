@@ -53,6 +53,13 @@ DEFAULT_SOLVER = "sqp-hpipm"
 #: into max_iter for ~1 s. With R̃ = 1 a residual of 1e-6 moves ũ by ≲ 1e-6 (≲ 2e-5 N).
 SQP_TOL_DU = 1e-6
 
+#: Primal tolerance of the SQP solvers (scaled variables).
+SQP_TOL_PR = 1e-8
+
+#: CasADi's sqpmethod status when the line search gets a QP step ‖d‖∞ below its
+#: ``min_step_size`` (1e-10). See :meth:`NonlinearMPC._stalled_but_converged`.
+STALL_STATUS = "Search_Direction_Becomes_Too_Small"
+
 
 @dataclass(frozen=True)
 class StageLayout:
@@ -313,6 +320,7 @@ class NonlinearMPC:
 
         self._nlp = {"x": w, "p": p, "f": J, "g": g}
         self._grad_f = ca.Function("nmpc_grad_f", [w, p], [ca.gradient(J, w)])
+        self._g_fun = ca.Function("nmpc_g", [w, p], [g])
         self._equality = equality
         self._solver = self._make_solver(self.solver_name, extra)
         self._retry = None if self.retry_solver is None else self._make_solver(self.retry_solver, {})
@@ -341,7 +349,7 @@ class NonlinearMPC:
                        "qpoases": {"printLevel": "none", "error_on_fail": False, "sparse": True}}[qp]
             opts = {"expand": True, "print_time": False, "print_header": False, "print_iteration": False,
                     "print_status": False, "qpsol": qp, "qpsol_options": qp_opts,
-                    "max_iter": 1 if kind == "rti" else 50, "tol_pr": 1e-8, "tol_du": SQP_TOL_DU,
+                    "max_iter": 1 if kind == "rti" else 50, "tol_pr": SQP_TOL_PR, "tol_du": SQP_TOL_DU,
                     "error_on_fail": False}
             if self.hessian == "gauss-newton" and kind in ("sqp", "rti"):
                 lam_f = ca.SX.sym("lam_f")
@@ -399,6 +407,8 @@ class NonlinearMPC:
         w0[self.layout.x(0)] = xt0
         args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
         ok, status, iterations, sol = self._solve(self._solver, self.solver_name, args)
+        if not ok and status == STALL_STATUS and self._stalled_but_converged(sol, args):
+            ok, status = True, f"{STALL_STATUS} (a KKT point: zero step, primal feasible)"
         used = self.solver_name
         if not ok and self._retry is not None:
             ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
@@ -481,6 +491,29 @@ class NonlinearMPC:
             ok = True
         ok = ok and bool(np.all(np.isfinite(np.asarray(sol["x"]))))
         return ok, status, iterations, sol
+
+    def _stalled_but_converged(self, sol, args: dict) -> bool:
+        """Whether an SQP that stopped on :data:`STALL_STATUS` ended at a solution.
+
+        The stop means the QP at the last iterate w returned a step d ≈ 0 (‖d‖∞ < 1e-10). A QP
+        whose solution is d = 0 states the NLP's KKT conditions at w, so w is a KKT point to
+        the QP solver's accuracy, when w is also primal feasible; the SQP stopped only because
+        its own dual test, made with the QP's multipliers, stayed above :data:`SQP_TOL_DU`
+        (HPIPM's multipliers are accurate to ~1e-7 relative against a cost gradient of ~1e2).
+        Primal feasibility is checked here on w itself: every bound and constraint within
+        :data:`SQP_TOL_PR`. Measured on the Monte Carlo starts where HPIPM stalls (θ0 = ±0.29,
+        ±0.3 rad, |F| ≤ 20 N, N = 15): the accepted first move equals IPOPT's at tol 1e-12 to
+        2e-7 N, as close as HPIPM's converged moves are (tests/designs/test_nmpc.py)."""
+        if sol is None:
+            return False
+        w = np.asarray(sol["x"]).reshape(-1)
+        g = np.asarray(self._g_fun(w, args["p"])).reshape(-1)
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(g))):
+            return False
+        tol = SQP_TOL_PR
+        bounds = np.maximum(args["lbx"] - w, w - args["ubx"]).max(initial=0.0)
+        rows = np.maximum(args["lbg"] - g, g - args["ubg"]).max(initial=0.0)
+        return bool(bounds <= tol and rows <= tol)
 
     def _cold_bound_multipliers(self, w0: np.ndarray, p: float) -> np.ndarray:
         """Bound multipliers consistent with a cold start whose slacks sit at 0: λ_s = −∂J/∂s.

@@ -141,14 +141,16 @@ def test_solver_exception_is_a_failure_not_a_crash(model, capfd):
     """Monte Carlo sweep point 9 (plant M = 1.50, l = 0.78, m = 0.21, θ0 = −0.295; nominal
     design, N = 15, |F| ≤ 20 N, |x| ≤ 1 m): at t = 1.5 s the pole had swung to 0.64 rad, HPIPM's
     line search stalled and the OSQP retry raised (KKT update of an indefinite exact-Hessian
-    QP). Cold-started at that recorded state, the same two solver calls fault; ``step`` must
-    apply the policy and record both statuses."""
+    QP). Cold-started at that recorded state the OSQP SQP still faults; ``step`` must apply the
+    policy and record the status. (HPIPM's stall there is a KKT point, now taken: its move is
+    IPOPT's; test_hpipm_stall_at_a_kkt_point_is_a_solution.)"""
     x = np.array([-0.88542271, -2.11522544, 0.64496017, 2.43439927])
-    c = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, on_failure="fallback_lqr")
+    c = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, solver="sqp-osqp", retry_solver=None,
+                     on_failure="fallback_lqr")
     st = c.step(1.5, x)
     status = st.extras["solver_status"]
     assert st.status == STATUS_FALLBACK_LQR, status
-    assert "sqp-hpipm:" in status and "sqp-osqp: exception:" in status
+    assert status.startswith("exception:")
     assert st.u[0] == pytest.approx(np.clip(-(c.lqr.K @ x)[0], -20.0, 20.0))
     # the failing QP's matrices (CasADi) and OSQP's error line are not printed
     out, err = capfd.readouterr()
@@ -236,3 +238,37 @@ def test_cold_start_at_rest_is_a_solution_not_a_failure(model):
     st = c.step(0.0, np.zeros(4))
     assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
     assert st.u[0] == 0.0
+
+
+@pytest.mark.parametrize("x0", [[0.0, 0.0, -0.2947, 0.0], [0.0, 0.0, 0.2947, 0.0], [0.0, 0.0, -0.3, 0.0],
+                                [-0.88542271, -2.11522544, 0.64496017, 2.43439927]])
+def test_hpipm_stall_at_a_kkt_point_is_a_solution(model, x0):
+    """From the Monte Carlo tilts (|F| ≤ 20 N, |x| ≤ 1 m soft, N = 15), and from the swing of
+    its point 9 at t = 1.5 s, the HPIPM SQP stops on "Search_Direction_Becomes_Too_Small": its
+    QP step is zero, but its dual test with HPIPM's multipliers stays above 1e-6. The iterate
+    is primal feasible, so it is a KKT point and is taken (no retry); its move and predicted
+    states equal IPOPT's at tol 1e-12."""
+    args = (model, DT, 15, Q, R, 20.0, 1.0, None)
+    x = np.array(x0)
+    ctrl = NonlinearMPC(*args, retry_solver=None, on_failure="raise")
+    st = ctrl.step(0.0, x)
+    assert st.status == STATUS_OK
+    assert st.extras["solver_status"].startswith("Search_Direction_Becomes_Too_Small (a KKT point")
+    ref = NonlinearMPC(*args, solver="ipopt", retry_solver=None, on_failure="raise",
+                       solver_options={"ipopt": {"tol": 1e-12}}).step(0.0, x)
+    assert st.u[0] == pytest.approx(ref.u[0], abs=1e-6)
+    assert np.max(np.abs(st.extras["x_pred"] - ref.extras["x_pred"])) < 1e-6
+
+
+def test_a_stall_away_from_feasibility_is_not_taken(model):
+    """The stall test accepts an iterate only when every bound and constraint holds: the same
+    solution with one predicted state moved off its dynamics is refused."""
+    ctrl = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, retry_solver=None, on_failure="raise")
+    ctrl.step(0.0, np.array([0.0, 0.0, -0.2947, 0.0]))
+    p = 0.0
+    args = dict(lbx=ctrl._lbw, ubx=ctrl._ubw, lbg=ctrl._lbg, ubg=ctrl._ubg, p=p)
+    assert ctrl._stalled_but_converged({"x": ctrl._w.copy()}, args)
+    off = ctrl._w.copy()
+    off[ctrl.layout.x(5)][2] += 1e-6              # θ̃ at stage 5 no longer F(x_4, u_4)
+    assert not ctrl._stalled_but_converged({"x": off}, args)
+    assert not ctrl._stalled_but_converged(None, args)
