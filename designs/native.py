@@ -20,6 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 SOURCE_DIR = Path(__file__).resolve().parent / "csrc"
 
 #: Flags of every kernel: optimized for this machine (the library is built where it runs).
@@ -59,8 +61,15 @@ def library_path(name: str) -> Path:
     src = SOURCE_DIR / f"{name}.c"
     if not src.is_file():
         raise NativeBuildError(f"{src}: no such kernel source")
+    return _compiled(name, src.read_bytes(), str(src))
+
+
+def _compiled(name: str, code: bytes, label: str) -> Path:
+    """The shared library of C source ``code``, named ``<name>-<hash of code and flags>.so``,
+    compiled into :func:`library_dir` if it is not there yet (``label`` names the source in
+    errors)."""
     cc = _compiler()
-    digest = hashlib.sha256(src.read_bytes() + " ".join((cc,) + CFLAGS).encode()).hexdigest()[:16]
+    digest = hashlib.sha256(code + " ".join((cc,) + CFLAGS).encode()).hexdigest()[:16]
     out_dir = library_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     lib = out_dir / f"{name}-{digest}.so"
@@ -68,15 +77,69 @@ def library_path(name: str) -> Path:
         return lib
     fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".so", dir=out_dir)
     os.close(fd)
+    src_fd, src_tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".c", dir=out_dir)
     try:
-        res = subprocess.run([cc, *CFLAGS, "-o", tmp, str(src), "-lm"], capture_output=True, text=True)
+        with os.fdopen(src_fd, "wb") as f:
+            f.write(code)
+        res = subprocess.run([cc, *CFLAGS, "-o", tmp, src_tmp, "-lm"], capture_output=True, text=True)
         if res.returncode != 0:
-            raise NativeBuildError(f"{src}: {cc} failed ({res.returncode}):\n{res.stderr.strip()}")
+            raise NativeBuildError(f"{label}: {cc} failed ({res.returncode}):\n{res.stderr.strip()}")
         os.replace(tmp, lib)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for path in (tmp, src_tmp):
+            if os.path.exists(path):
+                os.unlink(path)
     return lib
+
+
+class CompiledFunction:
+    """A CasADi Function generated as C, compiled (:func:`compile_casadi`) and called through
+    ctypes on buffers allocated once: write the inputs into :attr:`inputs`, call, read
+    :attr:`outputs`. Every input and output is dense; a (rows, cols) CasADi matrix is held
+    column-major, i.e. as a C-ordered numpy array of shape (cols, rows)."""
+
+    def __init__(self, lib: ctypes.CDLL, f) -> None:
+        name = f.name()
+        self.name = name
+        self._fn = getattr(lib, name)
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        work = getattr(lib, f"{name}_work")
+        work.restype = ctypes.c_int
+        work(*(ctypes.byref(v) for v in sz))
+        n_arg, n_res, n_iw, n_w = (int(v.value) for v in sz)
+        self.inputs = [np.zeros((f.size2_in(i), f.size1_in(i))) for i in range(f.n_in())]
+        self.outputs = [np.zeros((f.size2_out(i), f.size1_out(i))) for i in range(f.n_out())]
+        self._arg = (ctypes.c_void_p * max(n_arg, 1))(*[a.ctypes.data for a in self.inputs])
+        self._res = (ctypes.c_void_p * max(n_res, 1))(*[a.ctypes.data for a in self.outputs])
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(n_w, 1))
+        self._call = (self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data)
+
+    def __call__(self) -> None:
+        code = self._fn(*self._call, 0)
+        if code != 0:
+            raise RuntimeError(f"{self.name}: the generated function returned {code}")
+
+
+def compile_casadi(name: str, functions) -> dict[str, CompiledFunction]:
+    """Generate C for the CasADi ``functions`` (dense inputs and outputs), compile it once per
+    distinct code (cached as a kernel is) and return {function name: CompiledFunction}."""
+    import casadi as ca
+
+    for f in functions:
+        for i in range(f.n_in()):
+            if not f.sparsity_in(i).is_dense():
+                raise ValueError(f"{f.name()}: input {i} is not dense")
+        for i in range(f.n_out()):
+            if not f.sparsity_out(i).is_dense():
+                raise ValueError(f"{f.name()}: output {i} is not dense")
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    lib = ctypes.CDLL(str(_compiled(name, gen.dump().encode(), f"generated {name}.c")))
+    return {f.name(): CompiledFunction(lib, f) for f in functions}
 
 
 def load(name: str) -> ctypes.CDLL:

@@ -39,11 +39,18 @@ from plants.casadi_model import NonlinearModel, rk4
 
 #: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
 #: real-time iteration (one SQP step per sample, warm started); "ipopt", "fatrop" interior point.
-SOLVERS = ("ipopt", "fatrop", "sqp-qrqp", "sqp-osqp", "sqp-hpipm", "sqp-qpoases",
+#: "sqp-active-set" is our own SQP on the condensed problem (designs/nmpc_sqp.py), its QPs
+#: solved by the mpc-active-set kernel; it needs a model that expands to SX (the CasADi twin).
+SOLVERS = ("sqp-active-set", "ipopt", "fatrop", "sqp-qrqp", "sqp-osqp", "sqp-hpipm", "sqp-qpoases",
            "rti-qrqp", "rti-osqp", "rti-hpipm", "rti-qpoases")
 
-#: The default, chosen by ``python -m benchmarks`` (see designs/MPC.md).
-DEFAULT_SOLVER = "sqp-hpipm"
+#: The solver of our own (not a CasADi plugin).
+OWN_SQP = "sqp-active-set"
+
+#: The default, chosen by ``python -m benchmarks`` (see designs/MPC.md), for a model that
+#: expands to SX (the CasADi twin); :data:`FMU_SOLVER` for one that does not (an FMU import).
+DEFAULT_SOLVER = "sqp-active-set"
+FMU_SOLVER = "sqp-hpipm"
 
 #: Dual (stationarity) tolerance of the SQP solvers, in the scaled variables (ũ = u / u_scale,
 #: u_scale = 1/√R = 20 N for R = 1/400). From θ = 0.3 rad with the track bound active
@@ -122,7 +129,8 @@ class NonlinearMPC:
     Q : (n_x, n_x) PSD stage weight; R : (1, 1) positive weight [1/N²]
     F_max : force bound [N]; |F| ≤ F_max hard
     x_max, theta_max : soft bounds on |x| [m] and |θ| [rad] (None = unbounded)
-    solver : one of :data:`SOLVERS` (default :data:`DEFAULT_SOLVER`)
+    solver : one of :data:`SOLVERS`; None (default): :data:`DEFAULT_SOLVER` when the model
+        expands to SX, else :data:`FMU_SOLVER`
     on_failure : "raise", "hold_last" or "fallback_lqr" (u = −K x clipped, K of the DARE)
     reference : cart-position setpoint [m] as a function of time [s], held over the horizon
     substeps : RK4 steps per control interval
@@ -151,7 +159,7 @@ class NonlinearMPC:
 
     def __init__(self, model: NonlinearModel, dt: float, horizon: int, Q, R, F_max: float,
                  x_max: float | None = None, theta_max: float | None = None,
-                 solver: str = DEFAULT_SOLVER, on_failure: str = "fallback_lqr",
+                 solver: str | None = None, on_failure: str = "fallback_lqr",
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
                  slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
                  retry_solver: str | None = "sqp-osqp", dF_max: float | None = None,
@@ -169,7 +177,7 @@ class NonlinearMPC:
                                retry_solver, solver_options)
 
     @classmethod
-    def from_design(cls, model: NonlinearModel, design: MPCDesign, *, solver: str = DEFAULT_SOLVER,
+    def from_design(cls, model: NonlinearModel, design: MPCDesign, *, solver: str | None = None,
                     on_failure: str = "fallback_lqr", reference: Callable[[float], float] | None = None,
                     substeps: int = 1, hessian: str = "exact", retry_solver: str | None = "sqp-osqp",
                     solver_options: dict | None = None) -> "NonlinearMPC":
@@ -189,6 +197,8 @@ class NonlinearMPC:
                           hessian, retry_solver, solver_options) -> None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        if solver is None:
+            solver = DEFAULT_SOLVER if _expands_to_sx(model.f) else FMU_SOLVER
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         if hessian not in ("gauss-newton", "exact"):
@@ -322,8 +332,27 @@ class NonlinearMPC:
         self._grad_f = ca.Function("nmpc_grad_f", [w, p], [ca.gradient(J, w)])
         self._g_fun = ca.Function("nmpc_g", [w, p], [g])
         self._equality = equality
-        self._solver = self._make_solver(self.solver_name, extra)
+        self._sqp = None
+        self._K_scaled = (np.asarray(self.lqr.K, float).reshape(-1) * self.x_scale / self.u_scale)[None, :]
+        if self.solver_name == OWN_SQP:
+            self._sqp = self._make_own_sqp(Qt, St, Rt, xop_t, uop_t, ipos, extra)
+            self._solver = None
+        else:
+            self._solver = self._make_solver(self.solver_name, extra)
         self._retry = None if self.retry_solver is None else self._make_solver(self.retry_solver, {})
+
+    def _make_own_sqp(self, Qt, St, Rt, xop_t, uop_t, ipos, extra: dict):
+        """The condensed SQP of designs/nmpc_sqp.py on this NLP (``extra``: its keyword options,
+        e.g. ``tol_step``, ``max_iter``)."""
+        from designs.nmpc_sqp import CondensedSQP
+
+        if not isinstance(self._F, ca.Function) or not _expands_to_sx(self.model.f):
+            raise ValueError(f"solver {OWN_SQP!r} needs a model that expands to SX (the CasADi twin); "
+                             "for an FMU import use 'sqp-hpipm'")
+        us = self.u_scale
+        return CondensedSQP(self._F, self.design, np.asarray(Qt), np.asarray(St), Rt, np.asarray(xop_t),
+                            uop_t, ipos, self.F_min / us, self.F_max / us,
+                            None if self.dF_max is None else self.dF_max / us, **extra)
 
     def _make_solver(self, name: str, extra: dict) -> ca.Function:
         """The CasADi solver ``name`` (one of :data:`SOLVERS`) on the NLP built by ``_build``."""
@@ -369,6 +398,9 @@ class NonlinearMPC:
         self._have_ws = False
         self._u_applied: np.ndarray | None = None
         self._u_cmd_last: np.ndarray | None = None
+        self._u_moves: np.ndarray | None = None      # the own SQP's last scaled moves (N,)
+        if getattr(self, "_sqp", None) is not None:
+            self._sqp.reset()
 
     def observe_applied(self, t: float, u_applied) -> None:
         self._u_applied = np.asarray(u_applied, float).reshape(-1)[:1].copy()
@@ -393,6 +425,8 @@ class NonlinearMPC:
         if self.reference is None:
             r = float(self.x_op[ipos])
         p = r / self.x_scale[ipos]
+        if self._sqp is not None:
+            return self._step_own_sqp(t0, t, x, r, p)
         lbw, ubw = self._lbw, self._ubw
         lbw[self._x0] = xt0
         ubw[self._x0] = xt0
@@ -434,6 +468,89 @@ class NonlinearMPC:
             extras["reference"] = np.array([r])
         status_step = STATUS_OK if used == self.solver_name else STATUS_OK_RETRY
         return ControlStep(u=u, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
+
+    def _step_own_sqp(self, t0: float, t: float, x: np.ndarray, r: float, r_t: float) -> ControlStep:
+        """One sample with the condensed SQP (:data:`OWN_SQP`): warm from the previous moves
+        shifted by one stage and the kernel's shifted multipliers, or, cold, from the linear
+        MPC's moves and multipliers (the same rows); the retry solver (multiple shooting) and
+        then ``on_failure`` when it does not converge."""
+        sqp = self._sqp
+        xt0 = x / self.x_scale
+        last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+        ut_last = None if last is None else float(last[0]) / self.u_scale
+        if self._have_ws and self._u_moves is not None:
+            # the previous moves one stage on; the freed last one from the LQR law at the
+            # predicted terminal state (the terminal cost is its value function)
+            tail = self.u_op[0] / self.u_scale - self._K_scaled @ (self._x_moves[-1] - self.x_op / self.x_scale)
+            guess = np.concatenate([self._u_moves[1:], np.clip(tail, self.F_min / self.u_scale, self.F_max / self.u_scale)])
+            res = sqp.solve(xt0, r_t, guess, ut_last, shifted_duals=True)
+        else:
+            guess = self._linear_moves(t, x)
+            res = sqp.solve(xt0, r_t, guess, ut_last, shifted_duals=False)
+        if res.ok:
+            self._have_ws = True
+            self._u_moves = res.u
+            self._x_moves = res.X
+            u = np.array([res.u[0] * self.u_scale])
+            self._u_cmd_last = u
+            extras = {"iterations": res.iterations, "solver_status": res.status, "solver": OWN_SQP,
+                      "x_pred": res.X * self.x_scale, "slack_max": res.sigma_max,
+                      "violation_now": self._violation(x)}
+            if self.reference is not None:
+                extras["reference"] = np.array([r])
+            return ControlStep(u=u, status=STATUS_OK, solve_time=time.perf_counter() - t0, extras=extras)
+        self._have_ws = False
+        self._u_moves = None
+        sqp.reset()
+        if self._retry is None:
+            return self._failure(t0, x, res.status, res.iterations)
+        status = f"{OWN_SQP}: {res.status}"
+        # the retry: the multiple-shooting NLP from the linear MPC's cold guess
+        xt0a = xt0
+        lbg, ubg = self._lbg, self._ubg
+        if self._row_rate0 is not None:
+            xt0a = np.append(xt0, 0.0 if ut_last is None else ut_last)
+            window = self._dFt if ut_last is not None else (self.F_max - self.F_min) / self.u_scale
+            lbg[self._row_rate0] = -window
+            ubg[self._row_rate0] = window
+        lbw, ubw = self._lbw, self._ubw
+        lbw[self._x0] = xt0a
+        ubw[self._x0] = xt0a
+        w0 = self._cold_guess(t, x, xt0a)
+        w0[self._x0] = xt0a
+        args = dict(x0=w0, p=r_t, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg,
+                    lam_x0=self._cold_bound_multipliers(w0, r_t), lam_g0=np.zeros(self._lbg.size))
+        ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
+        status = f"{status}; {self.retry_solver}: {r_status}"
+        iterations = res.iterations + max(r_iter, 0)
+        if not ok:
+            return self._failure(t0, x, status, iterations)
+        w = np.asarray(sol["x"]).reshape(-1)
+        u = np.array([w[self._u0][0] * self.u_scale])
+        self._u_cmd_last = u
+        x_pred = w[self._x_idx].reshape(-1, self.layout.n_x)[:, : self._n_plant] * self.x_scale
+        slack = w[self._s_idx]
+        extras = {"iterations": iterations, "solver_status": status, "solver": self.retry_solver,
+                  "x_pred": x_pred, "slack_max": float(slack.max()) if slack.size else 0.0,
+                  "violation_now": self._violation(x)}
+        if self.reference is not None:
+            extras["reference"] = np.array([r])
+        return ControlStep(u=u, status=STATUS_OK_RETRY, solve_time=time.perf_counter() - t0, extras=extras)
+
+    def _linear_moves(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The cold start of the own SQP: the linear MPC's optimal moves on the same design (and
+        its multipliers handed to the SQP's kernel: the rows are the same), or all zeros."""
+        lin = self._linear
+        if lin is not None and (self.reference is None) == (lin.reference is None):
+            lin.reset()
+            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+            if last is not None:
+                lin.observe_applied(t, last)
+            s = lin.step(t, x)
+            if s.extras.get("solver") == lin.solver_label:
+                self._sqp.set_row_multipliers(lin._work["x_prev"])
+                return lin._z + self.u_op[0] / self.u_scale
+        return np.full(self.horizon, self.u_op[0] / self.u_scale)
 
     # ---- helpers --------------------------------------------------------------------------
     def _cold_guess(self, t: float, x: np.ndarray, xt0: np.ndarray) -> np.ndarray:
@@ -548,6 +665,16 @@ class NonlinearMPC:
         return apply_failure_policy(
             self.on_failure, status, x0 - self.x_op, self.lqr.K, self.u_op, self.F_min, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
+
+
+def _expands_to_sx(f: ca.Function) -> bool:
+    """Whether ``f`` expands to an SXFunction of elementary operations only, so that it can
+    be generated as C: no call left inside (an FMU import, a callback, an external)."""
+    try:
+        fe = f.expand()
+    except Exception:   # noqa: BLE001 -- CasADi raises for what it cannot expand
+        return False
+    return not any(fe.instruction_id(k) == ca.OP_CALL for k in range(fe.n_instructions()))
 
 
 def _last_line(exc: BaseException) -> str:

@@ -157,7 +157,7 @@ def test_solver_exception_is_a_failure_not_a_crash(model, capfd):
     assert out == "" and err == "", (out[:200], err[:200])
 
 
-def test_default_solver_converges_from_the_large_tilt_start(model, nmpc):
+def test_hpipm_sqp_converges_from_the_large_tilt_start(model, nmpc):
     """large_tilt's start (θ0 = 0.3 rad, |F| ≤ 15 N, |x| ≤ 0.3 m soft, N = 25): HPIPM's
     multipliers leave a stationarity residual of ~1e-7, so a dual tolerance of 1e-8 made the
     SQP stall ("Search_Direction_Becomes_Too_Small") there; with SQP_TOL_DU it converges
@@ -165,7 +165,7 @@ def test_default_solver_converges_from_the_large_tilt_start(model, nmpc):
     allows."""
     args = (model, DT, 25, Q, R, 15.0, 0.3, 0.5)
     x = np.array([-0.001, 0.0, 0.3, 0.0])
-    st = NonlinearMPC(*args, retry_solver=None, on_failure="raise").step(0.0, x)
+    st = NonlinearMPC(*args, solver="sqp-hpipm", retry_solver=None, on_failure="raise").step(0.0, x)
     assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
     ref = NonlinearMPC(*args, solver="ipopt", retry_solver=None, on_failure="raise",
                        solver_options={"ipopt": {"tol": 1e-10}}).step(0.0, x)
@@ -250,7 +250,7 @@ def test_hpipm_stall_at_a_kkt_point_is_a_solution(model, x0):
     states equal IPOPT's at tol 1e-12."""
     args = (model, DT, 15, Q, R, 20.0, 1.0, None)
     x = np.array(x0)
-    ctrl = NonlinearMPC(*args, retry_solver=None, on_failure="raise")
+    ctrl = NonlinearMPC(*args, solver="sqp-hpipm", retry_solver=None, on_failure="raise")
     st = ctrl.step(0.0, x)
     assert st.status == STATUS_OK
     assert st.extras["solver_status"].startswith("Search_Direction_Becomes_Too_Small (a KKT point")
@@ -263,7 +263,8 @@ def test_hpipm_stall_at_a_kkt_point_is_a_solution(model, x0):
 def test_a_stall_away_from_feasibility_is_not_taken(model):
     """The stall test accepts an iterate only when every bound and constraint holds: the same
     solution with one predicted state moved off its dynamics is refused."""
-    ctrl = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, retry_solver=None, on_failure="raise")
+    ctrl = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, solver="sqp-hpipm", retry_solver=None,
+                        on_failure="raise")
     ctrl.step(0.0, np.array([0.0, 0.0, -0.2947, 0.0]))
     p = 0.0
     args = dict(lbx=ctrl._lbw, ubx=ctrl._ubw, lbg=ctrl._lbg, ubg=ctrl._ubg, p=p)
