@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from designs.linear_model import LinearModel
+from plants.elements import element_names, shape as _shape
 
 METHODS = ("auto", "directional", "finite-difference")
 
@@ -112,26 +113,6 @@ def fmi3_provides_directional(fmu_path: Path) -> bool:
         root = ET.fromstring(z.read("modelDescription.xml"))
     me = root.find("ModelExchange")
     return me is not None and me.get("providesDirectionalDerivatives", "false").strip().lower() in ("true", "1")
-
-
-def _shape(var) -> tuple[int, ...]:
-    """Fixed shape of an FMI 3 array variable, () for a scalar."""
-    dims = getattr(var, "dimensions", None) or []
-    shape = []
-    for d in dims:
-        if getattr(d, "start", None) is None:
-            raise ValueError(f"variable {var.name!r}: array dimension given by a structural parameter is not supported")
-        shape.append(int(d.start))
-    return tuple(shape)
-
-
-def element_names(var) -> list[str]:
-    """Names of the scalar elements of a variable: ``[name]`` for a scalar, ``x[1]``, ``x[2]``, ...
-    (row-major, 1-based, ``A[1,2]`` for matrices) for an FMI 3 array."""
-    shape = _shape(var)
-    if not shape:
-        return [var.name]
-    return [f"{var.name}[{','.join(str(i + 1) for i in idx)}]" for idx in np.ndindex(*shape)]
 
 
 class _MeSession:
