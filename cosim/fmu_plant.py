@@ -6,6 +6,12 @@ batch of runs never re-extracts or reloads the shared library. The caller names 
 are the states (in the order the designs use), the control input(s), the disturbance inputs and
 the measured outputs; the defaults fit our CartPole FMU.
 
+FMI 3 array variables are addressed by *element*: ``x[1]``, ``x[2]`` … (1-based, row-major,
+:mod:`plants.elements`), and an array's own name stands for all its elements in a list of
+names (states, outputs, inputs). FMI 3 reads and writes an array whole: one ``fmi3GetFloat64``
+call reads every variable named, and an input array is kept in a buffer (its start values,
+then what was last written) that is written whole when one of its elements changes.
+
 The master loop uses :meth:`FmuPlant.hot_path` — the raw ctypes entry points with value
 references and buffers prepared once — so that a communication step costs little more than
 the FMU's own ``doStep``.
@@ -37,6 +43,7 @@ try:  # fmpy's native helper that formats the FMI 2 logger's variadic arguments
 except Exception:  # pragma: no cover - platform without the helper: messages stay unformatted
     addLoggerProxy = None
 
+from plants.elements import ElementTable, element_names, start_values
 from plants.interface import PlantInterface, cartpole_interface
 
 #: The defaults of :class:`FmuPlant`: our CartPole FMU, as ``plants/cartpole/model.toml`` describes it.
@@ -109,6 +116,34 @@ def file_sha256(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
+class _Layout:
+    """Where a list of element names lives in one FMI get/set call: the variables they belong to,
+    in order of first appearance (value references and value counts, an array counted whole),
+    and the position of each element among the concatenated values. ``direct`` when the values
+    are the elements themselves, in order (all scalars, or whole arrays named in order)."""
+
+    def __init__(self, table: ElementTable, names: Sequence[str]) -> None:
+        base: dict[str, int] = {}
+        self.variables: list = []
+        n_values = 0
+        for n in names:
+            var = table[n].variable
+            if var.name not in base:
+                base[var.name] = n_values
+                self.variables.append(var)
+                n_values += len(element_names(var))
+        #: where each variable's values start among the concatenated values, by variable name
+        self.base = base
+        self.vrs = [v.valueReference for v in self.variables]
+        self.n_values = n_values
+        self.positions = tuple(base[table[n].variable.name] + table[n].offset for n in names)
+        self.direct = self.positions == tuple(range(n_values))
+
+    def start(self) -> list[float]:
+        """The declared start values of the variables, concatenated."""
+        return [x for v in self.variables for x in start_values(v)]
+
+
 @dataclass(frozen=True)
 class HotPath:
     """Raw per-step entry points of an initialized FMU, for the master loop.
@@ -118,7 +153,8 @@ class HotPath:
     ``set_inputs()``. ``do_step(t, h)`` returns the FMI status (0 ok, 1 warning, >= 2 failed)
     and, for FMI 3.0, whether the FMU asked to terminate. ``read()`` returns the values of
     ``FmuPlant.read_names`` (states first, then outputs that are not states) as a list of floats,
-    or None when the FMU refuses the read.
+    or None when the FMU refuses the read. Array elements cost one read of their arrays (all
+    variables in one ``fmi3GetFloat64``); an input element is written with its whole array.
     """
 
     inputs: ctypes.Array
@@ -134,7 +170,9 @@ class FmuPlant:
     ----------
     fmu_path : path of the ``.fmu`` file (FMI 2.0 or 3.0 with Co-Simulation)
     states : names of the state variables in design order (their start values must be
-        settable when ``reset`` is given ``x0``); default ``("x", "v", "theta", "omega")``
+        settable when ``reset`` is given ``x0``); default ``("x", "v", "theta", "omega")``.
+        Everywhere, an element of an FMI 3 array is named ``x[1]``, ``A[2,3]`` (1-based,
+        row-major) and an array's own name in a list stands for all its elements.
     control_input : name (or names) of the control input(s), causality ``input``; default ``"F"``;
         ``()`` for an FMU without inputs (an open-loop run)
     disturbance_inputs : names of the disturbance inputs, causality ``input``;
@@ -142,7 +180,8 @@ class FmuPlant:
     outputs : names of the measured variables (outputs, locals or states, read by value
         reference), default = ``states``; may be empty (nothing measured)
     parameters : start values of parameters (causality ``parameter``) by name, e.g.
-        ``{"M": 1.2}``; overridable per run in :meth:`reset`. Others keep the FMU's defaults.
+        ``{"M": 1.2}`` or an array element ``{"A[1,2]": 5.0}``; overridable per run in
+        :meth:`reset`. Others keep the FMU's defaults.
     instance_name : FMU instance name (default: the model identifier)
 
     Raises
@@ -185,6 +224,10 @@ class FmuPlant:
             raise ValueError(f"{self._label}: FMI version {self.fmi_version} is not supported (2.0 or 3.0)")
         self.model_name = md.modelName
         self._vars = {v.name: v for v in md.modelVariables}
+        try:
+            self._elements = ElementTable(md.modelVariables)
+        except ValueError as exc:  # an array whose size is a structural parameter
+            raise ValueError(f"{self._label}: {exc}") from None
 
         self.state_names = self._names_arg("states", states)
         self.input_names = self._names_arg("control_input", (control_input,) if isinstance(control_input, str) else control_input,
@@ -207,6 +250,10 @@ class FmuPlant:
         self.read_names = self.state_names + tuple(n for n in self.output_names if n not in self.state_names)
         self.state_index = tuple(range(len(self.state_names)))
         self.output_index = tuple(self.read_names.index(n) for n in self.output_names)
+        self._read_layout = _Layout(self._elements, self.read_names)
+        self._in_layout = _Layout(self._elements, self.input_names + self.disturbance_names)
+        #: the input variables' values as last written (start values until the first reset)
+        self._in_values = (ctypes.c_double * self._in_layout.n_values)(*self._in_layout.start())
 
         self._param_names = tuple(v.name for v in md.modelVariables if v.causality == "parameter")
         self._base_parameters = self._check_parameters("parameters", parameters or {})
@@ -235,12 +282,18 @@ class FmuPlant:
 
     # ------------------------------------------------------------------ names
     def _var(self, name: str, arg: str):
-        var = self._vars.get(name)
-        if var is None:
+        """The variable of the element ``name`` (a scalar's own name, or ``x[2]`` of an array)."""
+        element = self._elements.get(name)
+        if element is None:
+            array = self._vars.get(name.split("[", 1)[0]) if name.endswith("]") else None
+            if array is not None and array.dimensions:
+                names = element_names(array)
+                raise ValueError(f"{self._label}: {name!r} (argument {arg}) is not an element of the array "
+                                 f"{array.name!r} of {len(names)} values; its elements are {names[0]} … {names[-1]}")
             known = sorted(self._vars)
             shown = ", ".join(known[:30]) + (", ..." if len(known) > 30 else "")
             raise ValueError(f"{self._label}: no variable named {name!r} (argument {arg}); variables are: {shown}")
-        return var
+        return element.variable
 
     def _require(self, name: str, arg: str, causality: tuple[str, ...] | None = None):
         var = self._var(name, arg)
@@ -251,14 +304,12 @@ class FmuPlant:
             )
         if var.type not in _REAL_TYPES:
             raise ValueError(f"{self._label}: variable {name!r} (argument {arg}) is of type {var.type}, expected a real variable")
-        if var.dimensions:
-            raise ValueError(f"{self._label}: variable {name!r} (argument {arg}) is an array; only scalars are supported")
         return var
 
     def _names_arg(self, arg: str, names, allow_empty: bool = False) -> tuple[str, ...]:
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
             raise ValueError(f"{self._label}: {arg} must be a sequence of variable names, got {names!r}")
-        names = tuple(names)
+        names = self._elements.expand(names)
         if len(set(names)) != len(names):
             raise ValueError(f"{self._label}: {arg} repeats a name: {list(names)}")
         if not names and not allow_empty:
@@ -406,7 +457,7 @@ class FmuPlant:
             if len(x0) != self.n_x:
                 raise ValueError(f"{self._label}: x0 has {len(x0)} values, expected {self.n_x} for states {list(self.state_names)}")
             for name, value in zip(self.state_names, x0):
-                var = self._vars[name]
+                var = self._elements[name].variable
                 if var.variability == "constant" or var.initial not in ("exact", "approx"):
                     raise ValueError(
                         f"{self._label}: cannot set the start value of state {name!r} (argument x0): "
@@ -434,27 +485,49 @@ class FmuPlant:
                     self._instantiate()
             self._initialized = False
             fmu = self._fmu
-            in_vrs = [self._vars[n].valueReference for n in self.input_names + self.disturbance_names]
-            names, vrs = list(start_values), [self._vars[n].valueReference for n in start_values]
-            values = [start_values[n] for n in names]
+            vrs, values = self._whole(start_values)
+            layout = self._in_layout
+            inputs_now = layout.start()  # an input array's other elements keep their start values
+            for p, v in zip(layout.positions, in_values):
+                inputs_now[p] = v
+            self._in_values = (ctypes.c_double * layout.n_values)(*inputs_now)
             if self.fmi_version.startswith("2."):
                 fmu.setupExperiment(startTime=start_time)
                 if vrs:
                     fmu.setReal(vrs, values)
                 fmu.enterInitializationMode()
-                fmu.setReal(in_vrs, in_values)
+                fmu.setReal(layout.vrs, inputs_now)
                 fmu.exitInitializationMode()
             else:
                 if vrs:
                     fmu.setFloat64(vrs, values)
                 fmu.enterInitializationMode(startTime=start_time)
-                fmu.setFloat64(in_vrs, in_values)
+                if layout.vrs:
+                    fmu.setFloat64(layout.vrs, inputs_now)
                 fmu.exitInitializationMode()
             self._initialized = True
         except FMICallException as exc:
             raise FmuError(f"{self._label}: initialization failed: {exc}{self._last_message()}") from exc
         except OSError as exc:
             raise FmuError(f"{self._label}: initialization failed: {exc}{self._last_message()}") from exc
+
+    def _whole(self, values: Mapping[str, float]) -> tuple[list[int], list[float]]:
+        """Value references and values that set the elements ``values`` (name -> value) before
+        initialization: a scalar as itself, an array whole (its declared start values with the
+        given elements written over them)."""
+        vrs, flat, arrays = [], [], {}
+        for name, value in values.items():
+            element = self._elements[name]
+            var = element.variable
+            if element.is_scalar:
+                vrs.append(var.valueReference)
+                flat.append(value)
+            else:
+                arrays.setdefault(var.name, (var, start_values(var)))[1][element.offset] = value
+        for var, whole in arrays.values():
+            vrs.append(var.valueReference)
+            flat += whole
+        return vrs, flat
 
     def _last_message(self) -> str:
         return f" (FMU log: {self.messages[-1]})" if self.messages else ""
@@ -491,11 +564,16 @@ class FmuPlant:
     def get_many(self, names: Sequence[str]) -> list[float]:
         """Current values of the real variables ``names``."""
         self._require_initialized()
-        vrs = [self._require(n, "names").valueReference for n in names]
+        names = self._elements.expand(names) if isinstance(names, (list, tuple)) else tuple(names)
+        for n in names:
+            self._require(n, "names")
+        layout = _Layout(self._elements, names)
         try:
             if self.fmi_version.startswith("2."):
-                return self._fmu.getReal(vrs)
-            return self._fmu.getFloat64(vrs)
+                values = self._fmu.getReal(layout.vrs)
+            else:
+                values = self._fmu.getFloat64(layout.vrs, layout.n_values)
+            return [float(values[p]) for p in layout.positions]
         except FMICallException as exc:
             raise FmuError(f"{self._label}: reading {list(names)} failed: {exc}{self._last_message()}") from exc
 
@@ -506,7 +584,8 @@ class FmuPlant:
     def set_many(self, values: Mapping[str, float]) -> None:
         """Set several inputs or tunable parameters by name."""
         self._require_initialized()
-        vrs, vals = [], []
+        vrs, vals, arrays = [], [], {}
+        in_layout = self._in_layout
         for name, value in values.items():
             var = self._require(name, "name")
             if not (var.causality == "input" or var.variability == "tunable"):
@@ -514,8 +593,20 @@ class FmuPlant:
                     f"{self._label}: cannot set {name!r} during a run: causality {var.causality!r}, "
                     f"variability {var.variability!r} (only inputs and tunable parameters)"
                 )
+            element = self._elements[name]
+            if element.is_scalar:
+                vrs.append(var.valueReference)
+                vals.append(float(value))
+            else:  # an array is written whole: from the input buffer, or as the FMU has it now
+                if var.name not in arrays:
+                    at = in_layout.base.get(var.name)
+                    whole = (self.get_many([var.name]) if at is None
+                             else self._in_values[at:at + len(element_names(var))])
+                    arrays[var.name] = (var, whole)
+                arrays[var.name][1][element.offset] = float(value)
+        for var, whole in arrays.values():
             vrs.append(var.valueReference)
-            vals.append(float(value))
+            vals += whole
         try:
             if self.fmi_version.startswith("2."):
                 self._fmu.setReal(vrs, vals)
@@ -523,6 +614,12 @@ class FmuPlant:
                 self._fmu.setFloat64(vrs, vals)
         except FMICallException as exc:
             raise FmuError(f"{self._label}: setting {list(values)} failed: {exc}{self._last_message()}") from exc
+        # keep the input buffer equal to what the FMU has (the hot path writes input arrays whole)
+        for name, value in values.items():
+            element = self._elements[name]
+            at = in_layout.base.get(element.variable.name)
+            if at is not None:
+                self._in_values[at + element.offset] = float(value)
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from communication point ``t`` [s] by ``h`` [s]; raises :class:`FmuError`."""
@@ -550,12 +647,20 @@ class FmuPlant:
         comp = fmu.component
         dll = fmu.dll
         c_uint, c_double = ctypes.c_uint32, ctypes.c_double
-        in_names = self.input_names + self.disturbance_names
-        n_in, n_read = len(in_names), len(self.read_names)
-        in_vr = (c_uint * n_in)(*[self._vars[n].valueReference for n in in_names])
-        in_buf = (c_double * n_in)()
-        rd_vr = (c_uint * n_read)(*[self._vars[n].valueReference for n in self.read_names])
-        rd_buf = (c_double * n_read)()
+        n_in = len(self.input_names) + len(self.disturbance_names)
+        inp, rd = self._in_layout, self._read_layout
+        # inputs: the master writes in_buf; an element of an input array reaches the FMU with
+        # its whole array (in_all: every input variable's values, as last written)
+        n_in_vr, n_in_all = len(inp.vrs), inp.n_values
+        in_vr = (c_uint * n_in_vr)(*inp.vrs)
+        in_all = self._in_values
+        in_buf = in_all if inp.direct else (c_double * n_in)(*[self._in_values[p] for p in inp.positions])
+        in_pairs = tuple(enumerate(inp.positions))
+        # reads: every variable once in one call; elements picked when not already in order
+        n_rd_vr, n_rd_all = len(rd.vrs), rd.n_values
+        rd_vr = (c_uint * n_rd_vr)(*rd.vrs)
+        rd_buf = (c_double * n_rd_all)()
+        rd_pick = rd.positions
         if self.fmi_version.startswith("2."):
             f_set, f_get, f_step = dll.fmi2SetReal, dll.fmi2GetReal, dll.fmi2DoStep
 
@@ -566,7 +671,7 @@ class FmuPlant:
                 return f_step(comp, t, h, 1)
 
             def read() -> list | None:
-                if f_get(comp, rd_vr, n_read, rd_buf) > _WARNING:
+                if f_get(comp, rd_vr, n_rd_vr, rd_buf) > _WARNING:
                     return None
                 return rd_buf[:]
         else:
@@ -575,8 +680,14 @@ class FmuPlant:
             last = ctypes.c_double()
             p_event, p_term, p_early, p_last = (ctypes.byref(v) for v in (event, terminate, early, last))
 
-            def set_inputs() -> int:
-                return f_set(comp, in_vr, n_in, in_buf, n_in)
+            if inp.direct:
+                def set_inputs() -> int:
+                    return f_set(comp, in_vr, n_in_vr, in_buf, n_in_all)
+            else:
+                def set_inputs() -> int:
+                    for i, p in in_pairs:
+                        in_all[p] = in_buf[i]
+                    return f_set(comp, in_vr, n_in_vr, in_all, n_in_all)
 
             def do_step(t: float, h: float) -> int:
                 status = f_step(comp, t, h, True, p_event, p_term, p_early, p_last)
@@ -584,10 +695,17 @@ class FmuPlant:
                     return _DISCARD
                 return status
 
-            def read() -> list | None:
-                if f_get(comp, rd_vr, n_read, rd_buf, n_read) > _WARNING:
-                    return None
-                return rd_buf[:]
+            if rd.direct:
+                def read() -> list | None:
+                    if f_get(comp, rd_vr, n_rd_vr, rd_buf, n_rd_all) > _WARNING:
+                        return None
+                    return rd_buf[:]
+            else:
+                def read() -> list | None:
+                    if f_get(comp, rd_vr, n_rd_vr, rd_buf, n_rd_all) > _WARNING:
+                        return None
+                    values = rd_buf[:]
+                    return [values[p] for p in rd_pick]
 
         return HotPath(inputs=in_buf, set_inputs=set_inputs, do_step=do_step, read=read)
 
