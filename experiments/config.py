@@ -306,31 +306,59 @@ def _scenario_dict(s: Scenario) -> dict:
 
 @dataclass(frozen=True)
 class FmuVariables:
-    """Names in an FMU's model description, grouped by what an experiment may use them for."""
+    """Names in an FMU's model description, grouped by what an experiment may use them for.
+
+    Every group holds *element* names (:mod:`plants.elements`): a scalar's own name, ``x[1]`` …
+    ``x[n]`` of an FMI 3 array ``x``; ``arrays`` maps each array's name to its elements.
+    """
 
     model_identifier: str
-    states: tuple[str, ...]       # real outputs and locals (scalar): what plant.states may name
+    states: tuple[str, ...]       # real outputs and locals: what plant.states may name
     inputs: tuple[str, ...]
     parameters: tuple[str, ...]
     all_names: tuple[str, ...]
-    outputs: tuple[str, ...] = ()              # real outputs (scalar): what plant.measured may name
+    outputs: tuple[str, ...] = ()              # real outputs: what plant.measured may name
     continuous_states: tuple[str, ...] = ()    # the FMU's continuous states, in its order
     model_exchange: bool = False
     directional: bool = False                  # Model Exchange provides directional derivatives
+    arrays: Mapping[str, tuple[str, ...]] = field(default_factory=lambda: MappingProxyType({}))
+
+    def expand(self, names) -> list[tuple[int, str]]:
+        """``(index in names, element name)`` of ``names``, an array's name giving all its elements."""
+        return [(i, e) for i, n in enumerate(names) for e in self.arrays.get(n, (n,))]
+
+    def bad_element(self, name: str) -> str | None:
+        """The problem with ``x[4]`` or ``x[0]`` of an array ``x`` of 3 (which elements it has);
+        None when ``name`` is not meant as an element of one of the FMU's arrays."""
+        base = name.split("[", 1)[0]
+        elements = self.arrays.get(base)
+        if not name.endswith("]") or elements is None or name in elements:
+            return None
+        return (f"{name!r} is not an element of the array {base!r} of {len(elements)} values "
+                f"({elements[0]} … {elements[-1]}, 1-based)")
+
+    def unknown(self, name: str, what: str) -> str:
+        """The problem text for a name that is not ``what`` (e.g. "an input") of the FMU."""
+        return self.bad_element(name) or f"{name!r} is not {what} of {self.model_identifier}"
 
 
 def fmu_variables(fmu: Path) -> FmuVariables:
-    """Read the variable names of ``fmu`` (its modelDescription.xml, through fmpy)."""
+    """Read the variable names of ``fmu`` (its modelDescription.xml, through fmpy); FMI 3
+    arrays as their elements (``x[1]``, ``x[2]``, …)."""
     from fmpy import read_model_description
+
+    from plants.elements import ElementTable, element_names
 
     md = read_model_description(str(fmu))
     real = ("Real", "Float64")
-    scalar = [v for v in md.modelVariables if not getattr(v, "dimensions", None)]
-    inputs = tuple(v.name for v in scalar if v.causality == "input" and v.type in real)
-    params = tuple(v.name for v in md.modelVariables if v.causality == "parameter")
-    states = tuple(v.name for v in scalar if v.causality in ("output", "local") and v.type in real)
-    outputs = tuple(v.name for v in scalar if v.causality == "output" and v.type in real)
-    continuous = tuple(d.variable.derivative.name for d in md.derivatives if d.variable.derivative is not None)
+    table = ElementTable(md.modelVariables)
+    inputs = table.names(lambda v: v.causality == "input" and v.type in real)
+    params = table.names(lambda v: v.causality == "parameter")
+    states = table.names(lambda v: v.causality in ("output", "local") and v.type in real)
+    outputs = table.names(lambda v: v.causality == "output" and v.type in real)
+    continuous = tuple(n for d in md.derivatives if d.variable.derivative is not None
+                       for n in element_names(d.variable.derivative))
+    arrays = {v.name: tuple(element_names(v)) for v in md.modelVariables if v.dimensions}
     ident = (md.coSimulation or md.modelExchange).modelIdentifier
     if md.modelExchange is None:
         directional = False
@@ -340,9 +368,10 @@ def fmu_variables(fmu: Path) -> FmuVariables:
         from designs.linearize import fmi3_provides_directional
 
         directional = fmi3_provides_directional(fmu)
-    return FmuVariables(ident, states, inputs, params, tuple(v.name for v in md.modelVariables),
+    return FmuVariables(ident, states, inputs, params, table.names(),
                         outputs=outputs, continuous_states=continuous,
-                        model_exchange=md.modelExchange is not None, directional=directional)
+                        model_exchange=md.modelExchange is not None, directional=directional,
+                        arrays=MappingProxyType(arrays))
 
 
 # --------------------------------------------------------------------------- loading
@@ -466,61 +495,68 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
         t.require("states")
     if not states:
         t.fail(t.key("states"), "is empty", "one or more FMU state variables in design order")
-    for i, s in enumerate(states):
+    expanded = fv.expand(states)   # an array's name stands for all its elements
+    for i, s in expanded:
         if s not in fv.states:
-            t.fail(f"{t.key('states')}[{i}]", f"{s!r} is not a state/output variable of {fv.model_identifier}",
-                   ", ".join(fv.states))
+            t.fail(f"{t.key('states')}[{i}]", fv.unknown(s, "a state/output variable"), ", ".join(fv.states))
+    states = tuple(s for _, s in expanded)
     if len(set(states)) != len(states):
         t.fail(t.key("states"), f"has duplicates {list(states)}", "distinct FMU variable names")
     roles = {}
     for role, default in (("position", states[0]), ("angle", states[2] if len(states) > 2 else None)):
         name = t.string(role, default)
         if name is not None and name not in states:
-            t.fail(t.key(role), f"{name!r} is not one of plant.states", ", ".join(states))
+            t.fail(t.key(role), _not_in(fv, name, "one of plant.states"), ", ".join(states))
         roles[role] = name
     if fv.inputs:
         inp = t.string("input", required=True)
+        if inp in fv.arrays:
+            t.fail(t.key("input"), f"{inp!r} is an array of {len(fv.arrays[inp])} inputs; plant.input names one "
+                   "control input", ", ".join(fv.inputs))
         if inp not in fv.inputs:
-            t.fail(t.key("input"), f"{inp!r} is not an input of {fv.model_identifier}", ", ".join(fv.inputs))
+            t.fail(t.key("input"), fv.unknown(inp, "an input"), ", ".join(fv.inputs))
     else:
         inp = t.string("input")
         if inp is not None:
             t.fail(t.key("input"), f"{fv.model_identifier} has no inputs", "no plant.input (an open-loop plant)")
     default_dist = tuple(n for n in fv.inputs if n != inp)
     dist = t.strings("disturbance_inputs", default_dist)
-    for i, d in enumerate(dist):
+    expanded = fv.expand(dist)
+    for i, d in expanded:
         if d not in fv.inputs or d == inp:
-            t.fail(f"{t.key('disturbance_inputs')}[{i}]", f"{d!r} is not a disturbance input of "
-                   f"{fv.model_identifier}", ", ".join(default_dist))
+            t.fail(f"{t.key('disturbance_inputs')}[{i}]", fv.unknown(d, "a disturbance input"),
+                   ", ".join(default_dist))
+    dist = tuple(d for _, d in expanded)
     measurable = states + tuple(n for n in fv.outputs if n not in states)
     default_measured = tuple(roles[r] for r in ("position", "angle") if roles[r] is not None)
     measured = t.strings("measured", default_measured)
-    for i, m in enumerate(measured):
+    expanded = fv.expand(measured)
+    for i, m in expanded:
         if m not in measurable:
-            t.fail(f"{t.key('measured')}[{i}]", f"{m!r} is not an output or a state of {fv.model_identifier}",
-                   ", ".join(measurable))
+            t.fail(f"{t.key('measured')}[{i}]", fv.unknown(m, "an output or a state"), ", ".join(measurable))
+    measured = tuple(m for _, m in expanded)
     if len(set(measured)) != len(measured):
         t.fail(t.key("measured"), f"has duplicates {list(measured)}", "distinct FMU variable names")
     pt = t.table("parameters")
     params = {}
     for k, v in pt.data.items():
         if k not in fv.parameters:
-            pt.fail(pt.key(k), f"{k!r} is not a parameter of {fv.model_identifier}", ", ".join(fv.parameters))
+            pt.fail(pt.key(k), fv.unknown(k, "a parameter"), ", ".join(fv.parameters))
         params[k] = check_number(pt, pt.key(k), v)
     st = t.table("safe_set")
     safe = {}
     for k, v in st.data.items():
         if k not in states:
-            st.fail(st.key(k), f"{k!r} is not one of plant.states", ", ".join(states))
+            st.fail(st.key(k), _not_in(fv, k, "one of plant.states"), ", ".join(states))
         safe[k] = check_number(st, st.key(k), v, positive=True)
     if not st.data and roles["angle"] is not None:
         safe = {roles["angle"]: math.pi / 2}
     ot = t.table("operating_point")
     op_names = states + ((inp,) if inp is not None else ())
     op = {}
-    for k, v in ot.data.items():
+    for k, v in _by_element(ot, fv, states):
         if k not in op_names:
-            ot.fail(ot.key(k), f"{k!r} is not one of plant.states or plant.input", ", ".join(op_names))
+            ot.fail(ot.key(k), _not_in(fv, k, "one of plant.states or plant.input"), ", ".join(op_names))
         op[k] = check_number(ot, ot.key(k), v)
     u_given = (op.pop(inp),) if inp in op else None
     return PlantConfig(fmu=fmu, fmu_source=source, states=states, input=inp,
@@ -530,6 +566,27 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
                        u_op=u_given if u_given is not None else (() if inp is None else (0.0,)),
                        trim_residual=None, fmu_outputs=fv.outputs, fmu_directional=fv.directional,
                        fmu_model_exchange=fv.model_exchange, fmu_continuous_states=fv.continuous_states), fv
+
+
+def _not_in(fv: FmuVariables, name: str, what: str) -> str:
+    """``'x[4]' is not one of plant.states``, saying so when it is a bad element of an FMU array."""
+    return fv.bad_element(name) or f"{name!r} is not {what}"
+
+
+def _by_element(t: Table, fv: FmuVariables, states: tuple[str, ...]) -> list[tuple[str, Any]]:
+    """The (key, value) pairs of a table of state values; a key naming a whole array of plant.states
+    takes a list of one value per element (``x = [1.0, 0.0, -1.0]`` for ``x[1]`` … ``x[3]``)."""
+    out = []
+    for k, v in t.data.items():
+        elements = fv.arrays.get(k)
+        if elements is None or not all(e in states for e in elements):
+            out.append((k, v))
+            continue
+        if not isinstance(v, list) or len(v) != len(elements):
+            t.fail(t.key(k), f"{k!r} is an array of {len(elements)} states, got {v!r}",
+                   f"a list of {len(elements)} numbers ({', '.join(elements)}), or the elements one by one")
+        out += [(e, x) for e, x in zip(elements, v)]
+    return out
 
 
 def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantConfig:
@@ -669,9 +726,9 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
             t.require("x0")
         xt = t.table("x0")
         x0 = {}
-        for k, v in xt.data.items():
+        for k, v in _by_element(xt, fv, plant.states):
             if k not in plant.states:
-                xt.fail(xt.key(k), f"{k!r} is not one of plant.states", ", ".join(plant.states))
+                xt.fail(xt.key(k), _not_in(fv, k, "one of plant.states"), ", ".join(plant.states))
             x0[k] = check_number(xt, xt.key(k), v)
         for k, bound in plant.safe_set.items():
             op = plant.op(k)
@@ -725,13 +782,13 @@ def _parse_scenarios(top, plant: PlantConfig, fv: FmuVariables, duration: float)
         measurable = plant.states + tuple(m for m in plant.measured if m not in plant.states)
         for k, v in nt.data.items():
             if k not in measurable:
-                nt.fail(nt.key(k), f"{k!r} is not one of plant.states or plant.measured", ", ".join(measurable))
+                nt.fail(nt.key(k), _not_in(fv, k, "one of plant.states or plant.measured"), ", ".join(measurable))
             noise[k] = check_number(nt, nt.key(k), v, nonneg=True)
         pt = t.table("plant_parameters")
         pp = {}
         for k, v in pt.data.items():
             if k not in fv.parameters:
-                pt.fail(pt.key(k), f"{k!r} is not a parameter of {fv.model_identifier}", ", ".join(fv.parameters))
+                pt.fail(pt.key(k), fv.unknown(k, "a parameter"), ", ".join(fv.parameters))
             pp[k] = check_number(pt, pt.key(k), v)
         out.append(Scenario(name=name, x0=freeze(x0), setpoints=tuple(setpoints),
                             disturbances=tuple(dists), noise=freeze(noise), plant_parameters=freeze(pp)))

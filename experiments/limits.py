@@ -67,6 +67,10 @@ def _fmu_bounds(path: str, mtime_ns: int) -> dict[str, Bounds]:
         lo = None if v.min is None else float(v.min)
         hi = None if v.max is None else float(v.max)
         out[v.name] = Bounds(lo, hi)
+        if v.dimensions:  # an FMI 3 array's range holds for each element (A[1,2])
+            from plants.elements import element_names
+
+            out.update(dict.fromkeys(element_names(v), Bounds(lo, hi)))
     return out
 
 

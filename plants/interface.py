@@ -173,14 +173,19 @@ class PlantInterface:
 
 def fmu_units(fmu_path: str | Path) -> dict[str, str]:
     """Unit of every real variable of an FMU (FMI 2 ``unit`` or the declared type's unit; FMI 3
-    the same on Float64), "" where none is declared."""
+    the same on Float64), "" where none is declared; an FMI 3 array's unit also under each of
+    its element names (``x[1]``, ...)."""
     from fmpy import read_model_description
+
+    from plants.elements import element_names
 
     md = read_model_description(str(fmu_path), validate=False)
     out = {}
     for v in md.modelVariables:
         unit = getattr(v, "unit", None) or getattr(getattr(v, "declaredType", None), "unit", None) or ""
         out[v.name] = str(unit)
+        if v.dimensions:
+            out.update(dict.fromkeys(element_names(v), str(unit)))
     return out
 
 
