@@ -200,3 +200,64 @@ def test_bad_array_elements_are_rejected_by_validate(name, array_fmu, tmp_path, 
     err = capsys.readouterr().err
     assert f"{path}: {message}" in err, err
     assert "; allowed: " in err
+
+
+SWEEP = """
+name = "array_sweep"
+duration = 1.0
+control_period = 0.05
+comm_step = 0.01
+
+[plant]
+fmu = "{fmu}"
+states = ["x"]
+position = "x[1]"
+angle = "x[3]"
+input = "u[1]"
+
+[plant.parameters]
+"B[1,1]" = 2.0
+
+[[controllers]]
+name = "open loop"
+kind = "open-loop"
+
+[[scenarios]]
+name = "u[2] step"
+x0 = {{ "x[1]" = 0.3 }}
+disturbances = [{{ input = "u[2]", kind = "step", amplitude = 0.5, time = 0.2 }}]
+plant_parameters = {{ "A[2,2]" = -2.5 }}
+
+[sweep]
+kind = "grid"
+parameters = {{ "plant.parameters.A[1,2]" = [1.0, 3.0], "scenario.x0.x[2]" = [0.1, 0.2] }}
+"""
+
+
+def test_parameters_disturbances_and_sweeps_by_element(array_fmu, tmp_path):
+    """Array parameters set by element (file, scenario, sweep), a disturbance step on the input
+    element u[2] and a swept initial element: each run equals the exact solution with them."""
+    path = tmp_path / "array_sweep.toml"
+    path.write_text(SWEEP.format(fmu=array_fmu), encoding="utf-8")
+    assert main(["run", str(path), "--jobs", "1", "--out", str(tmp_path / "out")]) == 0
+    out = tmp_path / "out" / "array_sweep"
+    rows = list(csv.DictReader((out / "metrics.csv").read_text().splitlines()))
+    assert len(rows) == 4 and all(r["success"] == "true" for r in rows)
+    seen = set()
+    for r in rows:
+        traj = Trajectory.load(out / "runs" / r["key"] / "trajectory")
+        a12, x2 = traj.meta["sweep"]["values"]["plant.parameters.A[1,2]"], traj.meta["sweep"]["values"]["scenario.x0.x[2]"]
+        seen.add((a12, x2))
+        assert traj.meta["plant_parameters"]["A[1,2]"] == a12 and traj.meta["plant_parameters"]["A[2,2]"] == -2.5
+        A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
+        A[0, 1], A[1, 1], B[0, 0] = a12, -2.5, 2.0
+        x = np.array([0.3, x2, 0.0])   # x[3] not named: it starts at the operating point, 0
+        expected = [x]
+        for k in range(traj.t.size - 1):
+            u = np.array([0.0, 0.5 if k * COMM >= 0.2 - 1e-12 else 0.0])
+            M = np.zeros((5, 5))
+            M[:3, :3], M[:3, 3:] = A, B
+            x = (scipy.linalg.expm(M * COMM) @ np.concatenate([x, u]))[:3]
+            expected.append(x)
+        np.testing.assert_allclose(traj.x, expected, rtol=0, atol=RK4_TOL)
+    assert seen == {(1.0, 0.1), (1.0, 0.2), (3.0, 0.1), (3.0, 0.2)}
