@@ -562,9 +562,9 @@ class FmuPlant:
         return self.get_many((name,))[0]
 
     def get_many(self, names: Sequence[str]) -> list[float]:
-        """Current values of the real variables ``names``."""
+        """Current values of the real variables ``names`` (an array's name: all its elements)."""
         self._require_initialized()
-        names = self._elements.expand(names) if isinstance(names, (list, tuple)) else tuple(names)
+        names = self._elements.expand(names)
         for n in names:
             self._require(n, "names")
         layout = _Layout(self._elements, names)
@@ -704,8 +704,7 @@ class FmuPlant:
                 def read() -> list | None:
                     if f_get(comp, rd_vr, n_rd_vr, rd_buf, n_rd_all) > _WARNING:
                         return None
-                    values = rd_buf[:]
-                    return [values[p] for p in rd_pick]
+                    return [rd_buf[p] for p in rd_pick]
 
         return HotPath(inputs=in_buf, set_inputs=set_inputs, do_step=do_step, read=read)
 
