@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from designs.linear_model import LinearModel
-from plants.elements import element_names, shape as _shape
+from plants.elements import ElementTable, element_names, shape as _shape
 
 METHODS = ("auto", "directional", "finite-difference")
 
@@ -135,11 +135,7 @@ class _MeSession:
         self.md = md
         self.vars = {v.name: v for v in md.modelVariables}
         #: element name -> (variable, offset in the flattened variable)
-        self.elements: dict[str, tuple[object, int]] = {}
-        for v in md.modelVariables:
-            names = element_names(v)
-            for k, n in enumerate(names):
-                self.elements.setdefault(n, (v, k))
+        self.elements: dict[str, tuple[object, int]] = ElementTable(md.modelVariables).elements
         self.state_order = [n for d in md.derivatives for n in element_names(d.variable.derivative)]
         self.nx = len(self.state_order)
         declared = getattr(md, "numberOfContinuousStates", self.nx) or self.nx

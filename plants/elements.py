@@ -14,8 +14,7 @@ a dimension given by a structural parameter is refused with a ``ValueError``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 __all__ = ["Element", "ElementTable", "element_names", "shape", "size", "start_values"]
 
@@ -63,8 +62,7 @@ def start_values(var) -> list[float]:
     return values
 
 
-@dataclass(frozen=True)
-class Element:
+class Element(NamedTuple):
     """One scalar element: its variable (an fmpy ``ModelVariable``) and its offset in the
     variable's flattened values (0 for a scalar)."""
 
