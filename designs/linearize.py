@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from designs.linear_model import LinearModel
+from plants.elements import ElementTable, element_names, shape as _shape
 
 METHODS = ("auto", "directional", "finite-difference")
 
@@ -114,26 +115,6 @@ def fmi3_provides_directional(fmu_path: Path) -> bool:
     return me is not None and me.get("providesDirectionalDerivatives", "false").strip().lower() in ("true", "1")
 
 
-def _shape(var) -> tuple[int, ...]:
-    """Fixed shape of an FMI 3 array variable, () for a scalar."""
-    dims = getattr(var, "dimensions", None) or []
-    shape = []
-    for d in dims:
-        if getattr(d, "start", None) is None:
-            raise ValueError(f"variable {var.name!r}: array dimension given by a structural parameter is not supported")
-        shape.append(int(d.start))
-    return tuple(shape)
-
-
-def element_names(var) -> list[str]:
-    """Names of the scalar elements of a variable: ``[name]`` for a scalar, ``x[1]``, ``x[2]``, ...
-    (row-major, 1-based, ``A[1,2]`` for matrices) for an FMI 3 array."""
-    shape = _shape(var)
-    if not shape:
-        return [var.name]
-    return [f"{var.name}[{','.join(str(i + 1) for i in idx)}]" for idx in np.ndindex(*shape)]
-
-
 class _MeSession:
     """One Model Exchange instance in continuous-time mode, addressed by scalar *element* names.
 
@@ -154,11 +135,7 @@ class _MeSession:
         self.md = md
         self.vars = {v.name: v for v in md.modelVariables}
         #: element name -> (variable, offset in the flattened variable)
-        self.elements: dict[str, tuple[object, int]] = {}
-        for v in md.modelVariables:
-            names = element_names(v)
-            for k, n in enumerate(names):
-                self.elements.setdefault(n, (v, k))
+        self.elements: dict[str, tuple[object, int]] = ElementTable(md.modelVariables).elements
         self.state_order = [n for d in md.derivatives for n in element_names(d.variable.derivative)]
         self.nx = len(self.state_order)
         declared = getattr(md, "numberOfContinuousStates", self.nx) or self.nx
