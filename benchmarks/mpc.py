@@ -191,7 +191,7 @@ PASSES = 3
 
 #: The NMPC solvers of the survey. qrqp (active set) failed on 81 of 250 steps as SQP and
 #: diverged as RTI, qpOASES took 20-30 ms per step; both stay selectable but are not surveyed.
-SURVEY_SOLVERS = ("ipopt", "fatrop", "sqp-osqp", "sqp-hpipm", "rti-osqp", "rti-hpipm")
+SURVEY_SOLVERS = ("sqp-active-set", "ipopt", "fatrop", "sqp-osqp", "sqp-hpipm", "rti-osqp", "rti-hpipm")
 
 
 def time_sequence(make: Callable[[], Callable[[int, np.ndarray], float]], X: np.ndarray,

@@ -495,6 +495,7 @@ class Nmpc:
 
     name = "nmpc-casadi"
     needs_nmpc = True
+    solver: str | None = None          # the default (designs.nmpc_casadi.DEFAULT_SOLVER)
 
     def __init__(self, design: MPCDesign, nmpc: tuple) -> None:
         from designs.mpc import mpc_design
@@ -503,7 +504,7 @@ class Nmpc:
         model, horizon = nmpc
         d = mpc_design(design.model, horizon, design.Q, design.R, design.F_max,
                        x_max=_bound(design, "x"), theta_max=_bound(design, "theta"), dF_max=design.dF_max)
-        self.c = NonlinearMPC.from_design(model, d)
+        self.c = NonlinearMPC.from_design(model, d, solver=self.solver)
 
     def reset(self) -> None:
         self.c.reset()
@@ -513,13 +514,21 @@ class Nmpc:
         return float(s.u[0]), s.extras["iterations"], s.extras["solver"] != self.c.solver_name
 
 
+class NmpcHpipm(Nmpc):
+    """nmpc-casadi with CasADi's SQP and HPIPM (multiple shooting), the default before the
+    condensed SQP of designs/nmpc_sqp.py; the same NLP, for the ratio."""
+
+    name = "nmpc-casadi (sqp-hpipm)"
+    solver = "sqp-hpipm"
+
+
 def _bound(design: MPCDesign, state: str) -> float | None:
     i = design.model.state_names.index(state)
     return float(design.soft_bound[design.soft_index.index(i)]) if i in design.soft_index else None
 
 
 METHODS = (OursActiveSet, OursOsqp, DaqpWarm, PiqpSparse, ClarabelSparse, OsqpTextbook, QpoasesCasadi,
-           HpipmCasadi, Nmpc)
+           HpipmCasadi, Nmpc, NmpcHpipm)
 
 #: what is not in the bench, and why
 NOT_RUN = {
@@ -594,6 +603,16 @@ def run(segments: list[Segment], rounds: int = ROUNDS, methods=METHODS) -> tuple
     return records, errors
 
 
+def _ratios(records: list[dict], slow: str, fast: str) -> dict:
+    """Time of method ``slow`` over method ``fast``, per statistic, measured in the same run."""
+    by = {r["method"]: r for r in records}
+    if slow not in by or fast not in by:
+        return {}
+    return {k: by[slow][k] / by[fast][k] for k in ("median_us", "p95_us", "p99_us", "max_us",
+                                                    "hard_median_us", "hard_p95_us", "hard_max_us")
+            if by[fast][k] > 0}
+
+
 def main(out_dir: str | os.PathLike = "build/bench") -> list[dict]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -612,6 +631,9 @@ def main(out_dir: str | os.PathLike = "build/bench") -> list[dict]:
         "iterations_median": "median over the hard steps",
         "nmpc-casadi": "timed on the large_tilt states only (N = 25 as configured there); its max_dev_N is "
                        "against the linear MPC's reference, i.e. the model difference",
+        "nmpc-casadi (sqp-hpipm)": "the same NLP with CasADi's SQP and HPIPM, the default before "
+                                   "designs/nmpc_sqp.py; nmpc_hpipm_over_default holds the time ratios",
+        "nmpc_hpipm_over_default": _ratios(records, "nmpc-casadi (sqp-hpipm)", "nmpc-casadi"),
         "failed_to_run": errors, "not_run": NOT_RUN,
         "loadavg_before": load_before, "loadavg_after": load_after, "recording_s": t_rec,
         "machine": platform.platform(), "cpu_count": os.cpu_count(),
