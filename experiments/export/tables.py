@@ -294,6 +294,10 @@ def not_exported(kind: str, params: dict[str, Any]) -> str:
         from designs.nmpc_casadi import DEFAULT_SOLVER
 
         solver = params.get("solver") or DEFAULT_SOLVER
+        if solver == "sqp-active-set":
+            return ("not exported: its SQP's parts are C (the condensing, the active-set QP kernel, the "
+                    "derivatives CasADi generates as code), but its iteration (line search, stop test) is "
+                    "Python, and the exporter does not build NMPC FMUs yet")
         if solver == "sqp-qrqp":
             return ("not exported: CasADi can generate C for sqpmethod with its own qrqp, but the exporter does "
                     "not build NMPC FMUs yet")

@@ -87,7 +87,8 @@ def test_designs_record_the_five_state_gains(motor_results):
     # the unconstrained MPC move is the LQR move
     np.testing.assert_allclose(np.asarray(designs["MPC (OSQP)"]["gains"]["K_unconstrained"]), K, rtol=1e-9)
     assert len(designs["pole placement"]["poles"]) == 5
-    assert designs["NMPC (CasADi, FMU import)"]["solver"]
+    # CasADi's FMU import cannot be generated as C: the CasADi SQP, not the condensed one
+    assert designs["NMPC (CasADi, FMU import)"]["solver"] == "sqp-hpipm"
 
 
 VDP = """

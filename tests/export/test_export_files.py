@@ -28,7 +28,7 @@ def test_export_json_lists_every_exportable_controller(exported):
         exportable = [c for c in config.controllers if c.kind in TABLES]
         assert [e["name"] for e in manifest["controllers"]] == [c.name for c in exportable]
         assert [s["kind"] for s in manifest["skipped"]] == ["nmpc-casadi"]
-        assert "code generation" in manifest["skipped"][0]["reason"]
+        assert "the exporter does not build NMPC FMUs" in manifest["skipped"][0]["reason"]
         for e, c in zip(manifest["controllers"], exportable):
             assert e["kind"] == c.kind and e["sample_period"] == config.control_period
             assert Path(e["fmu"]).name.endswith(".fmu") and Path(e["fmu3"]).name.endswith("-fmi3.fmu")
