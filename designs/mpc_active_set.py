@@ -192,6 +192,16 @@ def condense(design: MPCDesign) -> CondensedQP:
                        shift=np.array(shift, dtype=np.int32), Xp=Xp, n_x=n_x)
 
 
+def kernel_solve():
+    """``mpc_das_solve(kernel*, p, w_add, warm, z, x_pred, info) -> status`` of the compiled
+    kernel (designs/csrc/mpc_dual_as.c), its ctypes signature set."""
+    fn = native.load("mpc_dual_as").mpc_das_solve
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
+                   ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    return fn
+
+
 class _Kernel(ctypes.Structure):
     """Mirror of ``mpc_das`` in designs/csrc/mpc_dual_as.c."""
 
@@ -269,12 +279,7 @@ class ActiveSetMPC(LinearMPCController):
             raise ValueError(f"tol must be a positive number, got {tol!r}")
         self.cq = cq = condense(design)
         self.dual = dd = dual_data(cq)
-        lib = native.load("mpc_dual_as")
-        fn = lib.mpc_das_solve
-        fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
-                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-        self._fn = fn
+        self._fn = kernel_solve()
         n, m = cq.n, cq.m
         self._n_xp = cq.Xp.shape[0]
         self._Xp = np.ascontiguousarray(cq.Xp)

@@ -540,45 +540,47 @@ class NonlinearMPC:
     def _linear_moves(self, t: float, x: np.ndarray) -> np.ndarray:
         """The cold start of the own SQP: the linear MPC's optimal moves on the same design (and
         its multipliers handed to the SQP's kernel: the rows are the same), or all zeros."""
-        lin = self._linear
-        if lin is not None and (self.reference is None) == (lin.reference is None):
-            lin.reset()
-            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
-            if last is not None:
-                lin.observe_applied(t, last)
-            s = lin.step(t, x)
-            if s.extras.get("solver") == lin.solver_label:
-                self._sqp.set_row_multipliers(lin._work["x_prev"])
-                return lin._z + self.u_op[0] / self.u_scale
+        s = self._linear_step(t, x)
+        if s is not None:
+            self._sqp.set_row_multipliers(self._linear._work["x_prev"])
+            return self._linear._z + self.u_op[0] / self.u_scale
         return np.full(self.horizon, self.u_op[0] / self.u_scale)
+
+    def _linear_step(self, t: float, x: np.ndarray) -> ControlStep | None:
+        """The linear MPC of the same design (mpc-active-set, exact in ~0.1 ms) solved cold at
+        ``x``, with the last input known; None when there is none or its kernel fails."""
+        lin = self._linear
+        if lin is None or (self.reference is None) != (lin.reference is None):
+            return None
+        lin.reset()
+        last = self._u_applied if self._u_applied is not None else self._u_cmd_last
+        if last is not None:
+            lin.observe_applied(t, last)
+        s = lin.step(t, x)
+        return s if s.extras.get("solver") == lin.solver_label else None
 
     # ---- helpers --------------------------------------------------------------------------
     def _cold_guess(self, t: float, x: np.ndarray, xt0: np.ndarray) -> np.ndarray:
         """The first guess without a previous solution: the linear MPC's optimum on the same
-        design (mpc-active-set, exact in ~0.1 ms) — its predicted states, moves and soft-bound
-        violations — or, if that fails, the measured state held over the horizon."""
+        design — its predicted states, moves and soft-bound violations — or, if that fails,
+        the measured state held over the horizon."""
         L, n = self.layout, self._n_plant
         w0 = np.zeros(L.n_w)
         lin = self._linear
-        if lin is not None and (self.reference is None) == (lin.reference is None):
-            lin.reset()
-            last = self._u_applied if self._u_applied is not None else self._u_cmd_last
-            if last is not None:
-                lin.observe_applied(t, last)
-            s = lin.step(t, x)
-            if s.extras.get("solver") == lin.solver_label:
-                xs = s.extras["x_pred"] / self.x_scale
-                u = lin._z
-                for k in range(self.horizon + 1):
-                    w0[L.x(k)][:n] = xs[k]
-                    if L.n_x > n:                     # previous force of the rate bound
-                        w0[L.x(k)][n] = u[k - 1] if k > 0 else xt0[n]
-                for k in range(self.horizon):
-                    w0[L.u(k)] = u[k]
-                    if L.n_soft:
-                        xk = s.extras["x_pred"][k + 1]
-                        w0[L.slack(k + 1)] = np.maximum(np.abs(xk[list(self.soft_index)]) / self.soft_bound - 1.0, 0.0)
-                return w0
+        s = self._linear_step(t, x)
+        if s is not None:
+            xs = s.extras["x_pred"] / self.x_scale
+            u = lin._z
+            for k in range(self.horizon + 1):
+                w0[L.x(k)][:n] = xs[k]
+                if L.n_x > n:                     # previous force of the rate bound
+                    w0[L.x(k)][n] = u[k - 1] if k > 0 else xt0[n]
+            for k in range(self.horizon):
+                w0[L.u(k)] = u[k]
+                if L.n_soft:
+                    xk = s.extras["x_pred"][k + 1]
+                    w0[L.slack(k + 1)] = np.maximum(np.abs(xk[list(self.soft_index)]) / self.soft_bound - 1.0, 0.0)
+            return w0
         for k in range(self.horizon + 1):
             w0[L.x(k)] = xt0
         return w0

@@ -15,23 +15,25 @@ active-set kernel of ``designs/csrc/mpc_dual_as.c`` solves each SQP subproblem, 
 from the previous subproblem's multipliers (within a sample) or from the previous sample's,
 shifted by one stage.
 
-One SQP iteration at ũ, with multipliers ν of the soft rows:
+One SQP iteration at ũ, with multipliers ν of the soft rows (upper minus lower):
 
-1. rollout and stage Jacobians [A_k B_k] = ∂F/∂(x̃, ũ) at (x̃_k, ũ_k) (one CasADi call);
-2. sensitivities Γ_k = ∂x̃_k/∂ũ (Γ_0 = 0, Γ_{k+1} = A_k Γ_k + B_k e_kᵀ), the gradient
-   g = ∇J, the row Jacobians (rows of Γ_k), and the costates λ_N = ∇_x l_N + ν_N,
-   λ_k = ∇_x l_k + ν_k + A_kᵀλ_{k+1};
-3. the exact Hessian of the Lagrangian J + νᵀs(ũ):
-   H = 2R̃ I + Σ_k Γ_kᵀ W_k Γ_k + Σ_k T_kᵀ ∇²_{(x,u)}(λ_{k+1}ᵀF)(x̃_k, ũ_k) T_k, T_k = [Γ_k; e_kᵀ]
-   (the stage Hessians from one mapped CasADi call), regularized by δI when it is not
-   positive definite (this changes the path, not the solution: a zero step is a KKT point
-   for any positive definite H);
-4. the QP in the step d: ½dᵀHd + gᵀd + Σ ρ₁σ + ρ₂σ² over the linearized rows, by the kernel;
+1. rollout and stage Jacobians [A_k B_k] = ∂F/∂(x̃, ũ) at (x̃_k, ũ_k): one call of a CasADi
+   fold generated as C (:func:`designs.native.compile_casadi`);
+2. in C (``designs/csrc/nmpc_condense.c``): sensitivities Γ_k = ∂x̃_k/∂ũ (Γ_0 = 0,
+   Γ_{k+1} = A_k Γ_k + B_k e_kᵀ), the gradient g = ∇J, the soft rows' Jacobian (rows of Γ_k)
+   and the costates λ_N = ∇_x l_N + ν_N, λ_k = ∇_x l_k + ν_k + A_kᵀλ_{k+1};
+3. the stage Hessians ∇²_{(x,u)}(λ_{k+1}ᵀF) (a generated CasADi map), then in C the exact
+   Hessian of the Lagrangian J + νᵀs(ũ),
+   H = Σ_k T_kᵀ (∇²(λ_{k+1}ᵀF) + ∇²l_k) T_k + Γ_NᵀS̃Γ_N, T_k = [Γ_k; e_kᵀ],
+   made definite where it is not (:meth:`CondensedSQP._factor_and_dual`: μ(c_iᵀd − h_i)² on
+   the rows taken as active, which is zero there, then mirrored eigenvalues), and the
+   kernel's data G = C H⁻¹Cᵀ, w, H⁻¹Cᵀ from the distinct rows;
+4. the QP in the step d, ½dᵀHd + gᵀd + Σ ρ₁σ + ρ₂σ² over the linearized rows, by the kernel;
 5. a backtracking line search on the exact penalty function J(ũ) + Σ_i ρ₁σ_i(ũ) + ρ₂σ_i(ũ)²
    (the NLP itself with σ eliminated), from the full step.
 
-It stops when a full step has ‖d‖∞ ≤ ``tol_step`` (scaled moves; Newton's local convergence is
-quadratic, so the error left is of the order of ‖d‖²).
+It stops when a full step ends at a KKT point (:meth:`CondensedSQP._kkt_point`: CasADi's
+stationarity and primal tests at CasADi's tolerances) or is shorter than ``tol_step``.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from designs import native
-from designs.mpc_active_set import _OFF, _Kernel, condense
+from designs.mpc_active_set import _OFF, _Kernel, condense, kernel_solve
 
 #: Status of a converged solve (the name CasADi's SQP gives it, so statuses read alike).
 SOLVED = "Solve_Succeeded"
@@ -99,6 +101,12 @@ class CondensedSQP:
     xop_t : scaled operating point (n_x,); uop_t : scaled operating input
     ipos : index of the position state (the reference moves it)
     ut_min, ut_max : scaled input bounds; dFt : scaled rate bound or None
+    tol_step : a full step this short (scaled moves) ends the solve
+    max_iter : QPs per solve before it is reported as failed
+    kernel_tol : the QP kernel's tolerance on a row's violation (scaled units)
+
+    ``solve`` returns an :class:`SQPResult`; the kernel's multipliers are kept between calls
+    (the next sample shifts them) until :meth:`reset`.
     """
 
     def __init__(self, F: ca.Function, design, Qt, St, Rt: float, xop_t, uop_t: float, ipos: int,
@@ -165,12 +173,7 @@ class CondensedSQP:
         for name, arr in {**self._work, **self._iwork}.items():
             setattr(k, name, arr.ctypes.data)
         self._kernel_ptr = ctypes.addressof(k)
-        lib = native.load("mpc_dual_as")
-        fn = lib.mpc_das_solve
-        fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
-                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-        self._fn = fn
+        self._fn = kernel_solve()
         self._one = np.ones(1)
         self._d = np.zeros(N)
         self._info = np.zeros(3)
