@@ -192,6 +192,23 @@ def condense(design: MPCDesign) -> CondensedQP:
                        shift=np.array(shift, dtype=np.int32), Xp=Xp, n_x=n_x)
 
 
+def dual_variables(e: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict, dict]:
+    """The kernel's variables for rows with σ coefficients ``e`` (m,): one per row (λ, or
+    α ≤ ρ₁/e on a soft row), then one β per soft row. Returns vrow (n_v,: the row of each
+    variable), vbeta (m,: a soft row's β, −1 for a hard row) and the kernel's work buffers
+    (doubles, ints) by the names of ``mpc_das``."""
+    m = e.size
+    soft_rows = np.flatnonzero(e > 0)
+    n_v = m + soft_rows.size
+    vrow = np.ascontiguousarray(np.concatenate([np.arange(m), soft_rows]), dtype=np.int32)
+    vbeta = np.full(m, -1, dtype=np.int32)
+    vbeta[soft_rows] = m + np.arange(soft_rows.size, dtype=np.int32)
+    work = {name: np.zeros(size) for name, size in
+            (("x", n_v), ("x_prev", n_v), ("w", m), ("y", n_v), ("dir", n_v), ("L", n_v * n_v), ("grad", m))}
+    iwork = {name: np.zeros(n_v, dtype=np.int32) for name in ("free_idx", "where")}
+    return vrow, vbeta, work, iwork
+
+
 def kernel_solve():
     """``mpc_das_solve(kernel*, p, w_add, warm, z, x_pred, info) -> status`` of the compiled
     kernel (designs/csrc/mpc_dual_as.c), its ctypes signature set."""
@@ -284,16 +301,8 @@ class ActiveSetMPC(LinearMPCController):
         self._n_xp = cq.Xp.shape[0]
         self._Xp = np.ascontiguousarray(cq.Xp)
         self._shift = np.ascontiguousarray(cq.shift, dtype=np.int32)
-        # the dual's variables: one per row (λ, or α ≤ ρ₁/e on a soft row), one β per soft row
-        soft_rows = np.flatnonzero(cq.e > 0)
-        n_v = m + soft_rows.size
-        self._vrow = np.ascontiguousarray(np.concatenate([np.arange(m), soft_rows]), dtype=np.int32)
-        self._vbeta = np.full(m, -1, dtype=np.int32)
-        self._vbeta[soft_rows] = m + np.arange(soft_rows.size, dtype=np.int32)
-        self._work = {name: np.zeros(size) for name, size in
-                      (("x", n_v), ("x_prev", n_v), ("w", m), ("y", n_v), ("dir", n_v), ("L", n_v * n_v),
-                       ("grad", m))}
-        self._iwork = {name: np.zeros(n_v, dtype=np.int32) for name in ("free_idx", "where")}
+        self._vrow, self._vbeta, self._work, self._iwork = dual_variables(cq.e)
+        n_v = self._vrow.size
         k = self._kernel = _Kernel()
         k.n, k.m, k.n_p, k.n_xp, k.max_iter, k.tol = n, m, cq.n_p, self._n_xp, int(max_iter), float(tol)
         k.n_v = n_v

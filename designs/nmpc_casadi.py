@@ -130,7 +130,7 @@ class NonlinearMPC:
     F_max : force bound [N]; |F| ≤ F_max hard
     x_max, theta_max : soft bounds on |x| [m] and |θ| [rad] (None = unbounded)
     solver : one of :data:`SOLVERS`; None (default): :data:`DEFAULT_SOLVER` when the model
-        expands to SX, else :data:`FMU_SOLVER`
+        expands to SX (and slack_l2 > 0 if there are soft bounds), else :data:`FMU_SOLVER`
     on_failure : "raise", "hold_last" or "fallback_lqr" (u = −K x clipped, K of the DARE)
     reference : cart-position setpoint [m] as a function of time [s], held over the horizon
     substeps : RK4 steps per control interval
@@ -198,7 +198,9 @@ class NonlinearMPC:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if solver is None:
-            solver = DEFAULT_SOLVER if _expands_to_sx(model.f) else FMU_SOLVER
+            # the own SQP needs C of the model and, with soft bounds, ρ₂ > 0 (its kernel's rows)
+            fits = _expands_to_sx(model.f) and (design.slack_l2 > 0 or not design.soft_index)
+            solver = DEFAULT_SOLVER if fits else FMU_SOLVER
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         if hessian not in ("gauss-newton", "exact"):

@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from designs import native
-from designs.mpc_active_set import _OFF, _Kernel, condense, kernel_solve
+from designs.mpc_active_set import _OFF, _Kernel, condense, dual_data, dual_variables, kernel_solve
 
 #: Status of a converged solve (the name CasADi's SQP gives it, so statuses read alike).
 SOLVED = "Solve_Succeeded"
@@ -138,31 +138,17 @@ class CondensedSQP:
         self._C = np.ascontiguousarray(cq.C.copy())          # input and rate rows stay as they are
         self._soft_up = cq.blocks.get("soft_upper")
         self._soft_lo = cq.blocks.get("soft_lower")
-        e = cq.e
-        soft = e > 0
-        if self.rho2 <= 0 and np.any(soft):
-            raise ValueError("slack_l2 must be > 0 (the active-set kernel's soft rows need ρ₂ > 0)")
-        safe_e = np.where(soft, e, 1.0)
-        self._brk = np.ascontiguousarray(np.where(soft, self.rho1 / safe_e, np.inf))
-        rho2 = self.rho2 if self.rho2 > 0 else 1.0
-        self._curv = np.ascontiguousarray(np.where(soft, e**2 / (2.0 * rho2), 0.0))
-        self._sgain = np.ascontiguousarray(np.where(soft, e / (2.0 * rho2), 0.0))
+        dd = dual_data(cq)            # the breakpoints and curvatures of the soft rows (ρ₂ > 0 checked)
+        self._brk, self._curv, self._sgain = dd.brk, dd.curv, dd.sgain
         self._shift = np.ascontiguousarray(cq.shift, dtype=np.int32)
-        soft_rows = np.flatnonzero(soft)
-        n_v = m + soft_rows.size
-        self._vrow = np.ascontiguousarray(np.concatenate([np.arange(m), soft_rows]), dtype=np.int32)
-        self._vbeta = np.full(m, -1, dtype=np.int32)
-        self._vbeta[soft_rows] = m + np.arange(soft_rows.size, dtype=np.int32)
+        self._vrow, self._vbeta, self._work, self._iwork = dual_variables(cq.e)
+        n_v = self._vrow.size
         # kernel data rewritten every iteration, in place (the kernel keeps the pointers)
         self._G = np.zeros((m, m))
         self._Wp = np.zeros((m, 1))
         self._Zp = np.zeros((N, 1))
         self._Yt = np.zeros((m, N))
         self._Xp = np.zeros((1, 1 + N))
-        self._work = {name: np.zeros(size) for name, size in
-                      (("x", n_v), ("x_prev", n_v), ("w", m), ("y", n_v), ("dir", n_v), ("L", n_v * n_v),
-                       ("grad", m))}
-        self._iwork = {name: np.zeros(n_v, dtype=np.int32) for name in ("free_idx", "where")}
         k = self._kernel = _Kernel()
         k.n, k.m, k.n_p, k.n_xp, k.max_iter, k.tol = N, m, 1, 0, 1000, float(kernel_tol)
         k.n_v = n_v

@@ -180,6 +180,14 @@ def test_a_model_that_does_not_expand_gets_the_casadi_sqp(model):
         NonlinearMPC(foreign, DT, 5, Q, R, 20.0, solver=OWN_SQP)
 
 
+def test_a_pure_l1_slack_penalty_gets_the_casadi_sqp(model):
+    """ρ₂ = 0 on the soft bounds: the active-set kernel's soft rows need ρ₂ > 0, so the
+    default is the CasADi SQP (which takes the pure L1 penalty), and the own SQP says why."""
+    assert NonlinearMPC(model, DT, 5, Q, R, 20.0, 1.0, slack_l2=0.0).solver_name == FMU_SOLVER
+    with pytest.raises(ValueError, match="slack_l2"):
+        NonlinearMPC(model, DT, 5, Q, R, 20.0, 1.0, slack_l2=0.0, solver=OWN_SQP)
+
+
 class _Opaque(ca.Callback):
     """The twin's right-hand side behind a Python callback: CasADi can evaluate and
     differentiate it (finite differences) but not expand it, as an FMU import."""
