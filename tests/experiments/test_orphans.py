@@ -58,7 +58,7 @@ def wait_for(predicate, timeout: float) -> bool:
 
 def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_path, cartpole_fmu,
                                                                            experiment_file, code):
-    f = experiment_file(tmp_path, "orphans", cartpole_fmu, BODY, duration=4.0, seeds=range(24))
+    f = experiment_file(tmp_path, "orphans", cartpole_fmu, BODY, duration=4.0, seeds=range(400))   # see ctrl_c
     out = tmp_path / "out"
     proc = start_batch(f, out, code)
     try:
@@ -82,7 +82,9 @@ def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_
 
 
 def test_ctrl_c_ends_with_one_line_and_code_130(tmp_path, cartpole_fmu, experiment_file):
-    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, BODY, duration=4.0, seeds=range(24))
+    # 400 runs: about 0.07 s each, so the batch is still far from its end when the first result
+    # is seen (with 24, the whole batch could finish inside the window and exit with 0)
+    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, BODY, duration=4.0, seeds=range(400))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "experiments", "run", str(f), "--out", str(out), "--jobs", "2",
                              "--no-progress"], cwd=REPO, start_new_session=True,
