@@ -412,6 +412,13 @@ class NonlinearMPC:
         x = np.asarray(y, dtype=float).reshape(-1)
         if x.shape != (self._n_plant,) or not np.all(np.isfinite(x)):
             return self._failure(t0, x, "non-finite state", -1)
+        r = 0.0 if self.reference is None else float(self.reference(t))
+        ipos = self.model.state_names.index(self.track_state)
+        if self.reference is None:
+            r = float(self.x_op[ipos])
+        p = r / self.x_scale[ipos]
+        if self._sqp is not None:
+            return self._step_own_sqp(t0, t, x, r, p)
         xt0 = x / self.x_scale
         lbg, ubg = self._lbg, self._ubg
         if self._row_rate0 is not None:
@@ -422,13 +429,6 @@ class NonlinearMPC:
             window = self._dFt if known else (self.F_max - self.F_min) / self.u_scale
             lbg[self._row_rate0] = -window
             ubg[self._row_rate0] = window
-        r = 0.0 if self.reference is None else float(self.reference(t))
-        ipos = self.model.state_names.index(self.track_state)
-        if self.reference is None:
-            r = float(self.x_op[ipos])
-        p = r / self.x_scale[ipos]
-        if self._sqp is not None:
-            return self._step_own_sqp(t0, t, x, r, p)
         lbw, ubw = self._lbw, self._ubw
         lbw[self._x0] = xt0
         ubw[self._x0] = xt0
