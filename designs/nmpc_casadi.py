@@ -419,6 +419,31 @@ class NonlinearMPC:
         p = r / self.x_scale[ipos]
         if self._sqp is not None:
             return self._step_own_sqp(t0, t, x, r, p)
+        args = self._casadi_args(t, x, p, warm=self._have_ws)
+        ok, status, iterations, sol = self._solve(self._solver, self.solver_name, args)
+        if not ok and status == STALL_STATUS and self._stalled_but_converged(sol, args):
+            ok, status = True, f"{STALL_STATUS} (a KKT point: zero step, primal feasible)"
+        used = self.solver_name
+        if not ok and self._retry is not None:
+            ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
+            status = f"{self.solver_name}: {status}; {self.retry_solver}: {r_status}"
+            iterations = max(iterations, 0) + max(r_iter, 0)
+            used = self.retry_solver
+        if not ok:
+            self._have_ws = False
+            return self._failure(t0, x, status, iterations)
+        self._w = np.asarray(sol["x"]).reshape(-1)
+        self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
+        self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+        self._have_ws = True
+        status_step = STATUS_OK if used == self.solver_name else STATUS_OK_RETRY
+        return self._casadi_step(t0, sol, x, r, status_step, status, iterations, used)
+
+    def _casadi_args(self, t: float, x: np.ndarray, p: float, warm: bool) -> dict:
+        """The arguments of a CasADi solver call on the multiple-shooting NLP at state ``x``
+        (reference parameter ``p``): x̃_0 fixed through its bounds, the first rate row's window
+        from the last input, and the guess — the previous solution shifted (``warm``) or the
+        linear MPC's cold guess with consistent bound multipliers."""
         xt0 = x / self.x_scale
         lbg, ubg = self._lbg, self._ubg
         if self._row_rate0 is not None:
@@ -432,7 +457,7 @@ class NonlinearMPC:
         lbw, ubw = self._lbw, self._ubw
         lbw[self._x0] = xt0
         ubw[self._x0] = xt0
-        if self._have_ws:
+        if warm:
             w0 = self._shifted_guess(xt0)
             lam_x0 = self._lam_x[self._shift]
             lam_g0 = self._shift_dual(self._lam_g)
@@ -441,24 +466,12 @@ class NonlinearMPC:
             lam_x0 = self._cold_bound_multipliers(w0, p)
             lam_g0 = self._lam_g
         w0[self.layout.x(0)] = xt0
-        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
-        ok, status, iterations, sol = self._solve(self._solver, self.solver_name, args)
-        if not ok and status == STALL_STATUS and self._stalled_but_converged(sol, args):
-            ok, status = True, f"{STALL_STATUS} (a KKT point: zero step, primal feasible)"
-        used = self.solver_name
-        if not ok and self._retry is not None:
-            ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
-            status = f"{self.solver_name}: {status}; {self.retry_solver}: {r_status}"
-            iterations = max(iterations, 0) + max(r_iter, 0)
-            used = self.retry_solver
-        if not ok:
-            self._have_ws = False
-            return self._failure(t0, x, status, iterations)
+        return dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
+
+    def _casadi_step(self, t0: float, sol, x: np.ndarray, r: float, status_step: str, status: str,
+                     iterations: int, used: str) -> ControlStep:
+        """The ControlStep of a CasADi solution ``sol`` of the multiple-shooting NLP."""
         w = np.asarray(sol["x"]).reshape(-1)
-        self._w = w
-        self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
-        self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
-        self._have_ws = True
         u = np.array([w[self._u0][0] * self.u_scale])
         self._u_cmd_last = u
         x_pred = w[self._x_idx].reshape(-1, self.layout.n_x)[:, : self._n_plant] * self.x_scale
@@ -468,7 +481,6 @@ class NonlinearMPC:
                   "violation_now": self._violation(x)}
         if self.reference is not None:
             extras["reference"] = np.array([r])
-        status_step = STATUS_OK if used == self.solver_name else STATUS_OK_RETRY
         return ControlStep(u=u, status=status_step, solve_time=time.perf_counter() - t0, extras=extras)
 
     def _step_own_sqp(self, t0: float, t: float, x: np.ndarray, r: float, r_t: float) -> ControlStep:
@@ -508,36 +520,13 @@ class NonlinearMPC:
             return self._failure(t0, x, res.status, res.iterations)
         status = f"{OWN_SQP}: {res.status}"
         # the retry: the multiple-shooting NLP from the linear MPC's cold guess
-        xt0a = xt0
-        lbg, ubg = self._lbg, self._ubg
-        if self._row_rate0 is not None:
-            xt0a = np.append(xt0, 0.0 if ut_last is None else ut_last)
-            window = self._dFt if ut_last is not None else (self.F_max - self.F_min) / self.u_scale
-            lbg[self._row_rate0] = -window
-            ubg[self._row_rate0] = window
-        lbw, ubw = self._lbw, self._ubw
-        lbw[self._x0] = xt0a
-        ubw[self._x0] = xt0a
-        w0 = self._cold_guess(t, x, xt0a)
-        w0[self._x0] = xt0a
-        args = dict(x0=w0, p=r_t, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg,
-                    lam_x0=self._cold_bound_multipliers(w0, r_t), lam_g0=np.zeros(self._lbg.size))
+        args = self._casadi_args(t, x, r_t, warm=False)
         ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
         status = f"{status}; {self.retry_solver}: {r_status}"
         iterations = res.iterations + max(r_iter, 0)
         if not ok:
             return self._failure(t0, x, status, iterations)
-        w = np.asarray(sol["x"]).reshape(-1)
-        u = np.array([w[self._u0][0] * self.u_scale])
-        self._u_cmd_last = u
-        x_pred = w[self._x_idx].reshape(-1, self.layout.n_x)[:, : self._n_plant] * self.x_scale
-        slack = w[self._s_idx]
-        extras = {"iterations": iterations, "solver_status": status, "solver": self.retry_solver,
-                  "x_pred": x_pred, "slack_max": float(slack.max()) if slack.size else 0.0,
-                  "violation_now": self._violation(x)}
-        if self.reference is not None:
-            extras["reference"] = np.array([r])
-        return ControlStep(u=u, status=STATUS_OK_RETRY, solve_time=time.perf_counter() - t0, extras=extras)
+        return self._casadi_step(t0, sol, x, r, STATUS_OK_RETRY, status, iterations, self.retry_solver)
 
     def _linear_moves(self, t: float, x: np.ndarray) -> np.ndarray:
         """The cold start of the own SQP: the linear MPC's optimal moves on the same design (and
