@@ -92,6 +92,13 @@ def vanderpol_fmu() -> Path:
 
 
 @pytest.fixture(scope="session")
+def declared():
+    """``declared(fmu, name)``: a variable's declared start values in its declared shape, read
+    from the FMU's modelDescription.xml (tests/fixtures/small_fmus.py ``declared_start``)."""
+    return _small_fmus().declared_start
+
+
+@pytest.fixture(scope="session")
 def array_fmu() -> Path:
     """FMI 3.0 Model Exchange FMU with an array state x[3] and an array input u[2]:
     der(x) = A x + B u (A, B array parameters), y = x[1] + 2 x[3]."""

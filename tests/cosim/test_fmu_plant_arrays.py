@@ -8,8 +8,6 @@ A and B read from modelDescription.xml.
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
-import zipfile
 
 import numpy as np
 import pytest
@@ -22,13 +20,6 @@ from cosim.protocol import StatelessObserveMixin
 RK4_TOL = 1e-10
 
 
-def declared(fmu, name: str) -> np.ndarray:
-    """A variable's declared start values in its declared shape, from modelDescription.xml."""
-    with zipfile.ZipFile(fmu) as z:
-        root = ET.fromstring(z.read("modelDescription.xml"))
-    var = next(v for v in root.find("ModelVariables") if v.get("name") == name)
-    shape = [int(d.get("start")) for d in var.findall("Dimension")]
-    return np.array([float(s) for s in var.get("start").split()]).reshape(shape)
 
 
 def zoh(A, B, x0, u, T: float) -> np.ndarray:
@@ -50,7 +41,7 @@ class Constant(StatelessObserveMixin):
         return ControlStep(u=self.u)
 
 
-def test_a_whole_array_stands_for_its_elements(array_fmu):
+def test_a_whole_array_stands_for_its_elements(array_fmu, declared):
     with FmuPlant(array_fmu, states=("x",), control_input="u", disturbance_inputs=(), outputs=("y", "x")) as p:
         assert p.state_names == ("x[1]", "x[2]", "x[3]")
         assert p.input_names == ("u[1]", "u[2]")
@@ -72,7 +63,7 @@ def test_elements_in_any_order_and_x0_before_initialization(array_fmu):
         assert hot.read() == [3.0, 1.0, 2.0, 1.0 + 2 * 3.0]   # read_names: states, then y
 
 
-def test_closed_loop_with_input_elements_matches_the_exact_solution(array_fmu):
+def test_closed_loop_with_input_elements_matches_the_exact_solution(array_fmu, declared):
     """u[1] from the controller, u[2] a disturbance step: each reaches the FMU with its array."""
     A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
     x0 = np.array([0.5, 0.2, -0.1])
@@ -93,7 +84,7 @@ def test_closed_loop_with_input_elements_matches_the_exact_solution(array_fmu):
     np.testing.assert_allclose(traj.y[:, 0], traj.x[:, 0] + 2 * traj.x[:, 2], rtol=0, atol=1e-15)
 
 
-def test_an_input_element_leaves_the_rest_of_its_array_alone(array_fmu):
+def test_an_input_element_leaves_the_rest_of_its_array_alone(array_fmu, declared):
     """Only u[2] is named: u[1] keeps its start value (0) and set() of u[1] is kept by the hot path."""
     A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
     with FmuPlant(array_fmu, states=("x",), control_input="u[2]", disturbance_inputs=()) as p:
@@ -109,7 +100,7 @@ def test_an_input_element_leaves_the_rest_of_its_array_alone(array_fmu):
         np.testing.assert_allclose(hot.read(), zoh(A, B, np.zeros(3), [-2.0, 0.25], 0.1), rtol=0, atol=RK4_TOL)
 
 
-def test_array_parameters_by_element(array_fmu):
+def test_array_parameters_by_element(array_fmu, declared):
     A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
     A[0, 1], B[2, 1] = 5.0, -4.0
     with FmuPlant(array_fmu, states=("x",), control_input="u", disturbance_inputs=(),

@@ -7,8 +7,6 @@ number of ModelStructure entries.
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
-import zipfile
 
 import numpy as np
 import pytest
@@ -17,13 +15,6 @@ from fmpy import read_model_description
 from designs.linearize import element_names, linearize_fmu, trim_fmu
 
 
-def declared(fmu, name: str) -> np.ndarray:
-    """A parameter's declared start value and shape, read from modelDescription.xml directly."""
-    with zipfile.ZipFile(fmu) as z:
-        root = ET.fromstring(z.read("modelDescription.xml"))
-    var = next(v for v in root.find("ModelVariables") if v.get("name") == name)
-    shape = [int(d.get("start")) for d in var.findall("Dimension")]
-    return np.array([float(s) for s in var.get("start").split()]).reshape(shape)
 
 
 def test_the_state_count_comes_from_the_array_size(array_fmu):
@@ -32,7 +23,7 @@ def test_the_state_count_comes_from_the_array_size(array_fmu):
     assert element_names(md.derivatives[0].variable.derivative) == ["x[1]", "x[2]", "x[3]"]
 
 
-def test_linearize_returns_the_declared_A_B(array_fmu):
+def test_linearize_returns_the_declared_A_B(array_fmu, declared):
     A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
     assert A.shape == (3, 3) and B.shape == (3, 2)
     lin = linearize_fmu(array_fmu, states=("x",), inputs=("u",), outputs=("y", "x[2]"))
@@ -49,7 +40,7 @@ def test_linearize_returns_the_declared_A_B(array_fmu):
     np.testing.assert_allclose(sel.y_op, [2.0, 3.0, 7.0], rtol=1e-15)
 
 
-def test_elements_in_any_order_and_array_parameters_by_element(array_fmu):
+def test_elements_in_any_order_and_array_parameters_by_element(array_fmu, declared):
     order = [2, 0, 1]
     lin = linearize_fmu(array_fmu, states=("x[3]", "x[1]", "x[2]"), inputs=("u[2]",),
                         parameters={"A[1,2]": 5.0, "B[3,2]": -4.0}, x_op=[1.0, 2.0, 3.0], u_op=[0.5])
@@ -61,7 +52,7 @@ def test_elements_in_any_order_and_array_parameters_by_element(array_fmu):
         linearize_fmu(array_fmu, states=("x[1]", "x[2]"), inputs=("u",))
 
 
-def test_trim_on_arrays(array_fmu):
+def test_trim_on_arrays(array_fmu, declared):
     """x_op = (1, 0, -1): u_op solves B u = −A x_op in least squares; the residual is what is left."""
     A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
     x_op = np.array([1.0, 0.0, -1.0])

@@ -13,8 +13,6 @@ import csv
 import json
 import subprocess
 import sys
-import xml.etree.ElementTree as ET
-import zipfile
 from pathlib import Path
 
 import fmpy
@@ -34,12 +32,6 @@ PERIOD, COMM, DURATION = 0.05, 0.01, 3.0
 RK4_TOL = 1e-10
 
 
-def declared(fmu, name: str) -> np.ndarray:
-    with zipfile.ZipFile(fmu) as z:
-        root = ET.fromstring(z.read("modelDescription.xml"))
-    var = next(v for v in root.find("ModelVariables") if v.get("name") == name)
-    shape = [int(d.get("start")) for d in var.findall("Dimension")]
-    return np.array([float(s) for s in var.get("start").split()]).reshape(shape)
 
 
 def zoh(A, b, T: float) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +59,7 @@ def _trajectory(results: Path, row: dict) -> Trajectory:
     return Trajectory.load(results / "runs" / row["key"] / "trajectory")
 
 
-def test_open_loop_equals_fmpy_and_the_exact_solution(results, array_fmu):
+def test_open_loop_equals_fmpy_and_the_exact_solution(results, array_fmu, declared):
     rows = _rows(results)
     assert set(rows) == {"open loop", "LQR", "LQG on y, x[2]", "MPC (OSQP)"}
     assert all(r["success"] == "true" for r in rows.values()), {k: r["failure_reason"] for k, r in rows.items()}
@@ -84,7 +76,7 @@ def test_open_loop_equals_fmpy_and_the_exact_solution(results, array_fmu):
     np.testing.assert_allclose(traj.x, exact, rtol=0, atol=RK4_TOL)
 
 
-def test_lqr_equals_the_sampled_closed_loop(results, array_fmu):
+def test_lqr_equals_the_sampled_closed_loop(results, array_fmu, declared):
     """K from the DARE of the exact ZOH model; the run's u = −K x at every period, x between
     samples from the matrix exponential."""
     A, B = declared(array_fmu, "A"), declared(array_fmu, "B")
@@ -234,7 +226,7 @@ parameters = {{ "plant.parameters.A[1,2]" = [1.0, 3.0], "scenario.x0.x[2]" = [0.
 """
 
 
-def test_parameters_disturbances_and_sweeps_by_element(array_fmu, tmp_path):
+def test_parameters_disturbances_and_sweeps_by_element(array_fmu, tmp_path, declared):
     """Array parameters set by element (file, scenario, sweep), a disturbance step on the input
     element u[2] and a swept initial element: each run equals the exact solution with them."""
     path = tmp_path / "array_sweep.toml"
