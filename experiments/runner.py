@@ -561,12 +561,23 @@ def _execute(pending, jobs: int | None, scheduler: str | None, tmp: Path, worker
             pool.shutdown(wait=True)
         else:   # interrupted (Ctrl-C, an error in the caller): end the workers now
             procs = list((getattr(pool, "_processes", None) or {}).values())
+            manager = getattr(pool, "_executor_manager_thread", None)
             pool.shutdown(wait=False, cancel_futures=True)
             for proc in procs:
                 if proc.is_alive():
                     proc.terminate()
             for proc in procs:
                 proc.join(timeout=5)
+            # The pool's manager thread notices the ended workers and releases the pool's queues
+            # (their semaphores); let it finish, so that the process does not exit in the middle
+            # of that (the resource tracker then reports a half-released semaphore). It never
+            # finishes when a worker was ended while sending a result: hence the bound.
+            if manager is not None:
+                manager.join(timeout=MANAGER_JOIN_S)
+
+
+#: How long an interrupted batch waits for the process pool's manager thread to finish [s].
+MANAGER_JOIN_S = 2.0
 
 
 class _DropAbandonedGathers(logging.Filter):

@@ -9,6 +9,7 @@ one batch into ``out`` with the code version pinned for the session.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -42,6 +43,40 @@ def experiment_text(name: str, fmu: Path, body: str, *, duration: float = 1.0, s
     return HEADER.format(name=name, duration=duration, seeds=json.dumps(list(seeds)), fmu=fmu,
                          states=json.dumps(list(states)), control_input=control_input,
                          constraints=constraints) + body
+
+
+#: The experiment body of the batch-process tests (Ctrl-C, kill, locks, Dask faults): one short
+#: MPC on a small tilt, about 0.07 s of work per run.
+SHORT_MPC_BODY = '''[[controllers]]
+name = "MPC"
+kind = "mpc-osqp"
+horizon = 10
+
+[[scenarios]]
+name = "tilt"
+x0 = { theta = 0.05 }
+'''
+
+
+def _wait_for(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture(scope="session")
+def short_mpc_body() -> str:
+    """:data:`SHORT_MPC_BODY`."""
+    return SHORT_MPC_BODY
+
+
+@pytest.fixture(scope="session")
+def wait_for() -> Callable[[Callable[[], bool], float], bool]:
+    """``wait_for(predicate, timeout)``: poll every 20 ms; True once it holds, False at the timeout [s]."""
+    return _wait_for
 
 
 @pytest.fixture(scope="session")

@@ -18,25 +18,7 @@ from experiments import integrity
 
 REPO = Path(__file__).resolve().parents[2]
 
-BODY = '''[[controllers]]
-name = "MPC"
-kind = "mpc-osqp"
-horizon = 10
 
-[[scenarios]]
-name = "tilt"
-x0 = { theta = 0.05 }
-noise = { x = 0.001, theta = 0.001 }
-'''
-
-
-def wait_for(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def _scheduler_address(path: Path) -> str | None:
@@ -68,7 +50,9 @@ def batch(f: Path, out: Path, address: str, timeout_s: float) -> subprocess.Pope
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole_fmu, experiment_file):
+def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole_fmu, experiment_file,
+                                                             short_mpc_body, wait_for):
+    body = short_mpc_body + 'noise = { x = 0.001, theta = 0.001 }\n'
     sched_file = tmp_path / "scheduler.json"
     procs = [start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                     "--no-dashboard", "--scheduler-file", str(sched_file)], env=SCHEDULER_ENV)]
@@ -82,7 +66,7 @@ def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole
         procs += [a, b]
 
         # 1. worker a dies mid-batch: its runs are retried on b, every run completes
-        f1 = experiment_file(tmp_path, "retried", cartpole_fmu, BODY, duration=3.0, seeds=range(12))
+        f1 = experiment_file(tmp_path, "retried", cartpole_fmu, body, duration=3.0, seeds=range(12))
         out = tmp_path / "out"
         first = batch(f1, out, address, 5.0)
         assert wait_for(lambda: len(results(out, "retried")) >= 2 or first.poll() is not None, 120)
@@ -95,7 +79,7 @@ def test_lost_worker_is_retried_and_no_worker_stops_the_batch(tmp_path, cartpole
         assert "12 runs: 0 cached, 12 run, 0 failed" in err
 
         # 2. the last worker dies: the batch stops after --worker-timeout, finished results kept
-        f2 = experiment_file(tmp_path, "stranded", cartpole_fmu, BODY, duration=3.0, seeds=range(40))
+        f2 = experiment_file(tmp_path, "stranded", cartpole_fmu, body, duration=3.0, seeds=range(40))
         second = batch(f2, out, address, 2.0)
         assert wait_for(lambda: len(results(out, "stranded")) >= 1 or second.poll() is not None, 120)
         os.kill(b.pid, signal.SIGKILL)

@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -19,15 +18,6 @@ from experiments.lock import FolderLock, FolderLocked
 
 REPO = Path(__file__).resolve().parents[2]
 
-BODY = '''[[controllers]]
-name = "MPC"
-kind = "mpc-osqp"
-horizon = 10
-
-[[scenarios]]
-name = "tilt"
-x0 = { theta = 0.05 }
-'''
 
 
 def cli(*args, **kw) -> subprocess.Popen:
@@ -35,19 +25,11 @@ def cli(*args, **kw) -> subprocess.Popen:
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def wait_for(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
-
-def test_two_concurrent_runs_on_one_folder(tmp_path, cartpole_fmu, experiment_file):
+def test_two_concurrent_runs_on_one_folder(tmp_path, cartpole_fmu, experiment_file, short_mpc_body):
     """Two batches started together on one folder: the one that takes the lock computes, the
     other is refused at once naming the holder's pid, and the results are consistent."""
-    f = experiment_file(tmp_path, "shared", cartpole_fmu, BODY, duration=3.0, seeds=range(30))
+    f = experiment_file(tmp_path, "shared", cartpole_fmu, short_mpc_body, duration=3.0, seeds=range(30))
     out = tmp_path / "out"
     batches = [cli(f, "--out", out, "--jobs", "1"), cli(f, "--out", out, "--jobs", "1")]
     errs = [b.communicate(timeout=600)[1] for b in batches]

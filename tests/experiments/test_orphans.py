@@ -13,15 +13,6 @@ from experiments.workers import clean_stale, process_alive
 
 REPO = Path(__file__).resolve().parents[2]
 
-BODY = '''[[controllers]]
-name = "MPC"
-kind = "mpc-osqp"
-horizon = 10
-
-[[scenarios]]
-name = "tilt"
-x0 = { theta = 0.05 }
-'''
 
 
 def group_members(pgid: int) -> list[str]:
@@ -47,18 +38,11 @@ def start_batch(f: Path, out: Path, code: str, jobs: int = 2) -> subprocess.Pope
                             start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
-def wait_for(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
 
 def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_path, cartpole_fmu,
-                                                                           experiment_file, code):
-    f = experiment_file(tmp_path, "orphans", cartpole_fmu, BODY, duration=4.0, seeds=range(400))   # see ctrl_c
+                                                                           experiment_file, code,
+                                                                           short_mpc_body, wait_for):
+    f = experiment_file(tmp_path, "orphans", cartpole_fmu, short_mpc_body, duration=4.0, seeds=range(400))   # see ctrl_c
     out = tmp_path / "out"
     proc = start_batch(f, out, code)
     try:
@@ -81,10 +65,10 @@ def test_sigkill_of_the_main_process_leaves_no_process_and_no_extracted_fmu(tmp_
     assert not (out / ".tmp").exists() or list((out / ".tmp").iterdir()) == []
 
 
-def test_ctrl_c_ends_with_one_line_and_code_130(tmp_path, cartpole_fmu, experiment_file):
+def test_ctrl_c_ends_with_one_line_and_code_130(tmp_path, cartpole_fmu, experiment_file, short_mpc_body, wait_for):
     # 400 runs: about 0.07 s each, so the batch is still far from its end when the first result
     # is seen (with 24, the whole batch could finish inside the window and exit with 0)
-    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, BODY, duration=4.0, seeds=range(400))
+    f = experiment_file(tmp_path, "ctrlc", cartpole_fmu, short_mpc_body, duration=4.0, seeds=range(400))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "experiments", "run", str(f), "--out", str(out), "--jobs", "2",
                              "--no-progress"], cwd=REPO, start_new_session=True,
@@ -113,12 +97,12 @@ def test_clean_stale_removes_only_dead_batches(tmp_path):
 
 
 def test_a_relative_out_folder_works_serially_and_in_parallel(tmp_path, cartpole_fmu, experiment_file,
-                                                              monkeypatch, capsys):
+                                                              monkeypatch, capsys, short_mpc_body):
     """The extraction folder under a relative --out is still an absolute path (fmpy loads the
     FMU's resources through a file URI)."""
     from experiments.cli import main
 
-    f = experiment_file(tmp_path, "relative", cartpole_fmu, BODY, seeds=range(2))
+    f = experiment_file(tmp_path, "relative", cartpole_fmu, short_mpc_body, seeds=range(2))
     monkeypatch.chdir(tmp_path)
     for jobs, out in (("1", "serial"), ("2", "parallel")):
         assert main(["run", str(f), "--out", out, "--jobs", jobs, "--no-progress"]) == 0
