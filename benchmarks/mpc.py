@@ -55,7 +55,7 @@ class BenchProblem:
     nmpc_horizon: int = 40
     steps: int = 250
     theta0: float = 0.2
-    F_max: float = 5.0
+    u_max: float = 5.0
     x_max: float = 1.0
     theta_max: float = 0.5
     Q: tuple[float, ...] = (4.0, 0.25, 100.0, 1.0)
@@ -64,7 +64,7 @@ class BenchProblem:
 
     def design(self, model: NonlinearModel, horizon: int) -> MPCDesign:
         md = discretize(linearize(model), self.dt)
-        return mpc_design(md, horizon, np.diag(self.Q), self.R, self.F_max,
+        return mpc_design(md, horizon, np.diag(self.Q), self.R, self.u_max,
                           x_max=self.x_max, theta_max=self.theta_max)
 
 
@@ -129,8 +129,8 @@ class TextbookOsqpMPC:
             sp.hstack([Sx, -Es]), sp.hstack([Sx, Es]),
             sp.hstack([sp.csc_matrix((N * ns, (N + 1) * nx + N * nu)), Es]),
         ])
-        lineq = np.hstack([np.full(N * nu, d.F_min), np.full(N * ns, -np.inf), np.tile(-b, N), np.zeros(N * ns)])
-        uineq = np.hstack([np.full(N * nu, d.F_max), np.tile(b, N), np.full(N * ns, np.inf), np.full(N * ns, np.inf)])
+        lineq = np.hstack([np.full(N * nu, d.u_min), np.full(N * ns, -np.inf), np.tile(-b, N), np.zeros(N * ns)])
+        uineq = np.hstack([np.full(N * nu, d.u_max), np.tile(b, N), np.full(N * ns, np.inf), np.full(N * ns, np.inf)])
         self.A = sp.vstack([Aeq, Aineq], format="csc")
         self.l = np.hstack([leq, lineq])
         self.u = np.hstack([leq, uineq])
@@ -173,8 +173,8 @@ def do_mpc_controller(design: MPCDesign):
     mpc.set_objective(lterm=ca.bilin(ca.DM(d.Q), x, x) + ca.DM(d.R)[0, 0] * u**2,
                       mterm=ca.bilin(ca.DM(d.S), x, x))
     mpc.set_rterm(F=0.0)
-    mpc.bounds["lower", "_u", "F"] = d.F_min
-    mpc.bounds["upper", "_u", "F"] = d.F_max
+    mpc.bounds["lower", "_u", "F"] = d.u_min
+    mpc.bounds["upper", "_u", "F"] = d.u_max
     for i, b in zip(d.soft_index, d.soft_bound):
         name = d.model.state_names[i]
         mpc.set_nl_cons(f"{name}_upper", x[i], ub=b, soft_constraint=True, penalty_term_cons=d.slack_l1 / b)
@@ -267,7 +267,7 @@ def _active_set_record(design: MPCDesign, X: np.ndarray, U_ref: np.ndarray, dt: 
 
 def _nmpc_record(problem: BenchProblem, model: NonlinearModel, X: np.ndarray, U_ref40: np.ndarray, **kwargs) -> dict:
     dt = problem.dt
-    nm = NonlinearMPC(model, dt, problem.nmpc_horizon, np.diag(problem.Q), problem.R, problem.F_max,
+    nm = NonlinearMPC(model, dt, problem.nmpc_horizon, np.diag(problem.Q), problem.R, problem.u_max,
                       problem.x_max, problem.theta_max, on_failure="hold_last", **kwargs)
     statuses: list[str] = []
     its: list[int] = []

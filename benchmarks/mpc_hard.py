@@ -113,7 +113,7 @@ def record_segments(root: Path = Path(".")) -> list[Segment]:
                             parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"])
             Q, R = _weights(ctx, ctl["params"])
             design = mpc_design(ctx.linear_d, ctl["params"]["horizon"], Q, R, **_mpc_limits(ctx))
-            key = design.horizon, design.model.A.tobytes(), design.F_max, design.soft_bound.tobytes()
+            key = design.horizon, design.model.A.tobytes(), design.u_max, design.soft_bound.tobytes()
             ref = refs.setdefault(key, ClarabelReference(design))
             X = np.array(rec.ys)
             u_ref, hard = np.zeros(len(X)), np.zeros(len(X), bool)
@@ -172,7 +172,7 @@ class _CondensedSlacks:
     stage share σ) — what a general dense QP solver is given."""
 
     def __init__(self, design: MPCDesign) -> None:
-        if design.dF_max is not None:
+        if design.du_max is not None:
             raise ValueError("the bench's dense peers take no rate bound")
         cq = self.cq = condense(design)
         N = cq.n
@@ -401,7 +401,7 @@ class HpipmCasadi:
         import casadi as ca
 
         d = design
-        if d.dF_max is not None:
+        if d.du_max is not None:
             raise ValueError("the bench's HPIPM peer takes no rate bound")
         N, n_x = d.horizon, d.n_x
         si = list(d.soft_index)
@@ -445,8 +445,8 @@ class HpipmCasadi:
         self.lbx, self.ubx = np.full(n_w, -np.inf), np.full(n_w, np.inf)
         u_op = float(d.model.u_op[0])
         for k in range(N):
-            self.lbx[k * blk + n_x] = (d.F_min - u_op) / Du
-            self.ubx[k * blk + n_x] = (d.F_max - u_op) / Du
+            self.lbx[k * blk + n_x] = (d.u_min - u_op) / Du
+            self.ubx[k * blk + n_x] = (d.u_max - u_op) / Du
             self.lbx[k * blk + n_x + 1:(k + 1) * blk] = 0.0
         self.H, self.A = ca.DM(sp.csc_matrix(H)), ca.DM(sp.csc_matrix(A))
         self.g, self.lba, self.uba = g, lba, uba
@@ -502,8 +502,8 @@ class Nmpc:
         from designs.nmpc_casadi import NonlinearMPC
 
         model, horizon = nmpc
-        d = mpc_design(design.model, horizon, design.Q, design.R, design.F_max,
-                       x_max=_bound(design, "x"), theta_max=_bound(design, "theta"), dF_max=design.dF_max)
+        d = mpc_design(design.model, horizon, design.Q, design.R, design.u_max,
+                       x_max=_bound(design, "x"), theta_max=_bound(design, "theta"), du_max=design.du_max)
         self.c = NonlinearMPC.from_design(model, d, solver=self.solver)
 
     def reset(self) -> None:

@@ -6,19 +6,26 @@ The design solves, at every sample, with x the state deviation from the operatin
              + (x_N − r_N)ᵀ S (x_N − r_N)
              + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
     subject to x_0 = x(t),   x_{k+1} = A x_k + B u_k                (k = 0..N−1)
-               F_min ≤ u_op + u_k ≤ F_max                         (hard)
-               |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied   (hard, optional)
-               |x_{k,j}| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0              (soft: position, angle about x_op)
+               u_min ≤ u_op + u_k ≤ u_max                         (hard: the input's bound)
+               |u_k − u_{k−1}| ≤ du_max,  u_{−1} = last applied   (hard, optional)
+               lo_j − w_j σ_{k,j} ≤ c_j x_k + d_j u_k ≤ hi_j + w_j σ_{k,j},  σ ≥ 0   (k = 1..N)
 
-S is the DARE solution for (A, B, Q, R), so with no active constraint the first move is the LQR
-move u = −K x. The slack σ is the violation as a fraction of its bound b_j (dimensionless); the
-exact L1 penalty ρ₁ makes the soft constraint hold whenever the hard-constrained problem is
-feasible, and the problem is feasible for every x(t). r_k = (p_ref(t + k dt), 0, 0, 0) carries
-the cart-position reference [m].
+Each bounded signal j (:class:`SignalConstraint`, from a ``plants.problem.Bound`` on a state or
+an output of the model) is s_j = c_j x + d_j u in deviation from its operating value: a state
+has c_j = e_i, d_j = 0; an output its linearized rows C_j, D_j (at stage k with u_{k−1},
+the input held over the interval that ends there, as in the NMPC). lo_j, hi_j are the bound's limits minus the operating value (±∞ for a side without
+limit), w_j its width (``Bound.width``). A soft bound has the slack σ, the violation as a
+fraction of w_j (dimensionless); a hard bound has w_j σ removed (its slack coefficient is 0),
+so it holds exactly or the QP is infeasible. S is the DARE solution for (A, B, Q, R), so with
+no active constraint the first move is the LQR move u = −K x. The exact L1 penalty ρ₁ makes
+a soft constraint hold whenever the hard-constrained problem is feasible. r_k =
+p_ref(t + k dt) e_ref carries the setpoint of the reference state (the position role) in
+its unit.
 
 Scaling: the QP is solved in x̃ = x / x_scale, ũ = u / u_scale, with x_scale and u_scale the
 maximum acceptable values of Bryson's rule read backwards from the weights (1/√Q_jj, 1/√R):
-Q_θ = 100 against R = 1/400 becomes Q̃ = I, R̃ = 1.
+Q_jj = 100 against R = 1/400 becomes Q̃ = I, R̃ = 1. A bounded signal's rows are divided by
+its scale g_j (x_scale_i for a state, w_j for an output), so a state's row is x̃_{k,i} itself.
 :func:`build_qp` assembles that scaled sparse QP once; :class:`QPLayout` names its pieces.
 """
 
@@ -35,11 +42,71 @@ from cosim.protocol import STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, ControlStep
 from designs.linear_model import LinearModel
 from designs.lqr import LQRDesign, dlqr
 from designs.validation import check_cost_weights
+from plants.problem import Bound
 
-#: Default names of the states that carry the soft bounds ``x_max`` and ``theta_max`` (the
-#: cart-pole's); :func:`mpc_design` takes any others (``track_state``, ``angle_state``).
-TRACK_STATE = "x"
-ANGLE_STATE = "theta"
+
+@dataclass(frozen=True)
+class SignalConstraint:
+    """One bounded signal of an MPC, s = c·x + d·u in deviation from its operating value.
+
+    name : the bound's name (its metric stem); variable : the model state or output it limits
+    c : (n_x,) row on the state deviation, d : (n_u,) row on the input deviation
+    op : the signal's value at the operating point [its unit]
+    lower, upper : limits of the deviation s (−inf / +inf: none that side)
+    width : w > 0, the size of one unit of slack σ [its unit]
+    soft : soft (slack σ ≥ 0 at ρ₁, ρ₂) or hard
+    state_index : index of the state when the signal is a state, else None
+    """
+
+    name: str
+    variable: str
+    c: np.ndarray
+    d: np.ndarray
+    op: float
+    lower: float
+    upper: float
+    width: float
+    soft: bool
+    state_index: int | None = None
+
+    def scale(self, x_scale: np.ndarray) -> float:
+        """g: the QP row of this signal is (c ⊙ x_scale, d ⊙ u_scale) / g (a state: x_scale_i)."""
+        return float(x_scale[self.state_index]) if self.state_index is not None else self.width
+
+    def excess(self, dev: float) -> float:
+        """How far a deviation is outside [lower, upper], in units of the width (0 inside):
+        |dev| / b − 1 for a symmetric bound |dev| ≤ b."""
+        if self.lower == -self.upper:
+            return max(abs(dev) / self.upper - 1.0, 0.0)
+        return max(dev - self.upper, self.lower - dev, 0.0) / self.width
+
+
+def signal_constraints(model: LinearModel, bounds, y_op=None) -> tuple[SignalConstraint, ...]:
+    """The :class:`SignalConstraint` of each ``plants.problem.Bound`` on a state or an output
+    of ``model`` (states by name first; an output through its rows of C and D, its operating
+    value from ``model.y_op``). Raises ValueError naming a variable the model has not."""
+    out = []
+    n_x, n_u = model.n_x, model.n_u
+    y_op = np.asarray(model.y_op if y_op is None else y_op, float).reshape(-1) if (
+        model.y_op is not None or y_op is not None) else None
+    for b in bounds:
+        if not isinstance(b, Bound):
+            raise ValueError(f"bounds must be plants.problem.Bound, got {b!r}")
+        if b.variable in model.state_names:
+            i = model.state_names.index(b.variable)
+            c, d, op, index = np.eye(n_x)[i], np.zeros(n_u), float(model.x_op[i]), i
+        elif b.variable in model.output_names:
+            j = model.output_names.index(b.variable)
+            c, d, index = np.asarray(model.C[j], float), np.asarray(model.D[j], float), None
+            op = float(y_op[j]) if y_op is not None else 0.0
+        else:
+            raise ValueError(f"bound on {b.variable!r}: the model has no such state or output; states are "
+                             f"{list(model.state_names)}, outputs {list(model.output_names)}")
+        lower = -np.inf if b.min is None else b.min - op
+        upper = np.inf if b.max is None else b.max - op
+        out.append(SignalConstraint(name=b.name, variable=b.variable, c=c, d=d, op=op, lower=float(lower),
+                                    upper=float(upper), width=float(b.width(op)), soft=b.soft, state_index=index))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -49,6 +116,8 @@ class QPLayout:
     z = [x̃_0 … x̃_N | ũ_0 … ũ_{N−1} | σ_1 … σ_N] with x̃_k (n_x,), ũ_k (n_u,), σ_k (n_soft,).
     Rows = [initial state + dynamics | input bounds | rate bounds | soft upper | soft lower |
     slack ≥ 0]. Each accessor returns a ``slice``; the ``*_all`` ones cover a whole block.
+    ``n_soft`` counts every bounded signal (:class:`SignalConstraint`), soft or hard: a hard
+    one keeps its slack, with coefficient 0 in its rows.
     """
 
     horizon: int
@@ -133,19 +202,19 @@ class QPLayout:
     def row_rate(self, k: int) -> slice:
         """Hard rate bound on ũ_k − ũ_{k−1}; row k = 0 carries the last applied input."""
         if not self.has_rate:
-            raise ValueError("row_rate: this layout has no rate constraint (dF_max=None)")
+            raise ValueError("row_rate: this layout has no rate constraint (du_max=None)")
         self._check_k(k, 0, self.horizon - 1, "row_rate")
         a = self._r_rate + k * self.n_u
         return slice(a, a + self.n_u)
 
     def row_soft_upper(self, k: int) -> slice:
-        """x̃_{k,j} − σ_{k,j} b̃_j ≤ b̃_j for the soft states j, stage k = 1..N."""
+        """s̃_{k,j} − σ_{k,j} w̃_j ≤ h̃i_j for the bounded signals j, stage k = 1..N."""
         self._check_k(k, 1, self.horizon, "row_soft_upper")
         a = self._r_soft + (k - 1) * self.n_soft
         return slice(a, a + self.n_soft)
 
     def row_soft_lower(self, k: int) -> slice:
-        """x̃_{k,j} + σ_{k,j} b̃_j ≥ −b̃_j."""
+        """s̃_{k,j} + σ_{k,j} w̃_j ≥ l̃o_j."""
         self._check_k(k, 1, self.horizon, "row_soft_lower")
         a = self._r_soft + (self.horizon + k - 1) * self.n_soft
         return slice(a, a + self.n_soft)
@@ -202,12 +271,12 @@ class MPCDesign:
     Q, R : stage weights, (n_x, n_x), (n_u, n_u)
     S : terminal weight, the DARE solution (n_x, n_x)
     lqr : the discrete LQR design whose gain K is the unconstrained solution and the fallback
-    F_min, F_max : hard force bounds [N] (absolute, not deviations)
-    dF_max : hard bound on the force change per sample [N] or None
-    soft_index : indices of the soft-bounded states in the model's state order
-    soft_bound : their bounds b_j (n_soft,) [m, rad]
+    u_min, u_max : hard input bounds [input unit] (absolute, not deviations)
+    du_max : hard bound on the input change per sample [input unit] or None
+    constraints : the bounded signals (states and outputs), :class:`SignalConstraint`
     slack_l1, slack_l2 : ρ₁, ρ₂ of the slack penalty (per unit fractional violation)
     x_scale, u_scale : the scaling of the QP (n_x,), (n_u,), in the states' and inputs' units
+    reference_state : the state a setpoint moves
     """
 
     model: LinearModel
@@ -216,16 +285,15 @@ class MPCDesign:
     R: np.ndarray
     S: np.ndarray
     lqr: LQRDesign
-    F_min: float
-    F_max: float
-    dF_max: float | None
-    soft_index: tuple[int, ...]
-    soft_bound: np.ndarray
+    u_min: float
+    u_max: float
+    du_max: float | None
+    constraints: tuple[SignalConstraint, ...]
     slack_l1: float
     slack_l2: float
     x_scale: np.ndarray
     u_scale: np.ndarray
-    track_state: str = TRACK_STATE
+    reference_state: str | None = None
 
     @property
     def n_x(self) -> int:
@@ -241,7 +309,25 @@ class MPCDesign:
 
     @property
     def layout(self) -> QPLayout:
-        return QPLayout(self.horizon, self.n_x, self.n_u, len(self.soft_index), self.dF_max is not None)
+        return QPLayout(self.horizon, self.n_x, self.n_u, len(self.constraints), self.du_max is not None)
+
+    @property
+    def soft_index(self) -> tuple[int, ...]:
+        """State indices of the constraints, for code that knows only symmetric state bounds
+        about the operating point (the benchmarks); ValueError for any other constraint."""
+        self._check_symmetric_states()
+        return tuple(c.state_index for c in self.constraints)
+
+    @property
+    def soft_bound(self) -> np.ndarray:
+        """Half-widths b_j of |x_j − x_op,j| ≤ b_j (see :attr:`soft_index`)."""
+        self._check_symmetric_states()
+        return np.array([c.upper for c in self.constraints], float)
+
+    def _check_symmetric_states(self) -> None:
+        for c in self.constraints:
+            if c.state_index is None or not c.soft or c.lower != -c.upper:
+                raise ValueError(f"constraint {c.name!r} is not a symmetric soft bound on a state")
 
     @property
     def slack_scale(self) -> float:
@@ -249,9 +335,16 @@ class MPCDesign:
         return 1.0 / self.slack_l1
 
     @property
-    def position_index(self) -> int:
-        """Index of the cart position, the state that the reference moves."""
-        return self.model.state_names.index(self.track_state)
+    def position_index(self) -> int | None:
+        """Index of the reference state (the one a setpoint moves), None without one."""
+        return None if self.reference_state is None else self.model.state_names.index(self.reference_state)
+
+    def reference_row(self) -> np.ndarray:
+        """e (n_x,): the unit row of the reference state (zeros without one)."""
+        e = np.zeros(self.n_x)
+        if self.reference_state is not None:
+            e[self.position_index] = 1.0
+        return e
 
 
 def _positive_or_none(name: str, value) -> float | None:
@@ -268,15 +361,13 @@ def mpc_design(
     horizon: int,
     Q,
     R,
-    F_max: float,
-    x_max: float | None = None,
-    theta_max: float | None = None,
-    dF_max: float | None = None,
+    u_max: float,
     *,
-    F_min: float | None = None,
-    control_input: str = "F",
-    track_state: str = TRACK_STATE,
-    angle_state: str | None = ANGLE_STATE,
+    bounds=(),
+    du_max: float | None = None,
+    u_min: float | None = None,
+    control_input: str | None = None,
+    reference_state: str | None = None,
     slack_l1: float = 1.0e3,
     slack_l2: float = 10.0,
     x_scale=None,
@@ -289,27 +380,29 @@ def mpc_design(
     model_d : discrete LinearModel (dt > 0 [s]) in deviation variables around (x_op, u_op)
     horizon : N ≥ 1, number of predicted moves
     Q : (n_x, n_x) symmetric PSD stage weight on the states
-    R : (1, 1) positive weight on the force [1/N²]
-    F_max : upper force bound [N] (> 0); the lower bound is −F_max unless ``F_min`` is given
-    x_max, theta_max : soft bounds on the deviations |x − x_op| [m] and |θ − θ_op| [rad] of
-        ``track_state`` and ``angle_state`` (None = unbounded)
-    dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = no rate bound)
-    F_min : lower force bound [N] (< F_max); default −F_max
-    control_input : name of the model input that the MPC moves; other inputs are dropped
-    track_state, angle_state : the states with the position and angle roles (default the
-        cart-pole's ``x``, ``theta``); the position is also the state the reference moves
-    slack_l1, slack_l2 : ρ₁ > 0, ρ₂ ≥ 0 of the slack penalty (σ = violation / bound)
-    x_scale, u_scale : override the Bryson scaling, (n_x,) [state units] and (1,) [N]
+    R : (1, 1) positive weight on the input [1/input unit²]
+    u_max : upper input bound [input unit] (> 0); the lower bound is −u_max unless ``u_min`` is given
+    bounds : ``plants.problem.Bound`` on states or outputs of the model (absolute limits, soft
+        or hard); each becomes a :class:`SignalConstraint`
+    du_max : hard bound on |u_k − u_{k−1}| [input unit per sample] (None = no rate bound)
+    u_min : lower input bound [input unit] (< u_max); default −u_max
+    control_input : name of the model input that the MPC moves (default its first); other
+        inputs are dropped
+    reference_state : the state a setpoint moves (default: the model's first state)
+    slack_l1, slack_l2 : ρ₁ > 0, ρ₂ ≥ 0 of the slack penalty (σ = violation / width)
+    x_scale, u_scale : override the Bryson scaling, (n_x,) [state units] and (1,) [input unit]
 
     Raises
     ------
-    ValueError naming the parameter: N < 1, a continuous model, negative or zero bounds,
-    weights of the wrong size or definiteness, or hard force bounds that exclude u_op.
+    ValueError naming the parameter: N < 1, a continuous model, bounds on unknown variables,
+    weights of the wrong size or definiteness, or hard input bounds that exclude u_op.
     """
     if not isinstance(model_d, LinearModel) or not model_d.is_discrete:
         raise ValueError("model_d must be a discrete LinearModel (dt > 0); use discretize(model, dt)")
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+    if control_input is None:
+        control_input = model_d.input_names[0]
     if control_input not in model_d.input_names:
         raise ValueError(f"control_input {control_input!r} is not an input of model_d; inputs are {list(model_d.input_names)}")
     j = model_d.input_names.index(control_input)
@@ -322,30 +415,21 @@ def mpc_design(
     n_x = model.n_x
     Q, R = check_cost_weights(Q, R, model.state_names, control_input)
 
-    F_max_v = _positive_or_none("F_max", F_max)
-    if F_max_v is None:
-        raise ValueError("F_max must be a positive finite number [N], got None")
-    F_min_v = -F_max_v if F_min is None else float(F_min)
-    if not np.isfinite(F_min_v) or F_min_v >= F_max_v:
-        raise ValueError(f"F_min must be finite and < F_max={F_max_v}, got {F_min!r}")
+    u_max_v = _positive_or_none("u_max", u_max)
+    if u_max_v is None:
+        raise ValueError("u_max must be a positive finite number [input unit], got None")
+    u_min_v = -u_max_v if u_min is None else float(u_min)
+    if not np.isfinite(u_min_v) or u_min_v >= u_max_v:
+        raise ValueError(f"u_min must be finite and < u_max={u_max_v}, got {u_min!r}")
     u_op = float(model.u_op[0])
-    if not F_min_v <= u_op <= F_max_v:
-        raise ValueError(f"F_max/F_min: hard force bounds [{F_min_v}, {F_max_v}] N exclude the operating-point force u_op={u_op} N (infeasible)")
-    dF_v = _positive_or_none("dF_max", dF_max)
-
-    soft_index: list[int] = []
-    soft_bound: list[float] = []
-    if track_state not in model.state_names:
-        raise ValueError(f"track_state: model has no state {track_state!r}; states are {list(model.state_names)}")
-    for name, state, value in (("x_max", track_state, x_max), ("theta_max", angle_state, theta_max)):
-        v = _positive_or_none(name, value)
-        if v is None:
-            continue
-        if state not in model.state_names:
-            raise ValueError(f"{name}: model has no state {state!r}; states are {list(model.state_names)}")
-        i = model.state_names.index(state)
-        soft_index.append(i)
-        soft_bound.append(v)
+    if not u_min_v <= u_op <= u_max_v:
+        raise ValueError(f"u_max/u_min: hard input bounds [{u_min_v}, {u_max_v}] exclude the operating-point input u_op={u_op} (infeasible)")
+    du_v = _positive_or_none("du_max", du_max)
+    if reference_state is None:
+        reference_state = model.state_names[0]
+    if reference_state not in model.state_names:
+        raise ValueError(f"reference_state: model has no state {reference_state!r}; states are {list(model.state_names)}")
+    constraints = signal_constraints(model, bounds)
 
     for name, value, strict in (("slack_l1", slack_l1, True), ("slack_l2", slack_l2, False)):
         v = float(value)
@@ -354,11 +438,12 @@ def mpc_design(
 
     if x_scale is None:
         # Bryson's rule read backwards: Q_jj = 1/x_max,j² → x_max,j = 1/√Q_jj; a state with no
-        # weight is scaled by its soft bound if it has one, else left in its own unit.
+        # weight is scaled by the width of its bound if it has one, else left in its own unit.
         diag = np.diag(Q)
         xs = np.ones(n_x)
-        for i, b in zip(soft_index, soft_bound):
-            xs[i] = b
+        for c in constraints:
+            if c.state_index is not None:
+                xs[c.state_index] = c.width
         xs = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), xs)
     else:
         xs = np.asarray(x_scale, float).reshape(-1)
@@ -369,16 +454,35 @@ def mpc_design(
     else:
         us = np.asarray(u_scale, float).reshape(-1)
         if us.shape != (1,) or not np.isfinite(us[0]) or us[0] <= 0:
-            raise ValueError(f"u_scale must be one positive finite number [N], got {u_scale!r}")
+            raise ValueError(f"u_scale must be one positive finite number [input unit], got {u_scale!r}")
 
     lqr_d = dlqr(model.A, model.B, Q, R, dt=model.dt)
     return MPCDesign(
         model=model, horizon=int(horizon), Q=Q, R=R, S=lqr_d.S, lqr=lqr_d,
-        F_min=F_min_v, F_max=F_max_v, dF_max=dF_v,
-        soft_index=tuple(soft_index), soft_bound=np.array(soft_bound, float),
+        u_min=u_min_v, u_max=u_max_v, du_max=du_v, constraints=constraints,
         slack_l1=float(slack_l1), slack_l2=float(slack_l2), x_scale=xs, u_scale=us,
-        track_state=track_state,
+        reference_state=reference_state,
     )
+
+
+def constraint_rows(design: MPCDesign) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The bounded signals in the QP's scaling: (Cs (n_s, n_x), Ds (n_s, n_u), lower (n_s,),
+    upper (n_s,), width (n_s,)) with s̃ = Cs x̃ + Ds ũ and lower − w̃ σ ≤ s̃ ≤ upper + w̃ σ;
+    width 0 for a hard bound. A state's row is exactly the unit row of x̃_i."""
+    Dx, Du = design.x_scale, design.u_scale
+    n_s = len(design.constraints)
+    Cs, Ds = np.zeros((n_s, design.n_x)), np.zeros((n_s, design.n_u))
+    lo, hi, coeff = np.zeros(n_s), np.zeros(n_s), np.zeros(n_s)
+    for r, c in enumerate(design.constraints):
+        g = c.scale(Dx)
+        if c.state_index is not None:
+            Cs[r, c.state_index] = 1.0
+        else:
+            Cs[r] = c.c * Dx / g
+            Ds[r] = c.d * Du / g
+        lo[r], hi[r] = c.lower / g, c.upper / g
+        coeff[r] = c.width / g if c.soft else 0.0
+    return Cs, Ds, lo, hi, coeff
 
 
 @dataclass(frozen=True)
@@ -428,10 +532,8 @@ def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
     q0 = np.zeros(L.n_z)
     if n_s:
         q0[L.slack_all()] = design.slack_l1 * sig   # = 1: ρ₁σ = s
-    # reference: −2 Q̃ r̃_k on x̃_k, with r̃_k = e_pos · r_k / Dx_pos
-    ipos = design.position_index
-    e = np.zeros(n_x)
-    e[ipos] = 1.0 / Dx[ipos]
+    # reference: −2 Q̃ r̃_k on x̃_k, with r̃_k = e_ref · r_k / Dx_ref
+    e = design.reference_row() / Dx
     q_ref = np.zeros((L.n_z, N + 1))
     for k in range(N + 1):
         W = S_t if k == N else Q_t
@@ -453,31 +555,30 @@ def build_qp(design: MPCDesign, normalize_cost: bool = False) -> ScaledQP:
     # hard input bounds
     u_op = design.model.u_op
     rows.append(sp.hstack([sp.csc_matrix((N * n_u, (N + 1) * n_x)), sp.eye(N * n_u), sp.csc_matrix((N * n_u, N * n_s))]))
-    l_parts.append(np.tile((design.F_min - u_op) / Du, N))
-    u_parts.append(np.tile((design.F_max - u_op) / Du, N))
+    l_parts.append(np.tile((design.u_min - u_op) / Du, N))
+    u_parts.append(np.tile((design.u_max - u_op) / Du, N))
     # hard rate bounds: ũ_k − ũ_{k−1}; row 0 is ũ_0 with bounds around the last input
-    if design.dF_max is not None:
+    if design.du_max is not None:
         D = sp.eye(N * n_u) - sp.eye(N * n_u, k=-n_u)
         rows.append(sp.hstack([sp.csc_matrix((N * n_u, (N + 1) * n_x)), D, sp.csc_matrix((N * n_u, N * n_s))]))
-        lim = np.tile(design.dF_max / Du, N)
+        lim = np.tile(design.du_max / Du, N)
         lo, hi = -lim.copy(), lim.copy()
         lo[:n_u], hi[:n_u] = -np.inf, np.inf   # no previous input known yet
         l_parts.append(lo)
         u_parts.append(hi)
-    # soft bounds: x̃_j ∓ σ b̃_j within ±b̃_j, σ ≥ 0 (σ in fractions of the bound)
+    # bounded signals: s̃_j ∓ σ w̃_j within [l̃o_j, h̃i_j], σ ≥ 0 (σ in fractions of the width;
+    # a hard bound's coefficient is 0); stage k reads x̃_k and ũ_{k−1}
     if n_s:
-        sel = np.zeros((n_s, n_x))
-        for r, i in enumerate(design.soft_index):
-            sel[r, i] = 1.0
-        b_t = design.soft_bound / Dx[list(design.soft_index)]   # bounds on the deviation from x_op
+        sel, Ds, lo_t, hi_t, w_t = constraint_rows(design)
+        coeff = w_t * sig
         Sx = sp.hstack([sp.csc_matrix((N * n_s, n_x)), sp.kron(sp.eye(N), sel)])
-        Zu = sp.csc_matrix((N * n_s, N * n_u))
-        Bs = sp.kron(sp.eye(N), sp.diags(b_t * sig))
+        Zu = sp.kron(sp.eye(N), Ds) if np.any(Ds) else sp.csc_matrix((N * n_s, N * n_u))
+        Bs = sp.kron(sp.eye(N), sp.diags(coeff))
         rows.append(sp.hstack([Sx, Zu, -Bs]))
         l_parts.append(np.full(N * n_s, -np.inf))
-        u_parts.append(np.tile(b_t, N))
+        u_parts.append(np.tile(hi_t, N))
         rows.append(sp.hstack([Sx, Zu, Bs]))
-        l_parts.append(np.tile(-b_t, N))
+        l_parts.append(np.tile(lo_t, N))
         u_parts.append(np.full(N * n_s, np.inf))
         rows.append(sp.hstack([sp.csc_matrix((N * n_s, (N + 1) * n_x + N * n_u)), sp.eye(N * n_s)]))
         l_parts.append(np.zeros(N * n_s))
@@ -514,11 +615,11 @@ def check_failure_policy(on_failure: str) -> str:
 
 
 def apply_failure_policy(policy: str, solver_status: str, x0: np.ndarray, K: np.ndarray,
-                         u_op: np.ndarray, F_min: float, F_max: float, u_last: np.ndarray | None,
+                         u_op: np.ndarray, u_min: float, u_max: float, u_last: np.ndarray | None,
                          extras: dict, t0: float) -> ControlStep:
     """The ControlStep for a failed solve under ``policy`` (shared by the MPC controllers).
 
-    ``fallback_lqr`` applies u = u_op − K x0 clipped to [F_min, F_max]; if x0 is not finite it
+    ``fallback_lqr`` applies u = u_op − K x0 clipped to [u_min, u_max]; if x0 is not finite it
     cannot, and holds the last input instead (status ``hold_last``, extras["fallback"] says why).
     ``hold_last`` repeats ``u_last`` (u_op before the first move).
     """
@@ -526,7 +627,7 @@ def apply_failure_policy(policy: str, solver_status: str, x0: np.ndarray, K: np.
         raise MPCSolverError(f"MPC solver failed: {solver_status}")
     hold = u_op.copy() if u_last is None else np.asarray(u_last, float).copy()
     if policy == "fallback_lqr":
-        u = np.clip(u_op - K @ x0, F_min, F_max)
+        u = np.clip(u_op - K @ x0, u_min, u_max)
         if np.all(np.isfinite(u)):
             return ControlStep(u=u, status=STATUS_FALLBACK_LQR, solve_time=time.perf_counter() - t0, extras=extras)
         extras = dict(extras, fallback="state not finite: LQR move undefined, held last input")
@@ -661,8 +762,13 @@ class LinearMPCController:
         self._x_op = np.asarray(design.model.x_op, float)
         self._u_op = np.asarray(design.model.u_op, float)
         self._ipos = design.position_index
-        self._soft_pairs = [(int(i), float(1.0 / b), float(self._x_op[i]))
-                            for i, b in zip(design.soft_index, design.soft_bound)]
+        self._ref_op = 0.0 if self._ipos is None else float(self._x_op[self._ipos])
+        # (state index, 1/width, operating value, lower, upper) of the bounds on states, and the
+        # same with the state row c for the outputs (measured through c·(x − x_op))
+        self._state_bounds = [(c.state_index, 1.0 / c.width, c.lower, c.upper)
+                              for c in design.constraints if c.state_index is not None]
+        self._output_bounds = [(c.c, 1.0 / c.width, c.lower, c.upper)
+                               for c in design.constraints if c.state_index is None]
         self._K = design.lqr.K
         self._u_applied: np.ndarray | None = None
         self._u_cmd_last: np.ndarray | None = None
@@ -681,19 +787,26 @@ class LinearMPCController:
 
     def _reference_dev(self, t: float) -> tuple[float, float]:
         """(absolute setpoint [m], its deviation from the operating point) at time t."""
-        if self.reference is None:
-            return float(self._x_op[self._ipos]), 0.0
+        if self.reference is None or self._ipos is None:
+            return self._ref_op, 0.0
         r_abs = float(self.reference(t))
-        return r_abs, r_abs - float(self._x_op[self._ipos])
+        return r_abs, r_abs - self._ref_op
 
     def _violation(self, y: np.ndarray) -> float:
-        """σ of the measured state: the largest |x_j − x_op,j| / b_j − 1 over the soft states, ≥ 0."""
-        worst = 1.0
-        for i, inv_b, op in self._soft_pairs:
-            v = abs(y.item(i) - op) * inv_b
+        """σ of the measured state: the largest excess of a bounded signal beyond its limits, in
+        units of its width (outputs through their linearized row on the state), ≥ 0."""
+        worst = 0.0
+        for i, inv_w, lo, hi in self._state_bounds:
+            dev = y.item(i) - self._x_op.item(i)
+            v = max(dev - hi, lo - dev) * inv_w
             if v > worst:
                 worst = v
-        return worst - 1.0
+        if self._output_bounds:
+            dx = np.asarray(y, float)[: self.design.n_x] - self._x_op
+            for c, inv_w, lo, hi in self._output_bounds:
+                dev = float(c @ dx)
+                worst = max(worst, max(dev - hi, lo - dev) * inv_w)
+        return worst
 
     def _solved(self, t0: float, u_cmd: np.ndarray, status: str, extras: dict, r_abs: float) -> ControlStep:
         self._u_cmd_last = u_cmd
@@ -708,8 +821,8 @@ class LinearMPCController:
             "slack_max": float("nan"), "violation_now": float("nan"),
         }
         return apply_failure_policy(
-            self.on_failure, solver_status, x0, self._K, self._u_op, self.design.F_min,
-            self.design.F_max, self._last_input(), extras, t0,
+            self.on_failure, solver_status, x0, self._K, self._u_op, self.design.u_min,
+            self.design.u_max, self._last_input(), extras, t0,
         )
 
 
@@ -744,10 +857,11 @@ class ClarabelReference:
         u[L.row_initial()] = xt
         if L.has_rate and u_prev is not None:
             c = (np.atleast_1d(np.asarray(u_prev, float)) - d.model.u_op) / d.u_scale
-            lim = d.dF_max / d.u_scale
+            lim = d.du_max / d.u_scale
             l[L.row_rate(0)] = c - lim
             u[L.row_rate(0)] = c + lim
-        r = 0.0 if reference is None else float(reference) - float(d.model.x_op[d.position_index])
+        r = 0.0 if reference is None or d.position_index is None else (
+            float(reference) - float(d.model.x_op[d.position_index]))
         q = qp.q0 + qp.q_ref.sum(axis=1) * r
         solved, status, _, z, _ = self._solver.solve(q, l, u)
         if not solved and status != "AlmostSolved":
@@ -756,24 +870,23 @@ class ClarabelReference:
 
     def active(self, z: np.ndarray, x, u_prev=None, tol: float = 1e-7) -> dict[str, bool]:
         """Which inequalities hold with equality (or are violated, for soft bounds) at the
-        reference optimum z: {"force", "rate", "track", "angle"} (tol in scaled units)."""
+        reference optimum z: {"input", "rate", <each constraint's name>} (tol in scaled units),
+        the constraints by the names the design gave them."""
         d, L = self.design, self.qp.layout
         Du = float(d.u_scale[0])
         u = d.model.u_op[0] + np.array([z[L.u(k)][0] for k in range(L.horizon)]) * Du
-        out = {"force": bool(np.any(u >= d.F_max - tol * Du) or np.any(u <= d.F_min + tol * Du))}
+        out = {"input": bool(np.any(u >= d.u_max - tol * Du) or np.any(u <= d.u_min + tol * Du))}
         out["rate"] = False
-        if d.dF_max is not None:
+        if d.du_max is not None:
             prev = np.concatenate([[np.nan if u_prev is None else float(np.atleast_1d(u_prev)[0])], u[:-1]])
             du = np.abs(u - prev)
-            out["rate"] = bool(np.nanmax(du) >= d.dF_max - tol * Du) if np.any(np.isfinite(du)) else False
-        xs = z[L.x_all()].reshape(L.horizon + 1, d.n_x) * d.x_scale + d.model.x_op
-        for name, state in (("track", TRACK_STATE), ("angle", ANGLE_STATE)):
-            out[name] = False
-            if state in d.model.state_names:
-                i = d.model.state_names.index(state)
-                if i in d.soft_index:
-                    b = d.soft_bound[d.soft_index.index(i)]
-                    out[name] = bool(np.any(np.abs(xs[1:, i] - d.model.x_op[i]) >= b - tol * d.x_scale[i]))
+            out["rate"] = bool(np.nanmax(du) >= d.du_max - tol * Du) if np.any(np.isfinite(du)) else False
+        xs = z[L.x_all()].reshape(L.horizon + 1, d.n_x) * d.x_scale
+        us = np.array([z[L.u(k)] for k in range(L.horizon)]) * d.u_scale
+        for c in d.constraints:
+            s = xs[1:] @ c.c + us @ c.d
+            g = c.scale(d.x_scale)
+            out[c.name] = bool(np.any(s >= c.upper - tol * g) or np.any(s <= c.lower + tol * g))
         return out
 
     def is_hard(self, z: np.ndarray, x, u_prev=None, tol: float = 1e-7) -> bool:

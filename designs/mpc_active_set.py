@@ -35,7 +35,7 @@ import scipy.linalg as sla
 
 from cosim.protocol import STATUS_OK, STATUS_OK_RETRY, ControlStep
 from designs import native
-from designs.mpc import ClarabelRetry, LinearMPCController, MPCDesign, QP_INFTY, build_qp
+from designs.mpc import ClarabelRetry, LinearMPCController, MPCDesign, QP_INFTY, build_qp, constraint_rows
 
 #: Kernel statuses (``enum`` of designs/csrc/mpc_dual_as.c).
 KERNEL_STATUS = {0: "solved", 1: "maximum iterations reached", 2: "infeasible", 3: "not finite"}
@@ -101,7 +101,6 @@ def condense(design: MPCDesign) -> CondensedQP:
     Q_t = design.Q * np.outer(Dx, Dx)
     S_t = design.S * np.outer(Dx, Dx)
     R_t = float(design.R[0, 0] * Du[0] ** 2)
-    ipos = design.position_index
     n_p = n_x + 3
     i_r, i_ul, i_one = n_x, n_x + 1, n_x + 2
 
@@ -114,8 +113,7 @@ def condense(design: MPCDesign) -> CondensedQP:
         Gam[k + 1] = A_t @ Gam[k]
         Gam[k + 1][:, k] = B_t
     # cost Σ (x̃_k − r̃e)ᵀW_k(x̃_k − r̃e) + R̃ũ_k², r̃ = r / Dx_pos: ½ũᵀHũ + (Fx x̃0 + Fr r)ᵀũ
-    e_pos = np.zeros(n_x)
-    e_pos[ipos] = 1.0 / Dx[ipos]
+    e_pos = design.reference_row() / Dx
     H = 2.0 * R_t * np.eye(N)
     Fp = np.zeros((N, n_p))
     for k in range(1, N + 1):
@@ -142,7 +140,7 @@ def condense(design: MPCDesign) -> CondensedQP:
 
     # hard force bounds: ũ_k ≤ ub, −ũ_k ≤ −lb
     u_op = float(design.model.u_op[0])
-    ub, lb = (design.F_max - u_op) / Du[0], (design.F_min - u_op) / Du[0]
+    ub, lb = (design.u_max - u_op) / Du[0], (design.u_min - u_op) / Du[0]
     I = np.eye(N)
     Hc = np.zeros((N, n_p))
     Hc[:, i_one] = ub
@@ -151,8 +149,8 @@ def condense(design: MPCDesign) -> CondensedQP:
     Hc[:, i_one] = -lb
     block("input_lower", -I, Hc, np.zeros(N), 1)
     # hard rate bounds: ũ_k − ũ_{k−1} ≤ d, ũ_{−1} = ũ_last
-    if design.dF_max is not None:
-        d = design.dF_max / Du[0]
+    if design.du_max is not None:
+        d = design.du_max / Du[0]
         D = I - np.eye(N, k=-1)
         Hc = np.zeros((N, n_p))
         Hc[:, i_one] = d
@@ -162,22 +160,27 @@ def condense(design: MPCDesign) -> CondensedQP:
         Hc[:, i_one] = d
         Hc[0, i_ul] = -1.0
         block("rate_lower", -D, Hc, np.zeros(N), 1)
-    # soft bounds on the deviations x_1..x_N from the operating point: ±x̃_kj ≤ b̃_j (1 + σ)
-    n_s = len(design.soft_index)
+    # bounded signals s̃_k = Cs x̃_k + Ds ũ_{k−1} at k = 1..N, in the sparse QP's
+    # scaling: s̃ ≤ h̃i + w̃ σ and −s̃ ≤ −l̃o + w̃ σ (w̃ = 0 for a hard bound; an absent side is
+    # QP_INFTY, a row that never binds)
+    n_s = len(design.constraints)
     if n_s:
-        si = list(design.soft_index)
-        b_t = design.soft_bound / Dx[si]
-        for sign, name in ((1.0, "soft_upper"), (-1.0, "soft_lower")):
+        Cs, Ds, lo_t, hi_t, w_t = constraint_rows(design)
+        lo_t = np.maximum(lo_t, -QP_INFTY)
+        hi_t = np.minimum(hi_t, QP_INFTY)
+        for sign, name, limit in ((1.0, "soft_upper", hi_t), (-1.0, "soft_lower", -lo_t)):
             C_b = np.zeros((N * n_s, N))
             H_b = np.zeros((N * n_s, n_p))
             e_b = np.zeros(N * n_s)
             for k in range(1, N + 1):
-                for r_, j in enumerate(si):
+                rows_k = Cs @ Gam[k]
+                rows_k[:, k - 1] += Ds[:, 0]
+                for r_ in range(n_s):
                     i = (k - 1) * n_s + r_
-                    C_b[i] = sign * Gam[k][j]
-                    H_b[i, :n_x] = -sign * Phi[k][j]
-                    H_b[i, i_one] = b_t[r_]
-                    e_b[i] = b_t[r_]
+                    C_b[i] = sign * rows_k[r_]
+                    H_b[i, :n_x] = -sign * (Cs[r_] @ Phi[k])
+                    H_b[i, i_one] = limit[r_]
+                    e_b[i] = w_t[r_]
             block(name, C_b, H_b, e_b, n_s)
 
     # predicted states in absolute units: x_op + Dx ⊙ (Φ_k x̃0 + Γ_k ũ)
@@ -332,7 +335,7 @@ class ActiveSetMPC(LinearMPCController):
         self._ut_scale = 1.0 / float(design.u_scale[0])
         self._u_scale = float(design.u_scale[0])
         self._xp_shape = (design.horizon + 1, design.n_x)
-        self._has_rate = design.dF_max is not None
+        self._has_rate = design.du_max is not None
         self._retry_qp = build_qp(design) if retry else None
         self._retry = ClarabelRetry(self._retry_qp.P, self._retry_qp.A) if retry else None
         self.reset()
@@ -387,7 +390,7 @@ class ActiveSetMPC(LinearMPCController):
         if code == 0:
             self._warm = 1
             # the force bound holds exactly at the optimum; the clip removes rounding (~1e-15 N)
-            u_cmd = np.clip(self._u_op + self._z[0] * self._u_scale, self.design.F_min, self.design.F_max)
+            u_cmd = np.clip(self._u_op + self._z[0] * self._u_scale, self.design.u_min, self.design.u_max)
             extras = {"iterations": iterations, "solver_status": "solved", "solver": self.solver_label,
                       "x_pred": x_pred, "slack_max": info.item(1), "violation_now": self._violation(y),
                       "active_rows": int(info[2])}
@@ -410,7 +413,7 @@ class ActiveSetMPC(LinearMPCController):
         last = self._last_input()
         if L.has_rate and last is not None:
             c = (last - self._u_op) / d.u_scale
-            lim = d.dF_max / d.u_scale
+            lim = d.du_max / d.u_scale
             l[L.row_rate(0)] = c - lim
             u[L.row_rate(0)] = c + lim
         q = qp.q0 + qp.q_ref.sum(axis=1) * r

@@ -58,24 +58,27 @@ class CvxpyMPC:
         # ---- decision variables ----
         X = cp.Variable((n_x, N + 1), name="x")
         U = cp.Variable((n_u, N), name="u")
-        n_s = len(d.soft_index)
+        n_s = len(d.constraints)
         Sg = cp.Variable((n_s, N), name="slack", nonneg=True) if n_s else None
         # ---- dynamics ----
         cons = [X[:, 0] == self.x0, X[:, 1:] == d.model.A @ X[:, :N] + d.model.B @ U]
         # ---- hard input bounds ----
         u_op = d.model.u_op.reshape(n_u, 1)
-        cons += [U + u_op <= d.F_max, U + u_op >= d.F_min]
-        if d.dF_max is not None:
+        cons += [U + u_op <= d.u_max, U + u_op >= d.u_min]
+        if d.du_max is not None:
             cons += [U[:, 0] >= self.u_lo, U[:, 0] <= self.u_hi]
             if N > 1:
-                cons += [cp.abs(U[:, 1:] - U[:, :-1]) <= d.dF_max]
-        # ---- soft state bounds ----
-        for r_, (i, b) in enumerate(zip(d.soft_index, d.soft_bound)):
-            xi = X[i, 1:]   # the deviation from the operating point
-            cons += [xi <= b * (1 + Sg[r_, :]), xi >= -b * (1 + Sg[r_, :])]
+                cons += [cp.abs(U[:, 1:] - U[:, :-1]) <= d.du_max]
+        # ---- bounded signals (deviations from their operating values), stages 1..N ----
+        for r_, c in enumerate(d.constraints):
+            s = c.c @ X[:, 1:] + c.d @ U   # x_k with u_{k−1}
+            w = c.width * Sg[r_, :] if c.soft else 0.0
+            if np.isfinite(c.upper):
+                cons += [s <= c.upper + w]
+            if np.isfinite(c.lower):
+                cons += [s >= c.lower - w]
         # ---- cost ----
-        e = np.zeros((n_x, 1))
-        e[d.position_index] = 1.0
+        e = d.reference_row().reshape(n_x, 1)
         Lq, Ls, Lr = _sqrt_psd(d.Q), _sqrt_psd(d.S), _sqrt_psd(d.R)
         dev = X - e @ cp.reshape(self.r, (1, 1), order="F") @ np.ones((1, N + 1))
         cost = cp.sum_squares(Lq @ dev[:, :N]) + cp.sum_squares(Ls @ dev[:, N]) + cp.sum_squares(Lr @ U)
@@ -92,13 +95,14 @@ class CvxpyMPC:
         :data:`CLARABEL_TIGHT` for Clarabel and the solver's defaults otherwise."""
         d = self.design
         self.x0.value = np.asarray(x, float) - d.model.x_op
-        self.r.value = 0.0 if reference is None else float(reference) - d.model.x_op[d.position_index]
+        self.r.value = 0.0 if reference is None or d.position_index is None else (
+            float(reference) - d.model.x_op[d.position_index])
         if u_prev is None:   # a window the force bounds already imply: inactive, well scaled
-            span = d.F_max - d.F_min
+            span = d.u_max - d.u_min
             self.u_lo.value, self.u_hi.value = np.full(d.n_u, -span), np.full(d.n_u, span)
         else:
             c = np.asarray(u_prev, float).reshape(-1) - d.model.u_op
-            self.u_lo.value, self.u_hi.value = c - d.dF_max, c + d.dF_max
+            self.u_lo.value, self.u_hi.value = c - d.du_max, c + d.du_max
         if solver_opts is None:
             solver_opts = CLARABEL_TIGHT if solver == "CLARABEL" else {}
         self.problem.solve(solver=solver, **solver_opts)
@@ -106,7 +110,7 @@ class CvxpyMPC:
         if self._U.value is None:
             nan = np.full
             return CvxpySolution(nan(d.n_u, np.nan), nan((d.horizon + 1, d.n_x), np.nan),
-                                 nan((d.horizon, d.n_u), np.nan), nan((d.horizon, len(d.soft_index)), np.nan), status)
+                                 nan((d.horizon, d.n_u), np.nan), nan((d.horizon, len(d.constraints)), np.nan), status)
         u_pred = self._U.value.T + d.model.u_op
         slack = self._S.value.T if self._S is not None else np.zeros((d.horizon, 0))
         return CvxpySolution(u=u_pred[0].copy(), x_pred=self._X.value.T + d.model.x_op, u_pred=u_pred,

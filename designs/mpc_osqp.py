@@ -203,7 +203,7 @@ class OsqpMPC(LinearMPCController):
             last = self._last_input()
             if last is not None:
                 c = (last - self._u_op) / self.design.u_scale
-                lim = self.design.dF_max / self.design.u_scale
+                lim = self.design.du_max / self.design.u_scale
                 l[self._row_rate0] = c - lim
                 u[self._row_rate0] = c + lim
         solver = self._solver

@@ -5,8 +5,8 @@ the nonlinear plant ẋ = f(x, u, p)::
 
     minimize   Σ_{k=0}^{N-1} (x_k − r)ᵀ Q (x_k − r) + (u_k − u_op)ᵀ R (u_k − u_op) + (x_N − r)ᵀ S (x_N − r)
              + Σ_{k=1}^{N} Σ_j  ρ₁ σ_{k,j} + ρ₂ σ_{k,j}²
-    subject to x_0 = x(t),  x_{k+1} = F(x_k, u_k),  F_min ≤ u_k ≤ F_max,
-               |u_k − u_{k−1}| ≤ dF_max,  u_{−1} = last applied force   (optional)
+    subject to x_0 = x(t),  x_{k+1} = F(x_k, u_k),  u_min ≤ u_k ≤ u_max,
+               |u_k − u_{k−1}| ≤ du_max,  u_{−1} = last applied force   (optional)
                |x_{k,j} − x_op,j| ≤ b_j (1 + σ_{k,j}),  σ ≥ 0  (soft: position, angle)
 
 with r the operating point x_op whose position entry is the setpoint. S is the DARE solution
@@ -34,7 +34,7 @@ from cosim.protocol import STATUS_OK, STATUS_OK_RETRY, ControlStep
 from designs.linear_model import discretize
 from designs.linearize import linearize
 from designs.native import quiet_c_output
-from designs.mpc import ANGLE_STATE, TRACK_STATE, MPCDesign, apply_failure_policy, check_failure_policy, mpc_design
+from designs.mpc import MPCDesign, apply_failure_policy, check_failure_policy, mpc_design
 from plants.casadi_model import NonlinearModel, rk4
 
 #: Solver choices. "sqp-<qp>" is CasADi's sqpmethod with that QP solver; "rti-<qp>" is the
@@ -116,6 +116,12 @@ class StageLayout:
         return idx
 
 
+def _own_sqp_bounds(design: MPCDesign) -> bool:
+    """Whether the condensed SQP of designs/nmpc_sqp.py takes the design's bounds: symmetric
+    soft bounds on states about the operating point (it has no rows for outputs or hard bounds)."""
+    return all(c.state_index is not None and c.soft and c.lower == -c.upper for c in design.constraints)
+
+
 class NonlinearMPC:
     """Nonlinear MPC (module docstring) as a cosim Controller.
 
@@ -126,13 +132,14 @@ class NonlinearMPC:
         the other inputs are held at 0
     dt : control period [s]
     horizon : N ≥ 1
-    Q : (n_x, n_x) PSD stage weight; R : (1, 1) positive weight [1/N²]
-    F_max : force bound [N]; |F| ≤ F_max hard
-    x_max, theta_max : soft bounds on |x| [m] and |θ| [rad] (None = unbounded)
+    Q : (n_x, n_x) PSD stage weight; R : (1, 1) positive weight [1/input unit²]
+    u_max : input bound [input unit]; |u| ≤ u_max hard
+    bounds : ``plants.problem.Bound`` on states or outputs of the model's linearization, soft
+        or hard, as in :func:`designs.mpc.mpc_design` (an output through its linearized C, D)
     solver : one of :data:`SOLVERS`; None (default): :data:`DEFAULT_SOLVER` when the model
         expands to SX (and slack_l2 > 0 if there are soft bounds), else :data:`FMU_SOLVER`
     on_failure : "raise", "hold_last" or "fallback_lqr" (u = −K x clipped, K of the DARE)
-    reference : cart-position setpoint [m] as a function of time [s], held over the horizon
+    reference : setpoint of ``reference_state`` as a function of time [s], held over the horizon
     substeps : RK4 steps per control interval
     slack_l1, slack_l2 : ρ₁, ρ₂ of the slack penalty, as in :func:`designs.mpc.mpc_design`
     hessian : for the SQP and RTI solvers, "exact" (default: Hessian of the Lagrangian) or
@@ -142,37 +149,35 @@ class NonlinearMPC:
         none); a step it rescues has status ``ok_retry`` (:data:`cosim.protocol.STATUS_OK_RETRY`).
         The default "sqp-osqp" is slower than HPIPM but converged on every hard state tried
         (far outside a soft bound) where HPIPM's line search stalled
-    dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = none), F_{−1} the last
-        applied force. The previous force is carried as an extra state, u_{k−1} = z_k,
+    du_max : hard bound on |u_k − u_{k−1}| [input unit per sample] (None = none), u_{−1} the
+        last applied input. The previous force is carried as an extra state, u_{k−1} = z_k,
         z_{k+1} = u_k, so the bound stays within one stage
     solver_options : extra options merged into the CasADi solver options (e.g. a tiny
         ``max_iter`` to force failures in tests)
-    x_op, u_op : operating point (default zeros: the cart-pole upright at rest), in the
-        model's state order and (1,) for the control input; the design linearizes there
-    track_state, angle_state : the states with the position and angle roles (default the
-        cart-pole's ``x``, ``theta``); ``x_max``, ``theta_max`` bound them about x_op
+    x_op, u_op : operating point (default zeros), in the model's state order and (1,) for the
+        control input; the design linearizes there
+    reference_state : the state a setpoint moves (default: the model's first state)
 
-    ``step(t, y)`` takes the full state (x, v, θ, ω) and returns a ControlStep with extras
+    ``step(t, y)`` takes the full state (the model's states) and returns a ControlStep with extras
     ``iterations``, ``solver_status``, ``x_pred`` (N+1, n_x), ``slack_max`` (largest predicted
     fractional violation) and ``violation_now``.
     """
 
-    def __init__(self, model: NonlinearModel, dt: float, horizon: int, Q, R, F_max: float,
-                 x_max: float | None = None, theta_max: float | None = None,
-                 solver: str | None = None, on_failure: str = "fallback_lqr",
+    def __init__(self, model: NonlinearModel, dt: float, horizon: int, Q, R, u_max: float,
+                 bounds=(), solver: str | None = None, on_failure: str = "fallback_lqr",
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
                  slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
-                 retry_solver: str | None = "sqp-osqp", dF_max: float | None = None,
+                 retry_solver: str | None = "sqp-osqp", du_max: float | None = None,
                  solver_options: dict | None = None, x_op=None, u_op=None,
-                 track_state: str = TRACK_STATE, angle_state: str | None = ANGLE_STATE) -> None:
+                 reference_state: str | None = None) -> None:
         if not isinstance(model, NonlinearModel):
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
         if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         lin_d = discretize(linearize(model, x_op=x_op, u_op=u_op, inputs=(model.control_input,)), float(dt))
-        design = mpc_design(lin_d, horizon, Q, R, F_max, x_max, theta_max, dF_max,
+        design = mpc_design(lin_d, horizon, Q, R, u_max, bounds=bounds, du_max=du_max,
                             control_input=model.control_input, slack_l1=slack_l1, slack_l2=slack_l2,
-                            track_state=track_state, angle_state=angle_state)
+                            reference_state=reference_state)
         self._init_from_design(model, design, solver, on_failure, reference, substeps, hessian,
                                retry_solver, solver_options)
 
@@ -198,8 +203,10 @@ class NonlinearMPC:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if solver is None:
-            # the own SQP needs C of the model and, with soft bounds, ρ₂ > 0 (its kernel's rows)
-            fits = _expands_to_sx(model.f) and (design.slack_l2 > 0 or not design.soft_index)
+            # the own SQP needs C of the model, bounds that are symmetric soft bounds on states
+            # (its kernel's rows) and, with them, ρ₂ > 0
+            fits = _expands_to_sx(model.f) and _own_sqp_bounds(design) and (
+                design.slack_l2 > 0 or not design.constraints)
             solver = DEFAULT_SOLVER if fits else FMU_SOLVER
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
@@ -212,15 +219,17 @@ class NonlinearMPC:
         self.design = design
         self.x_op = np.asarray(design.model.x_op, float)
         self.u_op = np.asarray(design.model.u_op, float).reshape(1)
-        self.track_state = design.track_state
+        # the state a setpoint moves; without one the reference is the operating point and any
+        # index serves (r = x_op there)
+        self._ipos = design.position_index if design.position_index is not None else 0
         self.hessian = hessian
         self.retry_solver = None if retry_solver == solver else retry_solver
         self.on_failure = check_failure_policy(on_failure)
         n_x = model.n_x
         self.model, self.dt, self.horizon = model, design.dt, design.horizon
-        self.Q, self.R, self.F_max, self.F_min = design.Q, design.R, design.F_max, design.F_min
-        self.dF_max = design.dF_max
-        self.soft_index, self.soft_bound = design.soft_index, design.soft_bound
+        self.Q, self.R, self.u_max, self.u_min = design.Q, design.R, design.u_max, design.u_min
+        self.du_max = design.du_max
+        self.constraints = design.constraints
         self.solver_name, self.reference, self.substeps = solver, reference, int(substeps)
         self.lqr = design.lqr
         self.S = design.S
@@ -228,13 +237,13 @@ class NonlinearMPC:
         self.u_scale = float(design.u_scale[0])
         slack_l1, slack_l2 = design.slack_l1, design.slack_l2
         self._n_plant = n_x
-        n_xa = n_x + (1 if self.dF_max is not None else 0)   # + previous force, scaled
-        self.layout = StageLayout(self.horizon, n_xa, 1, len(self.soft_index))
+        n_xa = n_x + (1 if self.du_max is not None else 0)   # + previous force, scaled
+        self.layout = StageLayout(self.horizon, n_xa, 1, len(self.constraints))
         self._build(float(slack_l1), float(slack_l2), solver_options or {})
         # the cold start's first guess: the linear MPC of the same design (not with ρ₂ = 0,
         # which the active-set kernel does not take)
         self._linear = None
-        if slack_l2 > 0 or not self.soft_index:
+        if slack_l2 > 0 or not self.constraints:
             from designs.mpc_active_set import ActiveSetMPC
 
             self._linear = ActiveSetMPC(design, reference=reference, on_failure="hold_last", retry=False)
@@ -250,8 +259,8 @@ class NonlinearMPC:
         L = self.layout
         N, n_s = L.horizon, L.n_soft
         n_x, n_xa = self._n_plant, L.n_x
-        rate = self.dF_max is not None
-        dFt = self.dF_max / self.u_scale if rate else 0.0
+        rate = self.du_max is not None
+        dut = self.du_max / self.u_scale if rate else 0.0
         xs, us = self.x_scale, self.u_scale
         p_vec = self.model.params.as_vector()
         n_in = self.model.n_u
@@ -272,16 +281,21 @@ class NonlinearMPC:
         w = ca.SX.sym("w", L.n_w)
         p = ca.SX.sym("p", 1)                  # r̃; x̃_0 = x̃(t) is fixed through its bounds
         r_t = p[0]
-        ipos = self.model.state_names.index(self.track_state)
-        e = ca.DM.zeros(n_x)
-        e[ipos] = 1.0
+        ipos = self._ipos
+        e = ca.DM(self.design.reference_row())
         xop_t = self.x_op / xs
         uop_t = float(self.u_op[0] / us)
         x_ref = ca.DM(xop_t) + e * (r_t - float(xop_t[ipos]))   # x_op with the position at r
         Qt = ca.DM(self.Q * np.outer(xs, xs))
         St = ca.DM(self.S * np.outer(xs, xs))
         Rt = float(self.R[0, 0] * us * us)
-        bt = [float(b / xs[i]) for i, b in zip(self.soft_index, self.soft_bound)]
+        # bounded signals: a state's row on x̃_{k+1} about x̃_op (bounds ÷ x_scale), an output's
+        # linearized row c·(x − x_op) + d·(u_k − u_op) (bounds ÷ its width); w̃ 0 when hard
+        rows = []
+        for c in self.constraints:
+            g_ = c.scale(xs)
+            w_ = c.width / g_ if c.soft else 0.0
+            rows.append((c, g_, float(c.lower / g_), float(c.upper / g_), float(w_)))
 
         # ---- cost, dynamics, constraints (stage by stage) ----
         J = 0
@@ -301,18 +315,24 @@ class NonlinearMPC:
             if n_s:
                 sk = w[L.slack(k + 1)]
                 J += rho1 * ca.sum1(sk) + rho2 * ca.sumsqr(sk)
-                for r_, i in enumerate(self.soft_index):
-                    g.append(xnext[i] - float(xop_t[i]) - bt[r_] * sk[r_])
+                for r_, (c, g_, lo_, hi_, w_) in enumerate(rows):
+                    if c.state_index is not None:
+                        i = c.state_index
+                        sig_k = xnext[i] - float(xop_t[i])
+                    else:
+                        sig_k = (ca.dot(ca.DM(c.c * xs), xnext - ca.DM(xop_t))
+                                 + float(c.d[0] * us) * (uk_[0] - uop_t)) / g_
+                    g.append(sig_k - w_ * sk[r_])
                     lbg.append(-np.inf)
-                    ubg.append(bt[r_])
-                    g.append(xnext[i] - float(xop_t[i]) + bt[r_] * sk[r_])
-                    lbg.append(-bt[r_])
+                    ubg.append(hi_)
+                    g.append(sig_k + w_ * sk[r_])
+                    lbg.append(lo_)
                     ubg.append(np.inf)
                     equality += [False, False]
             if rate:
                 g.append(uk_[0] - xa_k[n_x])
-                lbg.append(-dFt)
-                ubg.append(dFt)
+                lbg.append(-dut)
+                ubg.append(dut)
                 equality.append(False)
         devN = w[L.x(N)][:n_x] - x_ref
         J += ca.bilin(St, devN, devN)
@@ -320,12 +340,12 @@ class NonlinearMPC:
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._per_stage = len(lbg) // N
         self._row_rate0 = self._per_stage - 1 if rate else None
-        self._dFt = dFt
+        self._dut = dut
         lbw = np.full(L.n_w, -np.inf)
         ubw = np.full(L.n_w, np.inf)
         for k in range(N):
-            lbw[L.u(k)] = self.F_min / us
-            ubw[L.u(k)] = self.F_max / us
+            lbw[L.u(k)] = self.u_min / us
+            ubw[L.u(k)] = self.u_max / us
             if n_s:
                 lbw[L.slack(k + 1)] = 0.0
         self._lbw, self._ubw = lbw, ubw
@@ -353,8 +373,8 @@ class NonlinearMPC:
                              "for an FMU import use 'sqp-hpipm'")
         us = self.u_scale
         return CondensedSQP(self._F, self.design, np.asarray(Qt), np.asarray(St), Rt, np.asarray(xop_t),
-                            uop_t, ipos, self.F_min / us, self.F_max / us,
-                            None if self.dF_max is None else self.dF_max / us, **extra)
+                            uop_t, ipos, self.u_min / us, self.u_max / us,
+                            None if self.du_max is None else self.du_max / us, **extra)
 
     def _make_solver(self, name: str, extra: dict) -> ca.Function:
         """The CasADi solver ``name`` (one of :data:`SOLVERS`) on the NLP built by ``_build``."""
@@ -413,7 +433,7 @@ class NonlinearMPC:
         if x.shape != (self._n_plant,) or not np.all(np.isfinite(x)):
             return self._failure(t0, x, "non-finite state", -1)
         r = 0.0 if self.reference is None else float(self.reference(t))
-        ipos = self.model.state_names.index(self.track_state)
+        ipos = self._ipos
         if self.reference is None:
             r = float(self.x_op[ipos])
         p = r / self.x_scale[ipos]
@@ -451,7 +471,7 @@ class NonlinearMPC:
             known = last is not None
             xt0 = np.append(xt0, last[0] / self.u_scale if known else 0.0)
             # no previous force yet: a window the force bounds already imply (finite, inactive)
-            window = self._dFt if known else (self.F_max - self.F_min) / self.u_scale
+            window = self._dut if known else (self.u_max - self.u_min) / self.u_scale
             lbg[self._row_rate0] = -window
             ubg[self._row_rate0] = window
         lbw, ubw = self._lbw, self._ubw
@@ -496,7 +516,7 @@ class NonlinearMPC:
             # the previous moves one stage on; the freed last one from the LQR law at the
             # predicted terminal state (the terminal cost is its value function)
             tail = self.u_op[0] / self.u_scale - self._K_scaled @ (self._x_moves[-1] - self.x_op / self.x_scale)
-            guess = np.concatenate([self._u_moves[1:], np.clip(tail, self.F_min / self.u_scale, self.F_max / self.u_scale)])
+            guess = np.concatenate([self._u_moves[1:], np.clip(tail, self.u_min / self.u_scale, self.u_max / self.u_scale)])
             res = sqp.solve(xt0, r_t, guess, ut_last, shifted_duals=True)
         else:
             guess = self._linear_moves(t, x)
@@ -569,8 +589,8 @@ class NonlinearMPC:
             for k in range(self.horizon):
                 w0[L.u(k)] = u[k]
                 if L.n_soft:
-                    xk = s.extras["x_pred"][k + 1]
-                    w0[L.slack(k + 1)] = np.maximum(np.abs(xk[list(self.soft_index)]) / self.soft_bound - 1.0, 0.0)
+                    dx = s.extras["x_pred"][k + 1] - self.x_op
+                    w0[L.slack(k + 1)] = [c.excess(float(c.c @ dx)) for c in self.constraints]
             return w0
         for k in range(self.horizon + 1):
             w0[L.x(k)] = xt0
@@ -645,10 +665,9 @@ class NonlinearMPC:
         return out
 
     def _violation(self, x: np.ndarray) -> float:
-        if not self.soft_index:
-            return 0.0
-        dev = x[list(self.soft_index)] - self.x_op[list(self.soft_index)]
-        return float(max(0.0, np.max(np.abs(dev) / self.soft_bound - 1.0)))
+        """The largest excess of a bounded signal at the measured state, in units of its width."""
+        dx = x - self.x_op
+        return float(max([0.0] + [c.excess(float(c.c @ dx)) for c in self.constraints]))
 
     def _failure(self, t0: float, x: np.ndarray, status: str, iterations: int) -> ControlStep:
         extras = {"iterations": int(iterations), "solver_status": status, "solver": "none",
@@ -656,7 +675,7 @@ class NonlinearMPC:
                   "slack_max": float("nan"), "violation_now": float("nan")}
         x0 = x if x.shape == (self._n_plant,) else np.full(self._n_plant, np.nan)
         return apply_failure_policy(
-            self.on_failure, status, x0 - self.x_op, self.lqr.K, self.u_op, self.F_min, self.F_max,
+            self.on_failure, status, x0 - self.x_op, self.lqr.K, self.u_op, self.u_min, self.u_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
 
 

@@ -100,7 +100,7 @@ class CondensedSQP:
     Qt, St : (n_x, n_x) scaled stage and terminal weights; Rt : scaled input weight
     xop_t : scaled operating point (n_x,); uop_t : scaled operating input
     ipos : index of the position state (the reference moves it)
-    ut_min, ut_max : scaled input bounds; dFt : scaled rate bound or None
+    ut_min, ut_max : scaled input bounds; dut : scaled rate bound or None
     tol_step : a full step this short (scaled moves) ends the solve
     max_iter : QPs per solve before it is reported as failed
     kernel_tol : the QP kernel's tolerance on a row's violation (scaled units)
@@ -110,7 +110,7 @@ class CondensedSQP:
     """
 
     def __init__(self, F: ca.Function, design, Qt, St, Rt: float, xop_t, uop_t: float, ipos: int,
-                 ut_min: float, ut_max: float, dFt: float | None, *, tol_step: float = TOL_STEP,
+                 ut_min: float, ut_max: float, dut: float | None, *, tol_step: float = TOL_STEP,
                  max_iter: int = MAX_ITER, kernel_tol: float = 1e-10) -> None:
         if not (isinstance(tol_step, (int, float)) and math.isfinite(tol_step) and tol_step > 0):
             raise ValueError(f"tol_step must be a positive number, got {tol_step!r}")
@@ -123,7 +123,7 @@ class CondensedSQP:
         self.uop_t = float(uop_t)
         self.ipos = int(ipos)
         self.ut_min, self.ut_max = float(ut_min), float(ut_max)
-        self.dFt = dFt
+        self.dut = dut
         self.tol_step, self.max_iter = float(tol_step), int(max_iter)
         self.soft = np.asarray(design.soft_index, dtype=int)
         self.n_s = n_s = self.soft.size
@@ -176,7 +176,7 @@ class CondensedSQP:
     def _build_condensing(self) -> None:
         """Buffers and ctypes argument lists of designs/csrc/nmpc_condense.c, set up once."""
         N, n, n_s, m = self.N, self.n, self.n_s, self.m
-        rate = self.dFt is not None
+        rate = self.dut is not None
         r = N + (N if rate else 0) + N * n_s              # distinct rows: I, D, soft (Js)
         V = np.zeros((r, N))
         V[:N] = np.eye(N)
@@ -370,7 +370,7 @@ class CondensedSQP:
         if self._have_duals:
             warm = 1 if shifted_duals and not self._duals_own else 2
         self._duals_own = False
-        w_add = self._w_on.ctypes.data if (self.dFt is None or ut_last is not None) else self._w_first.ctypes.data
+        w_add = self._w_on.ctypes.data if (self.dut is None or ut_last is not None) else self._w_first.ctypes.data
         status = "Maximum_Iterations_Exceeded"
         it = 0
         merit_u = None
@@ -495,10 +495,10 @@ class CondensedSQP:
     def _rows_rhs(self, u: np.ndarray, s: np.ndarray, ut_last: float | None) -> np.ndarray:
         """h of the rows c_iᵀd ≤ h_i + e_iσ_i linearized at ũ (block order of condense())."""
         parts = [self.ut_max - u, u - self.ut_min]
-        if self.dFt is not None:
+        if self.dut is not None:
             prev = np.concatenate([[0.0 if ut_last is None else ut_last], u[:-1]])
             du = u - prev
-            parts += [self.dFt - du, self.dFt + du]
+            parts += [self.dut - du, self.dut + du]
         if self.n_s:
             flat = s.reshape(-1)
             b = np.tile(self.bt, self.N)

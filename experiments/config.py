@@ -28,6 +28,8 @@ from experiments.limits import check_limits, check_parameter_values
 from experiments.metrics import VIOLATION_RTOL
 from experiments.registry import KINDS, ParamSpec
 from experiments.requirements import Requirements, parse_requirements
+from experiments.resolve import resolve_operating_point
+from plants.interface import cartpole_layout
 
 #: Keys allowed at each level of an experiment file.
 TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "delay_periods",
@@ -36,7 +38,8 @@ TOP_KEYS = ("name", "question", "duration", "control_period", "comm_step", "dela
 PLANT_KEYS = ("fmu", "states", "input", "disturbance_inputs", "parameters", "safe_set", "position", "angle",
               "measured", "operating_point")
 DESIGN_KEYS = ("model", "parameters")
-CONSTRAINT_KEYS = ("force", "track", "angle", "rate", "violation_tolerance")
+CONSTRAINT_KEYS = ("force", "track", "angle", "rate", "violation_tolerance", "bounds")
+BOUND_KEYS = ("min", "max", "soft")
 COST_KEYS = ("Q", "R", "max")
 SETTLING_KEYS = ("band", "x_abs", "theta_abs", "final_window")
 SCENARIO_KEYS = ("name", "x0", "setpoints", "disturbances", "noise", "plant_parameters")
@@ -61,8 +64,6 @@ COUPLINGS = ("controller-first", "jacobi")
 #: The CartPole FMU's parameters and the CasADi twin's: only these can feed design.model = "casadi".
 CARTPOLE_PARAMS = ("M", "m", "l", "J", "b_cart", "b_pole", "g")
 
-#: Largest max_i |ẋ_i| [state units/s] accepted at the operating point after the trim solve.
-TRIM_TOLERANCE = 1e-6
 #: Default [cost] Q of a plant with the cart-pole's layout (Bryson: 0.5 m, 2 m/s, 0.1 rad, 1 rad/s).
 CARTPOLE_Q = (4.0, 0.25, 100.0, 1.0)
 #: Longest experiment name [bytes of UTF-8]: ``.<name>.html.tmp`` must fit a 255-byte file name.
@@ -87,7 +88,8 @@ class PlantConfig:
     position, angle : the states with these roles (None when the plant has none)
     measured : what partial-measurement controllers read (FMU outputs or states)
     operating_point : value of every state at the operating point (absolute FMU values)
-    u_op : control input at the operating point (the trim solve's, unless given); () without input
+    u_op : control input at the operating point (the trim solve's, unless given: ``u_op_given``);
+        () without input
     trim_residual : max |ẋ| at the operating point (None when the FMU has no Model Exchange)
     fmu_outputs : the FMU's real outputs (what ``measured`` may name besides states)
     fmu_directional : whether the FMU's Model Exchange provides directional derivatives
@@ -112,6 +114,7 @@ class PlantConfig:
     fmu_directional: bool = False
     fmu_model_exchange: bool = False
     fmu_continuous_states: tuple[str, ...] = ()
+    u_op_given: bool = False
 
     def op(self, state: str) -> float:
         """Operating value of ``state``."""
@@ -132,16 +135,34 @@ class DesignConfig:
 
 @dataclass(frozen=True)
 class Constraints:
-    """Limits (None = none). force: |u| of the control input in its own unit (N for the
-    cart-pole, V for a motor): actuator saturation and the MPC bound; track: |position − op|;
-    angle: |angle − op|; rate: actuator rate limit [input unit/s]; violation_tolerance:
-    relative tolerance of the violation metrics (|s| > (1 + tol) · limit violates)."""
+    """Limits (None = none). force: |u| of the control input in its own unit (a force, a
+    voltage, ...): actuator saturation and the MPC bound; track: |position − op|; angle:
+    |angle − op|; rate: actuator rate limit [input unit/s]; violation_tolerance: relative
+    tolerance of the violation metrics (|s| > (1 + tol) · limit violates); bounds: the
+    ``[constraints.bounds]`` table, variable -> {"min", "max", "soft"} in absolute values of
+    the variable's unit (``plants.problem.Bound``; the shorthands force, track, angle are
+    bounds too)."""
 
     force: float | None = None
     track: float | None = None
     angle: float | None = None
     rate: float | None = None
     violation_tolerance: float = VIOLATION_RTOL
+    bounds: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: MappingProxyType({}))
+
+    def u_max(self, control_input: str | None) -> float | None:
+        """|u| ≤ u_max of the control input: the ``force`` shorthand or the input's bound."""
+        if self.force is not None:
+            return self.force
+        spec = self.bounds.get(control_input) if control_input is not None else None
+        return None if spec is None else spec["max"]
+
+    def limits(self) -> dict[str, float | None]:
+        """{metric stem: limit} of every bound (None: the shorthand is not set): what the
+        violation columns and the requirements on them refer to."""
+        out = {"force": self.force, "track": self.track, "angle": self.angle}
+        out.update({name: spec.get("max", spec.get("min")) for name, spec in self.bounds.items()})
+        return out
 
 
 @dataclass(frozen=True)
@@ -282,8 +303,11 @@ def _plant_dict(p: PlantConfig) -> dict:
 
 
 def _constraints_dict(c: Constraints) -> dict:
-    return {"force": c.force, "track": c.track, "angle": c.angle, "rate": c.rate,
-            "violation_tolerance": c.violation_tolerance}
+    out = {"force": c.force, "track": c.track, "angle": c.angle, "rate": c.rate,
+           "violation_tolerance": c.violation_tolerance}
+    if c.bounds:   # only when given: a file without bounds keeps its resolved runs (and cache keys)
+        out["bounds"] = thaw(c.bounds)
+    return out
 
 
 def _settling_dict(s: SettlingConfig) -> dict:
@@ -405,7 +429,8 @@ def load_experiment(path: str | os.PathLike, root: str | os.PathLike | None = No
     except OSError as exc:
         raise ConfigError(f"{file}: <file>: cannot be read ({exc.strerror or exc}); "
                           "allowed: a readable TOML file") from None
-    return parse_experiment(data, file, Path.cwd() if root is None else Path(root))
+    config = parse_experiment(data, file, Path.cwd() if root is None else Path(root))
+    return resolve_operating_point(config)
 
 
 def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
@@ -453,8 +478,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
     # the FMU's declared ranges first: the operating point below evaluates the FMU with them
     check_parameter_values(plant.fmu, [("plant.parameters", plant.parameters),
                                        ("design.parameters", design.parameters)], top.fail)
-    plant = _operating_point(top, plant, fmu_vars)
-    constraints = _parse_constraints(top)
+    constraints = _parse_constraints(top, plant, fmu_vars)
     cost = _parse_cost(top, plant)
     settling = _parse_settling(top)
     controllers = _parse_controllers(top, plant, design, constraints)
@@ -466,7 +490,7 @@ def parse_experiment(data: dict, file: str, root: Path) -> ExperimentConfig:
         comm_step=comm, delay_periods=delay, on_controller_error=on_error, seeds=tuple(seeds), plant=plant, design=design,
         constraints=constraints, cost=cost, settling=settling, controllers=controllers,
         scenarios=scenarios, sweep=sweep, coupling=coupling,
-        requirements=parse_requirements(top.table("requirements"), _constraints_dict(constraints)),
+        requirements=parse_requirements(top.table("requirements"), constraints.limits()),
     )
     if sweep is not None:
         _check_sweep_paths(top, config)
@@ -549,8 +573,8 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
         if k not in states:
             st.fail(st.key(k), _not_in(fv, k, "one of plant.states"), ", ".join(states))
         safe[k] = check_number(st, st.key(k), v, positive=True)
-    if not st.data and roles["angle"] is not None:
-        safe = {roles["angle"]: math.pi / 2}
+    if not t.has("safe_set") and roles["angle"] is not None:
+        safe = {roles["angle"]: math.pi / 2}   # an explicitly empty [plant.safe_set] means none
     ot = t.table("operating_point")
     op_names = states + ((inp,) if inp is not None else ())
     op = {}
@@ -564,6 +588,7 @@ def _parse_plant(top: Table, root: Path) -> tuple[PlantConfig, FmuVariables]:
                        safe_set=freeze(safe), position=roles["position"], angle=roles["angle"],
                        measured=tuple(measured), operating_point=freeze({s: op.get(s, 0.0) for s in states}),
                        u_op=u_given if u_given is not None else (() if inp is None else (0.0,)),
+                       u_op_given=u_given is not None,
                        trim_residual=None, fmu_outputs=fv.outputs, fmu_directional=fv.directional,
                        fmu_model_exchange=fv.model_exchange, fmu_continuous_states=fv.continuous_states), fv
 
@@ -589,34 +614,6 @@ def _by_element(t: Table, fv: FmuVariables, states: tuple[str, ...]) -> list[tup
     return out
 
 
-def _operating_point(top: Table, plant: PlantConfig, fv: FmuVariables) -> PlantConfig:
-    """Trim: u_op = argmin ‖f(x_op, u)‖ (unless [plant.operating_point] gives the input), checked
-    to be an equilibrium within :data:`TRIM_TOLERANCE`. Needs Model Exchange and ``states``
-    equal to the FMU's continuous states; otherwise the operating point is taken as given."""
-    from dataclasses import replace
-
-    if not fv.model_exchange or sorted(plant.states) != sorted(fv.continuous_states):
-        return plant
-    from designs.linearize import trim_fmu
-
-    given = plant.input is not None and plant.input in top.table("plant").table("operating_point").data
-    inputs = () if plant.input is None else (plant.input,)
-    x_op = [plant.op(s) for s in plant.states]
-    where = "plant.operating_point"
-    try:
-        u_op, residual, worst = trim_fmu(plant.fmu, plant.states, inputs, x_op, plant.parameters,
-                                         u_guess=plant.u_op, solve=not given)
-    except Exception as exc:  # noqa: BLE001 -- an FMU that refuses: reported as a bad file
-        top.fail(where, f"cannot evaluate the FMU's derivatives there ({type(exc).__name__}: {exc})",
-                 "an operating point the FMU accepts")
-    if not residual <= TRIM_TOLERANCE:
-        how = (f"at the given {plant.input} = {plant.u_op[0]!r}" if given else
-               f"after the trim solve for {', '.join(inputs)}" if inputs else "(the plant has no input)")
-        top.fail(where, f"is not an equilibrium: max |der| = {residual:.6g} (der({worst})) {how}",
-                 f"values of plant.states where f(x_op, u_op) = 0 within {TRIM_TOLERANCE:g}")
-    return replace(plant, u_op=tuple(float(v) for v in u_op), trim_residual=residual)
-
-
 def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignConfig:
     t = top.table("design")
     t.check_keys(DESIGN_KEYS)
@@ -640,11 +637,59 @@ def _parse_design(top: Table, plant: PlantConfig, fv: FmuVariables) -> DesignCon
     return DesignConfig(model=model, parameters=freeze(params))
 
 
-def _parse_constraints(top: Table) -> Constraints:
+def _parse_constraints(top: Table, plant: PlantConfig, fv: FmuVariables) -> Constraints:
     t = top.table("constraints")
     t.check_keys(CONSTRAINT_KEYS)
-    limits = {k: t.number(k, None, positive=True) for k in CONSTRAINT_KEYS if k != "violation_tolerance"}
-    return Constraints(**limits, violation_tolerance=t.number("violation_tolerance", VIOLATION_RTOL, nonneg=True))
+    limits = {k: t.number(k, None, positive=True) for k in ("force", "track", "angle", "rate")}
+    bounds = _parse_bounds(t, plant, fv, limits)
+    return Constraints(**limits, violation_tolerance=t.number("violation_tolerance", VIOLATION_RTOL, nonneg=True),
+                       bounds=freeze(bounds))
+
+
+def _parse_bounds(t: Table, plant: PlantConfig, fv: FmuVariables, limits: dict) -> dict[str, dict]:
+    """``[constraints.bounds]``: variable = {min, max, soft}, absolute values in the variable's
+    unit, on a state, an FMU output or the control input (hard, and symmetric like ``force``)."""
+    bt = t.table("bounds")
+    allowed = plant.states + tuple(n for n in fv.outputs if n not in plant.states) + (
+        (plant.input,) if plant.input else ())
+    shorthand = {"force": plant.input, "track": plant.position, "angle": plant.angle}
+    out = {}
+    for var, spec in bt.data.items():
+        path = f"{bt.key('')[:-1]}.{var!r}" if "." in var or "[" in var else bt.key(var)
+        if var not in allowed:
+            bt.fail(path, _not_in(fv, var, "a state, an output or the input of the plant"), ", ".join(allowed))
+        if not isinstance(spec, dict) or not spec:
+            bt.fail(path, f"must be a table {{ min = ..., max = ..., soft = ... }}, got {spec!r}",
+                    "e.g. { min = -8.0, max = 8.0 } (absolute values in the variable's unit)")
+        for k in spec:
+            if k not in BOUND_KEYS:
+                bt.fail(f"{path}.{k}", "unknown key", ", ".join(BOUND_KEYS))
+        for key, role_var in shorthand.items():
+            if role_var == var and limits[key] is not None:
+                bt.fail(path, f"bounds {var!r}, which constraints.{key} bounds already",
+                        f"either constraints.{key} or a bound on {var!r}")
+        entry = {}
+        for k in ("min", "max"):
+            if k in spec:
+                entry[k] = check_number(bt, f"{path}.{k}", spec[k])
+        if not entry:
+            bt.fail(path, "gives neither min nor max", "min and/or max (absolute values in the variable's unit)")
+        if "min" in entry and "max" in entry and not entry["min"] < entry["max"]:
+            bt.fail(path, f"min {entry['min']!r} is not below max {entry['max']!r}", "min < max")
+        soft = spec.get("soft", var != plant.input)
+        if not isinstance(soft, bool):
+            bt.fail(f"{path}.soft", f"must be a boolean, got {soft!r}", "true (soft, the default for states and outputs) "
+                    "or false (hard)")
+        if var == plant.input:
+            if soft:
+                bt.fail(f"{path}.soft", "the control input's bound is the actuator's saturation, a hard bound",
+                        "soft = false (or no soft key) on the input")
+            if entry.get("min") is None or entry.get("max") is None or entry["min"] != -entry["max"]:
+                bt.fail(path, f"the input's bound must be symmetric about 0 (|{var}| <= max), got {spec!r}",
+                        f"{{ min = -b, max = b }}, or constraints.force = b")
+        entry["soft"] = soft
+        out[var] = entry
+    return out
 
 
 def _parse_cost(top: Table, plant: PlantConfig) -> CostConfig:
@@ -661,7 +706,7 @@ def _parse_cost(top: Table, plant: PlantConfig) -> CostConfig:
         t.fail(t.key("Q"), "given together with [cost.max]", "either Q or [cost.max] (Bryson: Q_ii = 1/max_i²)")
     if maxima and plant.input in maxima and t.has("R"):
         t.fail(t.key("R"), f"given together with cost.max.{plant.input}", "either R or the input's maximum")
-    cartpole = (len(plant.states) == 4 and plant.position == plant.states[0] and plant.angle == plant.states[2])
+    cartpole = cartpole_layout(plant.states, plant.position, plant.angle, [plant.op(s) for s in plant.states])
     if maxima:
         Q_raw = {s: 1.0 / maxima[s] ** 2 for s in plant.states if s in maxima}
     else:
@@ -886,6 +931,15 @@ def base_run(config: ExperimentConfig, controller: ControllerConfig, scenario: S
         "seed": seed,
         "sweep": {"index": 0, "values": {}},
     }
+
+
+def experiment_problem(config: ExperimentConfig):
+    """The :class:`plants.problem.Problem` of the experiment's first run (the names, units and
+    bounds every run of it shares; a sweep may move a bound's value, never its name)."""
+    from plants.problem import problem_from_run
+
+    run = base_run(config, config.controllers[0], config.scenarios[0], config.seeds[0])
+    return problem_from_run(run, config.plant.fmu)
 
 
 def apply_path(run: dict, path: str, value: float) -> None:

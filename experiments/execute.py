@@ -18,15 +18,32 @@ import numpy as np
 
 from experiments.capture import captured_output
 from experiments.failures import classify_exception, classify_reason
-from experiments.metrics import (
-    VIOLATION_RTOL, MetricSettings, compute_metrics, failed_metrics, setpoint_values,
-)
+from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
 from experiments.registry import KINDS, DesignContext
+from plants.problem import problem_from_run
+
+
+class MeasuredPrefix:
+    """A controller that reads the first ``n`` of the plant's recorded outputs: the plant also
+    records bounded outputs the controller does not measure (for their violation metrics)."""
+
+    def __init__(self, controller, n: int) -> None:
+        self.inner, self.n = controller, int(n)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, t: float, y):
+        return self.inner.step(t, y[: self.n])
+
+    def observe_applied(self, t: float, u_applied) -> None:
+        observe = getattr(self.inner, "observe_applied", None)
+        if observe is not None:
+            observe(t, u_applied)
 
 #: FmuPlant instances of this worker process, by (fmu path, names): extracted once, reset per run.
 _PLANTS: dict[tuple, Any] = {}
 _CLOSE_AT_EXIT: list = []   # the exit finalizer of this process, once registered
-_UNITS: dict[str, dict[str, str]] = {}   # units of each FMU's variables, by path
 
 
 def close_plants() -> None:
@@ -44,36 +61,22 @@ def close_plants() -> None:
             pass
 
 
-def plant_interface(run: dict, fmu_path: str):
-    """The :class:`plants.interface.PlantInterface` of a resolved run (units from the FMU)."""
-    from plants.interface import PlantInterface, fmu_units
-
-    p = run["plant"]
-    if fmu_path not in _UNITS:
-        _UNITS[fmu_path] = fmu_units(fmu_path)
-    names = set(p["states"]) | set(p["measured"]) | set(p["disturbance_inputs"]) | {p["input"]}
-    return PlantInterface(
-        states=tuple(p["states"]), inputs=() if p["input"] is None else (p["input"],),
-        disturbance_inputs=tuple(p["disturbance_inputs"]), measured=tuple(p["measured"]),
-        units={n: u for n, u in _UNITS[fmu_path].items() if n in names},
-        x_op=tuple(p["operating_point"][s] for s in p["states"]), u_op=tuple(p["u_op"]),
-        position=p["position"], angle=p["angle"], safe_set=p["safe_set"], trim_residual=p["trim_residual"],
-    )
-
-
-def metric_settings(run: dict) -> MetricSettings:
-    """The :class:`MetricSettings` of a resolved run description."""
-    c, st, p = run["constraints"], run["settling"], run["plant"]
+def metric_settings(run: dict, problem=None) -> MetricSettings:
+    """The :class:`MetricSettings` of a resolved run: its problem (``problem``, else the run's own,
+    :func:`plants.problem.problem_from_run`) and the settling rules of the file."""
+    st = run["settling"]
+    if problem is None:
+        problem = problem_from_run(run, run_fmu_path(run))
     return MetricSettings(
-        states=tuple(p["states"]), control_input=p["input"],
-        control_period=run["control_period"], force_limit=c["force"], track_limit=c["track"],
-        angle_limit=c["angle"], Q=tuple(tuple(r) for r in run["cost"]["Q"]),
-        R=float(run["cost"]["R"][0][0]),
+        problem=problem, control_period=run["control_period"],
         setpoints=tuple((float(a), float(b)) for a, b in run["scenario"]["setpoints"]),
         band=st["band"], x_abs=st["x_abs"], theta_abs=st["theta_abs"], final_window=st["final_window"],
-        position=p["position"], angle=p["angle"], x_op=tuple(p["operating_point"][s] for s in p["states"]),
-        violation_tolerance=c.get("violation_tolerance", VIOLATION_RTOL),
     )
+
+
+def run_fmu_path(run: dict) -> str:
+    """The plant FMU of a resolved run, as a path from the working directory."""
+    return str(run["plant"]["fmu"])
 
 
 def reference_function(setpoints, before: float = 0.0):
@@ -97,7 +100,8 @@ def design_context(run: dict, fmu_path: str, linear: bool = True) -> DesignConte
     from designs import discretize, linearize, linearize_fmu
 
     design = run["design"]
-    iface = plant_interface(run, fmu_path)
+    problem = problem_from_run(run, fmu_path)
+    iface = problem.plant
     nonlinear = None
     if design["model"] == "casadi":
         # The twin's states are the cart-pole's (position, velocity, angle, rate): plant.states
@@ -108,7 +112,8 @@ def design_context(run: dict, fmu_path: str, linear: bool = True) -> DesignConte
         lin = linearize(nonlinear, x_op=iface.x_op, u_op=iface.u_op, inputs=(nonlinear.control_input,))
         lin = replace(lin, state_names=iface.states, input_names=iface.inputs, output_names=iface.states)
     else:
-        extra = tuple(m for m in iface.measured if m not in iface.states)
+        extra = tuple(dict.fromkeys(m for m in iface.measured + problem.monitored_outputs()
+                                    if m not in iface.states))
         try:
             lin = linearize_fmu(fmu_path, states=iface.states, inputs=iface.inputs, outputs=iface.states + extra,
                                 parameters=design["parameters"], x_op=iface.x_op, u_op=iface.u_op)
@@ -116,12 +121,9 @@ def design_context(run: dict, fmu_path: str, linear: bool = True) -> DesignConte
             if linear:
                 raise
             lin = None   # no Model Exchange, or states that are not the FMU's: nothing to design on
-    c = run["constraints"]
     return DesignContext(
         linear=lin, linear_d=None if lin is None else discretize(lin, run["control_period"]), nonlinear=nonlinear,
-        control_period=run["control_period"], Q=np.asarray(run["cost"]["Q"], dtype=float),
-        R=np.asarray(run["cost"]["R"], dtype=float), force=c["force"], track=c["track"],
-        angle=c["angle"], rate=c["rate"], plant=iface, fmu_path=fmu_path,
+        control_period=run["control_period"], problem=problem, fmu_path=fmu_path,
         design_parameters=dict(design["parameters"]),
         reference=reference_function(run["scenario"]["setpoints"],
                                      before=iface.op(iface.position) if iface.position else 0.0),
@@ -140,10 +142,10 @@ def _plant(run: dict, fmu_path: str, iface, outputs: tuple[str, ...]):
     return _PLANTS[key]
 
 
-def _signals(run: dict, iface, outputs: tuple[str, ...]):
+def _signals(run: dict, problem, outputs: tuple[str, ...]):
     from cosim import Pulse, SampledNoise, Signals, Sine, Step
 
-    sc, c = run["scenario"], run["constraints"]
+    sc = run["scenario"]
     profiles: dict[str, list] = {}
     for d in sc["disturbances"]:
         kind = d["kind"]
@@ -158,9 +160,9 @@ def _signals(run: dict, iface, outputs: tuple[str, ...]):
             prof = SampledNoise(std=d["std"], period=d.get("period", run["comm_step"]), start=d.get("start", 0.0))
         profiles.setdefault(d["input"], []).append(prof)
     noise = {k: v for k, v in sc["noise"].items() if k in outputs and v > 0}
-    return Signals(noise_std=noise, seed=run["seed"], disturbances=profiles, u_max=c["force"],
-                   rate_limit=c["rate"], delay_periods=run["delay_periods"],
-                   safe_set=iface.safe_bounds())
+    return Signals(noise_std=noise, seed=run["seed"], disturbances=profiles, u_max=problem.u_max,
+                   rate_limit=problem.rate, delay_periods=run["delay_periods"],
+                   safe_set=problem.plant.safe_bounds())
 
 
 def execute_run(task: dict) -> dict:
@@ -189,33 +191,36 @@ def _execute_run(task: dict) -> dict:
     traj = None
     roles: dict = {}
     try:
-        iface = plant_interface(run, task["fmu_path"])
-        roles = {r: iface.deviation_label(getattr(iface, r)) for r in ("position", "angle") if getattr(iface, r)}
         ctl = run["controller"]
         ctx = design_context(run, task["fmu_path"], linear=KINDS[ctl["kind"]].linear_model)
+        problem = ctx.problem
+        iface = problem.plant
+        roles = {r: iface.deviation_label(getattr(iface, r)) for r in ("position", "angle") if getattr(iface, r)}
         built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
         design_info = {"kind": ctl["kind"], **built.design}
-        iface = ctx.plant
         states = iface.states
         outputs = tuple(built.measured)
-        plant = _plant(run, task["fmu_path"], iface, outputs)
+        monitored = tuple(m for m in problem.monitored_outputs() if m not in outputs)
+        plant = _plant(run, task["fmu_path"], iface, outputs + monitored)
+        controller = built.controller if not monitored else MeasuredPrefix(built.controller, len(outputs))
         schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
                             comm_step=run["comm_step"])
         x0 = [run["scenario"]["x0"][s] for s in states]
         traj = run_closed_loop(
-            plant, built.controller, schedule, _signals(run, iface, outputs), x0=x0,
+            plant, controller, schedule, _signals(run, problem, outputs + monitored), x0=x0,
             parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
             on_controller_error=run["on_controller_error"],
             coupling=run.get("coupling", "controller-first"),
             meta={"experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
                   "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
-                  "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": iface.as_dict()},
+                  "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": iface.as_dict(),
+                  **({"bounds": [b.as_dict() for b in problem.bounds]} if problem.bounds else {})},
         )
-        metrics = compute_metrics(traj, metric_settings(run))
+        metrics = compute_metrics(traj, metric_settings(run, problem))
         success, reason = bool(traj.success), str(traj.failure_reason)
         failure_class = classify_reason(success, reason)
     except Exception as exc:  # a design that cannot be made, a bad combination, memory, ...
-        metrics = failed_metrics()
+        metrics = failed_metrics(tuple(run["constraints"].get("bounds") or ()))
         success = False
         reason = f"setup_error: {type(exc).__name__}: {exc}"
         failure_class = classify_exception(exc)

@@ -8,21 +8,25 @@ Conventions shared by all metrics
 * Time integrals use the rectangle rule on the communication grid,
   ``∫ g dt ≈ Σ_{k=0}^{K-2} g(t_k) (t_{k+1} − t_k)``: exact for the zero-order-held force, a
   first-order approximation for the states (the grid is the FMU communication step).
-* "Force" is the control input the plant received (``Trajectory.u``, after saturation, rate
-  limit and delay) unless the definition says *commanded* (``Trajectory.u_cmd``).
-* The plant is read by role (``MetricSettings.position``, ``.angle``: FMU state names from the
-  plant description) and measured from the operating point ``x_op``: "x" below is the
-  position, "θ" the angle minus its operating value (e.g. revolute.phi − π), "F" the control
-  input in its own unit. A metric of a role the plant does not have is NaN.
-* The cart reference r(t) is the scenario's piecewise-constant setpoint (the position's
-  operating value, 0 for the cart-pole, before the first step), so every controller is judged
-  against the same reference.
+* "The input" u is the control input the plant received (``Trajectory.u``, after saturation,
+  rate limit and delay) unless the definition says *commanded* (``Trajectory.u_cmd``).
+* The plant is read by role and by name through the run's :class:`plants.problem.Problem`
+  (``MetricSettings.problem``) and measured from the operating point: "x" below is the
+  position role, "θ" the angle role minus its operating value (e.g. revolute.phi − π), "u"
+  the control input, each in the unit the FMU declares. A metric of a role the plant does not
+  have is NaN.
+* The position reference r(t) is the scenario's piecewise-constant setpoint (the position's
+  operating value before the first step), so every controller is judged against the same
+  reference.
 * Behaviour metrics (settling times, overshoot, steady-state error, cost) are NaN for a run
   that failed (``success`` false): a truncated run must not look cheap or settled.
 * An undefined (NaN) value always has one reason (:func:`undefined_reason`): ``not settled``
   (a settling time whose error is still outside its band at the end), ``not configured``
   (a violation metric of a limit the experiment does not set) or ``run failed``.
-* A bound is violated only beyond a tolerance: |s| > (1 + tol) · limit with
+* Every bound of the problem (``plants.problem.Bound``: the shorthands ``force``, ``track``,
+  ``angle`` and each ``[constraints.bounds]`` variable) has four violation columns
+  ``viol_<name>_count|time|max|integral``. A bound is violated only beyond a tolerance,
+  |s − c| > (1 + tol) · h for min ≤ s ≤ max (c, h its centre and half-width), with
   tol = ``violation_tolerance`` (default 1e-6, ``[constraints] violation_tolerance``), so a
   solver that meets a hard bound to its own tolerance is not counted as violating it.
 """
@@ -40,12 +44,11 @@ from cosim.protocol import (
     STATUS_ERROR, STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK_RETRY, STATUS_SOLVER_FAILED,
 )
 from cosim.trajectory import Trajectory
+from plants.problem import SHORTHANDS, Bound, Problem
 
 #: Controller statuses counted by ``solver_failures`` (``ok_retry`` is not one: it is counted
 #: by ``solver_retries``).
 FAILURE_STATUSES = (STATUS_SOLVER_FAILED, STATUS_HOLD_LAST, STATUS_FALLBACK_LQR, STATUS_ERROR)
-#: The three constraints with violation metrics, and the unit of their signal.
-CONSTRAINTS = {"force": "N", "track": "m", "angle": "rad"}
 #: Relative tolerance for "the applied force is at its bound" (saturation_frac).
 SATURATION_RTOL = 1e-6
 #: A setpoint step at time T applies from t ≥ T − SETPOINT_TIME_TOL [s].
@@ -63,49 +66,65 @@ UNDEFINED_REASONS = (NOT_SETTLED, NOT_CONFIGURED, RUN_FAILED, NO_SUCH_ROLE)
 
 @dataclass(frozen=True)
 class MetricSettings:
-    """What the metrics need besides the trajectory (all from the experiment file).
+    """What the metrics need besides the trajectory: the run's :class:`plants.problem.Problem`
+    (names, roles, operating point, cost, bounds, units) and the experiment's settling rules.
 
     Attributes
     ----------
-    states : FMU names of the states, design order
-    control_input : FMU name of the control input (None for a plant without inputs)
+    problem : the run's problem (``plants.problem.problem_from_run``)
     control_period : controller period [s] (the deadline of one ``step`` call)
-    force_limit, track_limit, angle_limit : |F| [input unit], |x − x_op| [m], |θ − θ_op| [rad]
-        bounds; None = none
-    Q : (n, n) state weight of ``cost_J`` in design order [1/unit² of each state], R : weight
-        of the input [1/unit²] (Bryson-scaled, so ``cost_J`` is in seconds)
-    setpoints : ((time [s], cart position [m]), ...), piecewise constant, 0 before the first
+    setpoints : ((time [s], position [its unit]), ...), piecewise constant, the position's
+        operating value before the first
     band : relative settling band (fraction of the peak error), e.g. 0.02
-    x_abs, theta_abs : absolute floors of the settling bands [m], [rad]
+    x_abs, theta_abs : absolute floors of the settling bands of the position and the angle,
+        in their units
     final_window : fraction of the run at its end over which ``ss_error_x`` averages
-    violation_tolerance : relative tolerance of the violation metrics (|s| > (1 + tol) · limit)
-    position, angle : FMU names of the states with these roles (None: the plant has none)
-    x_op : operating point in ``states`` order (default zeros)
     """
 
-    states: tuple[str, ...] = ("x", "v", "theta", "omega")
-    control_input: str = "F"
-    control_period: float = 0.02
-    force_limit: float | None = None
-    track_limit: float | None = None
-    angle_limit: float | None = None
-    Q: tuple[tuple[float, ...], ...] = ((4.0, 0, 0, 0), (0, 0.25, 0, 0), (0, 0, 100.0, 0), (0, 0, 0, 1.0))
-    R: float = 1 / 400
+    problem: Problem
+    control_period: float
     setpoints: tuple[tuple[float, float], ...] = ()
     band: float = 0.02
     x_abs: float = 0.005
     theta_abs: float = 0.002
     final_window: float = 0.1
-    violation_tolerance: float = VIOLATION_RTOL
-    position: str | None = "x"
-    angle: str | None = "theta"
-    x_op: tuple[float, ...] = ()
+
+    @property
+    def states(self) -> tuple[str, ...]:
+        return self.problem.plant.states
+
+    @property
+    def control_input(self) -> str | None:
+        return self.problem.plant.control_input
+
+    @property
+    def position(self) -> str | None:
+        return self.problem.plant.position
+
+    @property
+    def angle(self) -> str | None:
+        return self.problem.plant.angle
+
+    @property
+    def Q(self) -> tuple[tuple[float, ...], ...]:
+        return self.problem.Q
+
+    @property
+    def R(self) -> float:
+        return float(self.problem.R[0][0])
+
+    @property
+    def violation_tolerance(self) -> float:
+        return self.problem.violation_tolerance
+
+    @property
+    def u_max(self) -> float | None:
+        """|u| ≤ u_max, the saturation of the control input (None = none)."""
+        return self.problem.u_max
 
     def op(self, state: str | None) -> float:
-        """Operating value of ``state`` (0 when no operating point is given)."""
-        if not self.x_op or state is None:
-            return 0.0
-        return float(self.x_op[self.states.index(state)])
+        """Operating value of ``state`` (0 for None)."""
+        return 0.0 if state is None else self.problem.plant.op(state)
 
 
 # --------------------------------------------------------------------------- building blocks
@@ -146,20 +165,21 @@ def settling_time(t: np.ndarray, e: np.ndarray, band: float, band_abs: float,
     return float(t[last + 1] - t0)
 
 
-def violation_stats(t: np.ndarray, s: np.ndarray, limit: float | None,
+def violation_stats(t: np.ndarray, s: np.ndarray, limit: "float | Bound | None",
                     rtol: float = VIOLATION_RTOL) -> tuple[float, float, float, float]:
-    """(count, time [s], max, integral) of the excess of samples ``s`` over ``limit``.
+    """(count, time [s], max, integral) of the excess of samples ``s`` over a bound.
 
-    A sample violates the bound when |s_k| > (1 + rtol) · limit; its excess is then
-    |s_k| − limit (measured from the bound itself), else 0. count: violating samples; time:
-    Σ Δt over intervals whose left sample violates; max: largest excess (0 if none);
-    integral: rectangle-rule ∫ excess dt. All NaN when ``limit`` is None (not configured).
+    ``limit`` is a :class:`plants.problem.Bound` or a number b for |s| ≤ b. A sample violates
+    the bound beyond the tolerance (for |s| ≤ b: |s_k| > (1 + rtol) · b; ``Bound.excess`` in
+    general); its excess is then its distance past the limit (|s_k| − b), else 0. count:
+    violating samples; time: Σ Δt over intervals whose left sample violates; max: largest
+    excess (0 if none); integral: rectangle-rule ∫ excess dt. All NaN when ``limit`` is None
+    (not configured).
     """
     if limit is None:
         return (math.nan,) * 4
-    mag = np.abs(np.asarray(s, dtype=float))
-    over = mag > (1.0 + rtol) * limit
-    excess = np.where(over, mag - limit, 0.0)
+    bound = limit if isinstance(limit, Bound) else Bound("s", -float(limit), float(limit))
+    over, excess = bound.excess(np.asarray(s, dtype=float), rtol)
     count = float(np.count_nonzero(over))
     time = rect_integral(t, over.astype(float))
     peak = float(excess.max()) if excess.size else 0.0
@@ -181,7 +201,7 @@ def _column(traj: Trajectory, group: str, name: str, array: np.ndarray) -> np.nd
 
 
 def force_applied(traj: Trajectory, s: MetricSettings) -> np.ndarray:
-    """Applied control input F_k [input unit], shape (K,); zeros for a plant without input."""
+    """Applied control input u_k [input unit], shape (K,); zeros for a plant without input."""
     if s.control_input is None:
         return np.zeros(np.asarray(traj.t).shape)
     return _column(traj, "input_names", s.control_input, traj.u)
@@ -195,13 +215,14 @@ def force_commanded(traj: Trajectory, s: MetricSettings) -> np.ndarray:
 
 
 def setpoint_values(setpoints: Sequence[tuple[float, float]], t: np.ndarray, before: float = 0.0) -> np.ndarray:
-    """The piecewise-constant cart setpoint r(t) [m] at times ``t`` [s] (any shape, same shape out).
+    """The piecewise-constant position setpoint r(t) [position unit] at times ``t`` [s] (any
+    shape, same shape out).
 
-    ``setpoints`` = ((time [s], value [m]), ...): r = ``before`` (the position's operating
-    value, 0 for the cart-pole) before the first step; from each step's
-    time on (within :data:`SETPOINT_TIME_TOL`, so t = k·h rounding cannot delay a step by a
-    sample) r is its value, a later entry overriding an earlier one. The one definition of the
-    reference: the controllers' reference function and the metrics both use it."""
+    ``setpoints`` = ((time [s], value), ...): r = ``before`` (the position's operating value)
+    before the first step; from each step's time on (within :data:`SETPOINT_TIME_TOL`, so
+    t = k·h rounding cannot delay a step by a sample) r is its value, a later entry overriding
+    an earlier one. The one definition of the reference: the controllers' reference function
+    and the metrics both use it."""
     t = np.asarray(t, dtype=float)
     r = np.full(t.shape, float(before))
     for time, value in setpoints:
@@ -210,7 +231,7 @@ def setpoint_values(setpoints: Sequence[tuple[float, float]], t: np.ndarray, bef
 
 
 def cart_reference(traj: Trajectory, s: MetricSettings) -> np.ndarray:
-    """r(t_k): the scenario's cart setpoint [m] at each sample, shape (K,)."""
+    """r(t_k): the scenario's position setpoint at each sample, shape (K,)."""
     return setpoint_values(s.setpoints, traj.t, before=s.op(s.position))
 
 
@@ -231,50 +252,52 @@ def _since_last_setpoint(traj: Trajectory, s: MetricSettings) -> tuple[float, np
 
 
 def position_error(traj: Trajectory, s: MetricSettings) -> np.ndarray:
-    """x_k − r_k [m], shape (K,)."""
+    """x_k − r_k [position unit], shape (K,)."""
     return traj.state(s.position) - cart_reference(traj, s)
 
 
 def angle_deviation(traj: Trajectory, s: MetricSettings) -> np.ndarray:
-    """θ_k − θ_op [rad], shape (K,): the angle from its operating value (upright)."""
+    """θ_k − θ_op [angle unit], shape (K,): the angle from its operating value."""
     return traj.state(s.angle) - s.op(s.angle)
 
 
 # --------------------------------------------------------------------------- the metric columns
 # Each function (traj, settings) -> number; its docstring is the definition shown in reports.
+# "x" is the position role, "θ" the angle role minus its operating value, "u" the control input.
 
 def effort_u2(traj: Trajectory, s: MetricSettings) -> float:
-    """Control energy ∫ F² dt of the applied force over the run."""
+    """Control energy ∫ u² dt of the applied input over the run."""
     return rect_integral(traj.t, force_applied(traj, s) ** 2)
 
 
 def effort_abs(traj: Trajectory, s: MetricSettings) -> float:
-    """Control effort ∫ |F| dt of the applied force over the run."""
+    """Control effort ∫ |u| dt of the applied input over the run."""
     return rect_integral(traj.t, np.abs(force_applied(traj, s)))
 
 
 def u_peak(traj: Trajectory, s: MetricSettings) -> float:
-    """Peak applied force max_k |F_k|."""
+    """Peak applied input max_k |u_k|."""
     f = force_applied(traj, s)
     return float(np.max(np.abs(f))) if f.size else math.nan
 
 
 def saturation_frac(traj: Trajectory, s: MetricSettings) -> float:
-    """Fraction of the run time during which the applied force is at the force limit
-    (|F| ≥ (1 − 1e-6) F_max); 0 without a force limit."""
-    if s.force_limit is None or traj.t.size < 2:
+    """Fraction of the run time during which the applied input is at its bound
+    (|u| ≥ (1 − 1e-6) u_max); 0 without an input bound."""
+    limit = s.u_max
+    if limit is None or traj.t.size < 2:
         return 0.0
-    at_bound = np.abs(force_applied(traj, s)) >= (1 - SATURATION_RTOL) * s.force_limit
+    at_bound = np.abs(force_applied(traj, s)) >= (1 - SATURATION_RTOL) * limit
     return rect_integral(traj.t, at_bound.astype(float)) / float(traj.t[-1] - traj.t[0])
 
 
 def u_variation(traj: Trajectory, s: MetricSettings) -> float:
-    """Total variation Σ_k |F_{k+1} − F_k| of the applied force (actuator wear)."""
+    """Total variation Σ_k |u_{k+1} − u_k| of the applied input (actuator wear)."""
     return float(np.sum(np.abs(np.diff(force_applied(traj, s)))))
 
 
 def settling_time_x(traj: Trajectory, s: MetricSettings) -> float:
-    """Settling time of the cart-position error e = x − r after the last setpoint change:
+    """Settling time of the position error e = x − r after the last setpoint change:
     with t_s the time of the last setpoint step at or before the end of the run (the start
     of the run, 0, when there is none), the time from t_s to the first sample after the last
     one (at t ≥ t_s) where |e| exceeds max(band · max_{t ≥ t_s} |e|, x_abs), band = 2 % by
@@ -293,20 +316,20 @@ def settling_time_x(traj: Trajectory, s: MetricSettings) -> float:
 
 
 def settling_time_theta(traj: Trajectory, s: MetricSettings) -> float:
-    """Settling time of the pole angle θ (reference 0), from the start of the run: the first
-    sample after the last one where |θ| exceeds max(band · max|θ|, theta_abs), band = 2 % by
-    default. NaN if never settles or the run failed (the band rule of settling_time_x, but
-    always counted from t = 0)."""
+    """Settling time of the angle deviation θ (reference: its operating value), from the start
+    of the run: the first sample after the last one where |θ| exceeds max(band · max|θ|,
+    theta_abs), band = 2 % by default. NaN if never settles or the run failed (the band rule
+    of settling_time_x, but always counted from t = 0)."""
     if not traj.success or s.angle is None:
         return math.nan
     return settling_time(traj.t, angle_deviation(traj, s), s.band, s.theta_abs)
 
 
 def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
-    """Largest excursion of the cart past its final reference r_end after the last setpoint
+    """Largest excursion of the position past its final reference r_end after the last setpoint
     change (time t_s as in settling_time_x; the start of the run when there is none), in the
     direction of travel d = sign(r_end − x_s), x_s the position at the first sample at or
-    after t_s: max(0, max_{t ≥ t_s} d (x − r_end)) [m]. Excursions before t_s do not count.
+    after t_s: max(0, max_{t ≥ t_s} d (x − r_end)). Excursions before t_s do not count.
     With no travel (d = 0, e.g. regulation from x = r_end) the peak deviation
     max_{t ≥ t_s} |x − r_end|. NaN if the run failed."""
     if not traj.success or s.position is None:
@@ -321,7 +344,7 @@ def overshoot_x(traj: Trajectory, s: MetricSettings) -> float:
 
 
 def ss_error_x(traj: Trajectory, s: MetricSettings) -> float:
-    """Steady-state cart-position error |mean(x − r)| over the samples in the final
+    """Steady-state position error |mean(x − r)| over the samples in the final
     ``final_window`` (10 % by default) of the run. NaN if the run failed."""
     if not traj.success or s.position is None:
         return math.nan
@@ -331,45 +354,50 @@ def ss_error_x(traj: Trajectory, s: MetricSettings) -> float:
     return float(abs(np.mean(position_error(traj, s)[sel])))
 
 
-def _constraint_signal(traj: Trajectory, s: MetricSettings, c: str) -> tuple[np.ndarray, float | None]:
-    if c == "force":
-        return force_commanded(traj, s), s.force_limit
-    if c == "track":
-        if s.position is None:
-            return np.zeros(np.asarray(traj.t).shape), None
-        return traj.state(s.position) - s.op(s.position), s.track_limit
-    if s.angle is None:
-        return np.zeros(np.asarray(traj.t).shape), None
-    return angle_deviation(traj, s), s.angle_limit
+def bound_signal(traj: Trajectory, s: MetricSettings, bound: Bound) -> np.ndarray:
+    """The samples a bound is checked on, shape (K,), absolute values: the *commanded* input
+    for a bound on the control input, the true state for a state, the recorded output (as the
+    plant reports it, measurement noise included when the scenario adds any) for an output."""
+    if bound.variable == s.control_input:
+        return force_commanded(traj, s)
+    if bound.variable in s.states:
+        return traj.state(bound.variable)
+    return traj.output(bound.variable)
 
 
 def _violations(traj: Trajectory, s: MetricSettings, c: str) -> tuple[float, float, float, float]:
-    return violation_stats(traj.t, *_constraint_signal(traj, s, c), rtol=s.violation_tolerance)
+    bound = s.problem.bound(c)
+    if bound is None:
+        return (math.nan,) * 4
+    return violation_stats(traj.t, bound_signal(traj, s, bound), bound, rtol=s.violation_tolerance)
 
 
 def viol_count(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """Number of samples where |signal| exceeds its limit beyond the tolerance,
-    |signal| > (1 + tol) · limit with tol = ``violation_tolerance`` (1e-6 unless
+    """Number of samples where the bounded signal is beyond its limit by more than the
+    tolerance: |s − c| > (1 + tol) · h for min ≤ s ≤ max with c, h its centre and half-width
+    (|s| > (1 + tol) · limit for the input's bound |u| ≤ limit, |s − op| > (1 + tol) · limit
+    for the position's and the angle's |s − op| ≤ limit), s > (1 + tol) · max or
+    s < min − tol · |min| for a one-sided bound; tol = ``violation_tolerance`` (1e-6 unless
     ``[constraints]`` sets it; a hard bound met to the solver's tolerance is no violation).
-    Force: the *commanded* force against F_max; track: |x − x_op| against the track limit;
-    angle: |θ − θ_op| against the angle limit. NaN (not configured) when the limit is not set."""
+    The input: the *commanded* input; a state: the true state; an output: as recorded. NaN
+    (not configured) when the bound is not set."""
     return _violations(traj, s, c)[0]
 
 
 def viol_time(traj: Trajectory, s: MetricSettings, c: str) -> float:
     """Time spent beyond the limit, Σ Δt over intervals whose left sample violates it
-    (|signal| > (1 + tol) · limit, tol = ``violation_tolerance``)."""
+    (beyond the tolerance, as in the count; tol = ``violation_tolerance``)."""
     return _violations(traj, s, c)[1]
 
 
 def viol_max(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """Largest excess max_k (|signal_k| − limit) over the violating samples
-    (|signal| > (1 + tol) · limit, tol = ``violation_tolerance``), 0 if never violated."""
+    """Largest excess over the violating samples: the distance past the violated limit
+    (beyond the tolerance, as in the count; tol = ``violation_tolerance``), 0 if never violated."""
     return _violations(traj, s, c)[2]
 
 
 def viol_integral(traj: Trajectory, s: MetricSettings, c: str) -> float:
-    """∫ (|signal| − limit) dt over the violating samples (|signal| > (1 + tol) · limit,
+    """∫ excess dt over the violating samples (beyond the tolerance, as in the count;
     tol = ``violation_tolerance``; rectangle rule)."""
     return _violations(traj, s, c)[3]
 
@@ -418,12 +446,12 @@ def solver_retries(traj: Trajectory, s: MetricSettings) -> float:
 
 
 def cost_J(traj: Trajectory, s: MetricSettings) -> float:
-    """Common quadratic cost J = ∫ eᵀ Q e + R F² dt with e the state minus the operating point
-    and the position minus r instead (cart-pole: e = (x − r, v, θ, ω)) and the applied input F,
-    with the experiment's [cost] Q and R for every controller (rectangle rule). Unit: s. The weights are Bryson-scaled, Q_ii = 1/e_i,max² and R = 1/F_max² (Q in
-    1/m², s²/m², 1/rad², s²/rad²; R in 1/N²), so the integrand is dimensionless and J is a
-    time: the number of seconds spent at the reference deviations and force of the scaling.
-    NaN if the run failed."""
+    """Common quadratic cost J = ∫ eᵀ Q e + R u² dt with e the state minus the operating point
+    and the position minus r instead, and the applied input u, with the experiment's [cost] Q
+    and R for every controller (rectangle rule). Unit: s. The weights are Bryson-scaled,
+    Q_ii = 1/e_i,max² and R = 1/u_max² (each in 1/unit² of its variable), so the integrand is
+    dimensionless and J is a time: the number of seconds spent at the reference deviations and
+    input of the scaling. NaN if the run failed."""
     if not traj.success:
         return math.nan
     e = np.column_stack([traj.state(n) - s.op(n) for n in s.states])
@@ -439,19 +467,24 @@ def cost_J(traj: Trajectory, s: MetricSettings) -> float:
 
 ID_COLUMNS = ("experiment", "controller", "scenario", "seed", "success", "failure_reason")
 
-_SIMPLE: tuple[tuple[str, str, Callable[[Trajectory, MetricSettings], float]], ...] = (
-    ("effort_u2", "N²·s", effort_u2),
-    ("effort_abs", "N·s", effort_abs),
-    ("u_peak", "N", u_peak),
-    ("saturation_frac", "1", saturation_frac),
-    ("u_variation", "N", u_variation),
-    ("settling_time_x", "s", settling_time_x),
-    ("settling_time_theta", "s", settling_time_theta),
-    ("overshoot_x", "m", overshoot_x),
-    ("ss_error_x", "m", ss_error_x),
+#: The plant roles, and the metrics that read each (besides ``viol_track_*``: the position,
+#: ``viol_angle_*``: the angle).
+ROLES = ("position", "angle")
+#: (column, what its unit is made of, function): "u" the input's unit, "position"/"angle" the
+#: role's unit, "u²·s" etc. composed with :func:`unit_of`.
+_SIMPLE: tuple[tuple[str, tuple[str, str], Callable[[Trajectory, MetricSettings], float]], ...] = (
+    ("effort_u2", ("u", "²·s"), effort_u2),
+    ("effort_abs", ("u", "·s"), effort_abs),
+    ("u_peak", ("u", ""), u_peak),
+    ("saturation_frac", ("", "1"), saturation_frac),
+    ("u_variation", ("u", ""), u_variation),
+    ("settling_time_x", ("", "s"), settling_time_x),
+    ("settling_time_theta", ("", "s"), settling_time_theta),
+    ("overshoot_x", ("position", ""), overshoot_x),
+    ("ss_error_x", ("position", ""), ss_error_x),
 )
-_VIOL = (("count", "1", viol_count), ("time", "s", viol_time), ("max", None, viol_max),
-         ("integral", None, viol_integral))
+_VIOL = (("count", viol_count), ("time", viol_time), ("max", viol_max), ("integral", viol_integral))
+_VIOL_STATS = tuple(stat for stat, _ in _VIOL)
 _TIMING = (
     ("solve_ms_median", "ms", solve_ms_median),
     ("solve_ms_p95", "ms", solve_ms_p95),
@@ -461,6 +494,71 @@ _TIMING = (
     ("solver_retries", "1", solver_retries),
     ("cost_J", "s", cost_J),
 )
+#: The shorthand bounds whose violation columns every metrics.csv has (NaN when not set).
+SHORTHAND_BOUNDS = tuple(SHORTHANDS)
+_SHORTHAND_ROLE = {"force": "u", **{k: r for k, r in SHORTHANDS.items() if k != "force"}}
+
+
+def bound_columns(name: str) -> tuple[str, ...]:
+    """The four violation columns of the bound whose metric stem is ``name``."""
+    return tuple(f"viol_{name}_{stat}" for stat in _VIOL_STATS)
+
+
+def metric_columns(bound_names=()) -> tuple[str, ...]:
+    """The metric columns of an experiment, in order: :data:`METRIC_COLUMNS` with the columns
+    of its other bounds (``bound_names``, e.g. ``["motor.i"]``) after the shorthands'."""
+    extra = tuple(c for n in bound_names if n not in SHORTHAND_BOUNDS for c in bound_columns(n))
+    i = METRIC_COLUMNS.index(_TIMING[0][0])
+    return METRIC_COLUMNS[:i] + extra + METRIC_COLUMNS[i:]
+
+
+#: The metric columns every metrics.csv has, in order (after :data:`ID_COLUMNS`); an
+#: experiment's other bounds add theirs (:func:`metric_columns`).
+METRIC_COLUMNS: tuple[str, ...] = (tuple(name for name, _, _ in _SIMPLE)
+                                   + tuple(c for n in SHORTHAND_BOUNDS for c in bound_columns(n))
+                                   + tuple(name for name, _, _ in _TIMING))
+
+
+def _compose(unit: str, suffix: str) -> str:
+    """``unit`` with ``suffix`` ("²·s", "·s", ""): "V²·s"; a unitless variable's "s" for
+    "²·s", nothing for ""."""
+    if unit:
+        return unit + suffix
+    return suffix.lstrip("²·") if suffix.endswith("s") else ""
+
+
+def _role_unit(problem: Problem | None, role: str) -> str:
+    if problem is None:
+        return ""
+    if role == "u":
+        return problem.input_unit
+    if role in ("position", "angle"):
+        return problem.unit(getattr(problem.plant, role))
+    return role
+
+
+def _bound_unit(problem: Problem | None, name: str) -> str:
+    """The unit of the variable the bound ``name`` limits ("" when unknown)."""
+    if problem is None:
+        return ""
+    b = problem.bound(name)
+    if b is not None:
+        return problem.unit(b.variable)
+    return _role_unit(problem, _SHORTHAND_ROLE.get(name, ""))
+
+
+def _table(problem: Problem | None, bound_names=()) -> list[tuple[str, str, Callable]]:
+    """(column, unit, function) of every metric column; units from the problem's plant."""
+    table = [(name, _compose(_role_unit(problem, role), suffix) if role else suffix, fn)
+             for name, (role, suffix), fn in _SIMPLE]
+    names = list(SHORTHAND_BOUNDS) + [n for n in bound_names if n not in SHORTHAND_BOUNDS]
+    for c in names:
+        unit = _bound_unit(problem, c)
+        for stat, fn in _VIOL:
+            u = {"count": "1", "time": "s", "max": unit, "integral": _compose(unit, "·s")}[stat]
+            table.append((f"viol_{c}_{stat}", u, _bind(fn, c)))
+    table.extend(_TIMING)
+    return table
 
 
 def _bind(fn: Callable[[Trajectory, MetricSettings, str], float], c: str):
@@ -469,30 +567,25 @@ def _bind(fn: Callable[[Trajectory, MetricSettings, str], float], c: str):
     return metric
 
 
-def _metric_table() -> list[tuple[str, str, Callable[[Trajectory, MetricSettings], float]]]:
-    table = list(_SIMPLE)
-    for c, unit in CONSTRAINTS.items():
-        for stat, u, fn in _VIOL:
-            unit_c = u if u is not None else (unit if stat == "max" else f"{unit}·s")
-            table.append((f"viol_{c}_{stat}", unit_c, _bind(fn, c)))
-    table.extend(_TIMING)
-    return table
+def _other_bounds(problem: Problem | None) -> tuple[str, ...]:
+    return () if problem is None else tuple(b.name for b in problem.bounds if b.name not in SHORTHAND_BOUNDS)
 
 
-_TABLE = _metric_table()
 _DOC_FN = {name: fn for name, _, fn in _SIMPLE + _TIMING}
-for _c in CONSTRAINTS:
-    for _stat, _, _fn in _VIOL:
-        _DOC_FN[f"viol_{_c}_{_stat}"] = _fn
 
-#: The metric columns of metrics.csv, in order (after :data:`ID_COLUMNS`).
-METRIC_COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in _TABLE)
+
+def _doc_fn(column: str):
+    if column in _DOC_FN:
+        return _DOC_FN[column]
+    stat = column.rsplit("_", 1)[1]
+    return dict(_VIOL)[stat]
 
 
 def undefined_reasons(row: dict, limits: dict[str, float | None]) -> dict[str, str]:
-    """{column: reason} of the undefined metric columns of one metrics.csv row."""
+    """{column: reason} of the undefined metric columns of one metrics.csv row (its bounds'
+    columns included: ``limits`` names every bound of the experiment)."""
     out = {}
-    for name in METRIC_COLUMNS:
+    for name in metric_columns(tuple(limits)):
         reason = undefined_reason(name, float(row.get(name, math.nan)), success=bool(row["success"]),
                                   limits=limits, roles=row_roles(row))
         if reason is not None:
@@ -510,11 +603,6 @@ def row_roles(row: dict) -> dict[str, bool] | None:
 
 #: Metrics that a run may leave undefined, and why (besides ``run failed``).
 _CAN_BE_UNSETTLED = ("settling_time_x", "settling_time_theta")
-
-
-#: The plant roles, and the metrics that read each (besides ``viol_track_*``: the position,
-#: ``viol_angle_*``: the angle).
-ROLES = ("position", "angle")
 _ROLE_OF = {"settling_time_x": "position", "overshoot_x": "position", "ss_error_x": "position",
             "settling_time_theta": "angle"}
 
@@ -530,11 +618,12 @@ def role_of(column: str) -> str | None:
 
 
 def constraint_of(column: str) -> str | None:
-    """The constrained signal (``force``, ``track``, ``angle``) of a ``viol_*`` column, else None."""
-    parts = column.split("_")
-    if len(parts) >= 3 and parts[0] == "viol" and parts[1] in CONSTRAINTS:
-        return parts[1]
-    return None
+    """The bound (its metric stem: ``force``, ``track``, ``angle``, ``motor.i``) of a
+    ``viol_<name>_<count|time|max|integral>`` column, else None."""
+    if not column.startswith("viol_"):
+        return None
+    head, _, stat = column[len("viol_"):].rpartition("_")
+    return head if head and stat in _VIOL_STATS else None
 
 
 def undefined_reason(column: str, value: float, *, success: bool,
@@ -542,9 +631,10 @@ def undefined_reason(column: str, value: float, *, success: bool,
     """Why ``value`` of ``column`` is undefined, or None when it is a number.
 
     ``no such role`` for a metric of a role (position, angle) that the plant does not have
-    (``roles[role]`` false; ``roles`` None: every role present); ``not configured`` for a violation metric whose limit (``limits[force|track|angle]``) is
-    not set; ``run failed`` for any other undefined value of a failed run; ``not settled``
-    for a settling time of a successful run whose error is still outside its band at the end.
+    (``roles[role]`` false; ``roles`` None: every role present); ``not configured`` for a
+    violation metric whose bound (``limits[name]``, by metric stem) is not set; ``run failed``
+    for any other undefined value of a failed run; ``not settled`` for a settling time of a
+    successful run whose error is still outside its band at the end.
     """
     if not (isinstance(value, float) and math.isnan(value)):
         return None
@@ -561,21 +651,23 @@ def undefined_reason(column: str, value: float, *, success: bool,
     return "no samples"
 
 
-def metric_definitions() -> dict[str, dict[str, object]]:
-    """{column: {"unit", "doc", "better", "undefined", "order"}} for every metric column: the
-    docs are the functions' docstrings, ``better`` is ``"lower"`` (every metric is a cost),
+def metric_definitions(problem: Problem | None = None) -> dict[str, dict[str, object]]:
+    """{column: {"unit", "doc", "better", "undefined", "order"}} for every metric column of an
+    experiment whose runs have ``problem`` (units from its plant, as the FMU declares them; ""
+    where it declares none or without a problem; the columns of its bounds included): the docs
+    are the functions' docstrings, ``better`` is ``"lower"`` (every metric is a cost),
     ``undefined`` lists the reasons the column can be NaN (see :func:`undefined_reason`) and
     ``order`` is the column's position in metrics.csv (JSON readers may sort the keys)."""
     out = {}
-    for order, (name, unit, _) in enumerate(_TABLE):
-        doc = " ".join(inspect.getdoc(_DOC_FN[name]).split())
-        if name.startswith("viol_"):
-            c = name.split("_")[1]
+    for order, (name, unit, _) in enumerate(_table(problem, _other_bounds(problem))):
+        doc = " ".join(inspect.getdoc(_doc_fn(name)).split())
+        c = constraint_of(name)
+        if c is not None:
             doc = f"[{c}] {doc}"
         reasons = []
         if role_of(name):
             reasons.append(NO_SUCH_ROLE)
-        if constraint_of(name):
+        if c is not None:
             reasons.append(NOT_CONFIGURED)
         if name in _CAN_BE_UNSETTLED:
             reasons.append(NOT_SETTLED)
@@ -585,10 +677,11 @@ def metric_definitions() -> dict[str, dict[str, object]]:
 
 
 def compute_metrics(traj: Trajectory, s: MetricSettings) -> dict[str, float]:
-    """All metric columns of one run, {column: value} in :data:`METRIC_COLUMNS` order."""
-    return {name: float(fn(traj, s)) for name, _, fn in _TABLE}
+    """All metric columns of one run, {column: value} in :func:`metric_columns` order (the
+    problem's bounds included)."""
+    return {name: float(fn(traj, s)) for name, _, fn in _table(s.problem, _other_bounds(s.problem))}
 
 
-def failed_metrics() -> dict[str, float]:
+def failed_metrics(bound_names=()) -> dict[str, float]:
     """Metric columns of a run that produced no trajectory at all (all NaN)."""
-    return {name: math.nan for name in METRIC_COLUMNS}
+    return {name: math.nan for name in metric_columns(bound_names)}

@@ -19,6 +19,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from experiments.checks import check_matrix, check_number, check_weight
+from plants.interface import cartpole_layout
 
 FAILURE_POLICIES = ("raise", "hold_last", "fallback_lqr")
 
@@ -128,17 +129,16 @@ def _measurable(plant) -> tuple[str, ...]:
 class DesignContext:
     """Everything a factory needs (all built by the runner from the run's description).
 
-    plant : the :class:`plants.interface.PlantInterface` (names in FMU terms, roles, operating point)
+    problem : the run's :class:`plants.problem.Problem` (the plant interface in FMU terms:
+        roles, operating point, units; the [cost] weights; the bounds keyed by variable)
     linear : continuous LinearModel of the design model at the operating point: states
         ``plant.states``, input the control input (none for a plant without input), outputs
-        the states followed by the measured outputs that are not states (C, D linearized)
+        the states followed by the measured and the bounded outputs that are not states (C, D
+        linearized)
     linear_d : its exact ZOH discretization at ``control_period``
     nonlinear : the CasADi twin with the design parameters (None for design.model = "fmu")
     fmu_path : the plant FMU (what design.model = "fmu" imports into CasADi for the NMPC)
     control_period : [s]
-    Q, R : the experiment's [cost] weights, defaults of every kind's Q and R
-    force, track, angle, rate : constraints in the input's unit, |position − op|, |angle − op|,
-        input unit/s (None = none)
     reference : position setpoint as a function of time [s] (None = regulation)
     """
 
@@ -146,22 +146,35 @@ class DesignContext:
     linear_d: Any
     nonlinear: Any
     control_period: float
-    Q: np.ndarray
-    R: np.ndarray
-    force: float | None
-    track: float | None
-    angle: float | None
-    rate: float | None
     reference: Callable[[float], float] | None
-    plant: Any = None
+    problem: Any
     fmu_path: str | None = None
     design_parameters: Mapping[str, float] | None = None
 
-    def __post_init__(self) -> None:
-        if self.plant is None:  # the cart-pole, as plants/cartpole/model.toml describes it
-            from plants.interface import cartpole_interface
+    @property
+    def plant(self):
+        """The plant interface (:class:`plants.interface.PlantInterface`)."""
+        return self.problem.plant
 
-            object.__setattr__(self, "plant", cartpole_interface())
+    @property
+    def Q(self) -> np.ndarray:
+        """The experiment's [cost] Q, default of every kind's Q."""
+        return np.asarray(self.problem.Q, dtype=float)
+
+    @property
+    def R(self) -> np.ndarray:
+        """The experiment's [cost] R (1, 1), default of every kind's R."""
+        return np.asarray(self.problem.R, dtype=float)
+
+    @property
+    def u_max(self) -> float | None:
+        """|u| ≤ u_max: the control input's bound (its saturation) [input unit], None = none."""
+        return self.problem.u_max
+
+    @property
+    def du_max(self) -> float | None:
+        """The rate bound per control period [input unit], None = none."""
+        return None if self.problem.rate is None else self.problem.rate * self.control_period
 
 
 @dataclass(frozen=True)
@@ -196,15 +209,14 @@ class Kind:
         for role in self.roles:
             if getattr(plant, role, role) is None:
                 return ("kind", f"needs the plant's {role} (plant.{role})", f"set plant.{role}, or another kind")
-        if self.cartpole_only and plant is not None and not (
-                len(plant.states) == 4 and plant.position == plant.states[0] and plant.angle == plant.states[2]
-                and all(plant.op(s) == 0.0 for s in plant.states)):
+        if self.cartpole_only and plant is not None and not cartpole_layout(
+                plant.states, plant.position, plant.angle, [plant.op(s) for s in plant.states]):
             return ("kind", "is written for the cart-pole's layout only (4 states: position, its rate, angle, "
                     "its rate; operating point 0)", "lqr, lqi, lqg, pole-placement, mpc-osqp for other plants")
-        for c in self.needs:
-            if getattr(constraints, c) is None:
+        for c in self.needs:   # "force": a bound on the control input
+            if constraints.u_max(getattr(plant, "input", None)) is None:
                 return ("kind", f"needs a [constraints] {c} limit",
-                        f"set constraints.{c}, or another kind")
+                        f"set constraints.{c} (or a bound on the input in [constraints.bounds]), or another kind")
         if self.casadi_only and design.model != "casadi":
             return ("kind", "needs the CasADi twin of the plant (design.model = 'casadi')",
                     "design.model = 'casadi', or a linear kind")
@@ -321,9 +333,13 @@ def _gain_dict(**gains) -> dict:
     return {k: np.asarray(v, dtype=float).tolist() for k, v in gains.items()}
 
 
-def _mpc_limits(ctx: DesignContext) -> dict:
-    dF = None if ctx.rate is None else ctx.rate * ctx.control_period
-    return {"F_max": ctx.force, "x_max": ctx.track, "theta_max": ctx.angle, "dF_max": dF}
+def _mpc_design(ctx: DesignContext, params, Q, R):
+    """The linear MPC design of the run: the input's bound hard, every other bound of the problem
+    (states and outputs, soft or hard) a constraint, the position the reference state."""
+    from designs.mpc import mpc_design
+
+    return mpc_design(ctx.linear_d, params["horizon"], Q, R, ctx.u_max, bounds=ctx.problem.signal_bounds,
+                      du_max=ctx.du_max, control_input=ctx.plant.control_input, reference_state=_position(ctx))
 
 
 def _position(ctx: DesignContext) -> str:
@@ -340,7 +356,7 @@ def build_lqr(ctx: DesignContext, params) -> Built:
 
     Q, R = _weights(ctx, params)
     d = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
-    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference,
+    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.u_max, reference=ctx.reference,
                                    reference_state=_position(ctx))
     summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K)}
     return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
@@ -352,7 +368,7 @@ def build_pole_placement(ctx: DesignContext, params) -> Built:
 
     s = np.array([complex(*p) for p in params["poles"]])
     d = place(ctx.linear_d.A, ctx.linear_d.B, np.exp(s * ctx.control_period), dt=ctx.control_period)
-    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference,
+    ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.u_max, reference=ctx.reference,
                                    reference_state=_position(ctx))
     summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K),
                "poles_continuous": _poles(place(ctx.linear.A, ctx.linear.B, s).poles)}
@@ -365,7 +381,7 @@ def build_lqi(ctx: DesignContext, params) -> Built:
 
     Q, R = _weights(ctx, params)
     d = lqi(ctx.linear, Q, R, params["q_int"], dt=ctx.control_period, tracked=(ctx.plant.position,))
-    ctrl = LQIController(d, u_max=ctx.force, reference=ctx.reference, anti_windup=params["anti_windup"])
+    ctrl = LQIController(d, u_max=ctx.u_max, reference=ctx.reference, anti_windup=params["anti_windup"])
     summary = {"gains": _gain_dict(K=d.K, Kx=d.Kx, Ki=d.Ki), "poles": _poles(d.poles),
                "margins": _lqi_margins(ctx, d)}
     A_c, B_c = _continuous_augmented(ctx, d.C_track)
@@ -386,7 +402,7 @@ def build_lqg(ctx: DesignContext, params) -> Built:
     reg = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
     kf = kalman(ctx.linear_d, V, force_noise_var=params["force_noise_std"] ** 2, measured=measured,
                 force_input=ctx.plant.control_input)
-    ctrl = LQGController(reg, kf, u_max=ctx.force, reference=ctx.reference, form=params["form"],
+    ctrl = LQGController(reg, kf, u_max=ctx.u_max, reference=ctx.reference, form=params["form"],
                          reference_state=_position(ctx))
     summary = {"gains": _gain_dict(K=reg.K, M=kf.M), "poles": _poles(reg.poles),
                "estimator_poles": _poles(kf.poles), "margins": _margins(ctx, reg.K)}
@@ -394,15 +410,12 @@ def build_lqg(ctx: DesignContext, params) -> Built:
 
 
 def build_mpc_osqp(ctx: DesignContext, params) -> Built:
-    """Constrained linear MPC solved by OSQP (soft position and angle bounds about the operating
-    point, hard input bound)."""
-    from designs.mpc import mpc_design
+    """Constrained linear MPC solved by OSQP (the input's bound hard, every other bound of the
+    problem a soft or hard constraint on its state or, linearized, its output)."""
     from designs.mpc_osqp import OsqpMPC
 
     Q, R = _weights(ctx, params)
-    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx),
-                   control_input=ctx.plant.control_input, track_state=_position(ctx),
-                   angle_state=ctx.plant.angle)
+    d = _mpc_design(ctx, params, Q, R)
     ctrl = OsqpMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
     summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
                "margins": _margins(ctx, d.lqr.K)}
@@ -412,13 +425,10 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
 def build_mpc_active_set(ctx: DesignContext, params) -> Built:
     """Constrained linear MPC (the mpc-osqp problem) on a dual active-set solver of the condensed
     QP, factorized at design time and warm started from the shifted previous multipliers."""
-    from designs.mpc import mpc_design
     from designs.mpc_active_set import ActiveSetMPC
 
     Q, R = _weights(ctx, params)
-    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx),
-                   control_input=ctx.plant.control_input, track_state=_position(ctx),
-                   angle_state=ctx.plant.angle)
+    d = _mpc_design(ctx, params, Q, R)
     ctrl = ActiveSetMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
     summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
                "margins": _margins(ctx, d.lqr.K)}
@@ -430,13 +440,10 @@ def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
     CasADi twin (design.model = "casadi") or with CasADi's import of the FMU itself
     (design.model = "fmu": ``casadi.DaeBuilder``, needs Model Exchange with directional
     derivatives), about the operating point."""
-    from designs.mpc import mpc_design
     from designs.nmpc_casadi import NonlinearMPC
 
     Q, R = _weights(ctx, params)
-    d = mpc_design(ctx.linear_d, params["horizon"], Q, R, **_mpc_limits(ctx),
-                   control_input=ctx.plant.control_input, track_state=_position(ctx),
-                   angle_state=ctx.plant.angle)
+    d = _mpc_design(ctx, params, Q, R)
     model = ctx.nonlinear
     if model is None:
         from designs.fmu_casadi import fmu_model
@@ -481,7 +488,7 @@ def build_pid(ctx: DesignContext, params) -> Built:
                               theta_ref_max=base.theta_ref_max if params.get("theta_ref_max") is None
                               else params["theta_ref_max"])
     measured = (ctx.plant.position, ctx.plant.angle)
-    ctrl = PIDController(tuning, ctx.control_period, u_max=ctx.force, reference=ctx.reference,
+    ctrl = PIDController(tuning, ctx.control_period, u_max=ctx.u_max, reference=ctx.reference,
                          y_names=measured, position=measured[0], angle=measured[1])
     gains = {f"{k}_{loop_}": getattr(getattr(tuning, g), k) for g, loop_ in (("angle", "theta"), ("position", "x"))
              for k in ("kp", "ki", "kd", "tf")}

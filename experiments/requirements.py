@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from experiments.checks import check_number
-from experiments.metrics import METRIC_COLUMNS, constraint_of
+from experiments.metrics import constraint_of, metric_columns
 
 #: The keys of a metric requirement's table.
 BOUND_KEYS = ("min", "max")
@@ -94,12 +94,13 @@ class Requirements:
 def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> Requirements:
     """Validate the ``[requirements]`` table read by ``table`` (empty when absent).
 
-    ``constraints`` maps the constrained signals (force, track, angle) to their limits: a
-    requirement on ``viol_<c>_*`` needs the limit ``c`` configured, or it could never be
-    evaluated.
+    ``constraints`` maps every bound's metric stem (force, track, angle and each
+    ``[constraints.bounds]`` variable) to its limit: a requirement on ``viol_<c>_*`` needs the
+    bound ``c`` configured, or it could never be evaluated.
     """
     data = table.data
-    allowed = ("success", "objective") + METRIC_COLUMNS
+    columns = metric_columns(tuple(constraints))
+    allowed = ("success", "objective") + columns
     bounds = []
     success = True
     objective = DEFAULT_OBJECTIVE
@@ -110,10 +111,10 @@ def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> R
                 table.fail(path, f"must be a boolean, got {value!r}", "true (every run must succeed) or false")
             success = value
         elif key == "objective":
-            if not isinstance(value, str) or value not in METRIC_COLUMNS:
-                table.fail(path, f"unknown metric {value!r}", ", ".join(METRIC_COLUMNS))
+            if not isinstance(value, str) or value not in columns:
+                table.fail(path, f"unknown metric {value!r}", ", ".join(columns))
             objective = value
-        elif key in METRIC_COLUMNS:
+        elif key in columns:
             bounds.append(_bound(table, path, key, value, constraints))
         else:
             table.fail(path, "unknown key (not a metric column)", ", ".join(allowed))
@@ -121,6 +122,8 @@ def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> R
 
 
 def _bound(table: Any, path: str, metric: str, value: Any, constraints) -> Bound:
+    if "." in metric or "[" in metric:
+        path = f"{table.key('')[:-1]}.{metric!r}"
     what = "a table { min = number } and/or { max = number }, e.g. { max = 3.0 }"
     if not isinstance(value, dict) or not value:
         table.fail(path, f"must be a table with min and/or max, got {value!r}", what)

@@ -54,12 +54,12 @@ from typing import Any, Callable, Iterable, Sequence
 from cosim.fmu_plant import file_sha256
 from cosim.trajectory import atomic_write_bytes as _atomic_write_file, json_default
 from experiments import integrity, workers
-from experiments.config import ExperimentConfig, expand_runs, load_experiment
+from experiments.config import ExperimentConfig, expand_runs, experiment_problem, load_experiment
 from experiments.execute import close_plants, execute_run
 from experiments.capture import record_text
 from experiments.failures import ENVIRONMENT, PERMANENT, classify_reason
 from experiments.lock import FolderLock
-from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS, metric_definitions, undefined_reasons
+from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS, metric_columns, metric_definitions, undefined_reasons
 from experiments.verdicts import verdicts_of
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -168,6 +168,11 @@ def plan_experiment(config: ExperimentConfig, out: Path, code: str, fmu_shas: di
 
 # --------------------------------------------------------------------------- storing results
 
+def _bound_names(run: dict) -> tuple[str, ...]:
+    """The metric stems of a run's [constraints.bounds] (each has its viol_<name>_* columns)."""
+    return tuple(run["constraints"].get("bounds") or ())
+
+
 def _row(p: Planned, result: dict) -> dict:
     run = p.run
     row = {
@@ -177,7 +182,7 @@ def _row(p: Planned, result: dict) -> dict:
         # one line in the table (the trajectory keeps the full text)
         "failure_reason": " ".join(str(result["failure_reason"]).split()),
     }
-    row.update({k: result["metrics"][k] for k in METRIC_COLUMNS})
+    row.update({k: result["metrics"].get(k, math.nan) for k in metric_columns(_bound_names(run))})
     row.update({"kind": run["controller"]["kind"], "sweep_index": run["sweep"]["index"], "key": p.key})
     # the states the position/angle metrics are about, as measured: "revolute.phi − π [rad]"
     row.update({role: result.get("roles", {}).get(role, "") for role in ("position", "angle")})
@@ -260,7 +265,9 @@ def format_value(v: Any) -> str:
 def metrics_csv(rows: Sequence[dict]) -> str:
     """The metrics table: rows sorted by (controller, scenario, sweep_index, seed)."""
     sweep_cols = sorted({k for r in rows for k in r if k.startswith("sweep.")})
-    columns = list(ID_COLUMNS) + list(METRIC_COLUMNS) + list(EXTRA_COLUMNS) + sweep_cols
+    bounds = dict.fromkeys(c[len("viol_"):-len("_count")] for r in rows for c in r
+                           if c.startswith("viol_") and c.endswith("_count") and c not in METRIC_COLUMNS)
+    columns = list(ID_COLUMNS) + list(metric_columns(tuple(bounds))) + list(EXTRA_COLUMNS) + sweep_cols
     rows = sorted(rows, key=lambda r: (r["controller"], r["scenario"], r["sweep_index"], r["seed"], r["key"]))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -308,7 +315,7 @@ def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_ti
     cfg = plan.config
     atomic_write_json(plan.out_dir / "experiment.json", cfg.to_dict())
     rows, runs, designs = [], [], {}
-    limits = {"force": cfg.constraints.force, "track": cfg.constraints.track, "angle": cfg.constraints.angle}
+    limits = cfg.constraints.limits()
     for p in plan.runs:
         rec = records[p.key]
         row = rec["row"]
@@ -324,7 +331,7 @@ def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_ti
             designs[name] = {"kind": row["kind"], "gains": {}, "poles": [], "margins": {},
                              **rec["design"]}
     atomic_write_bytes(plan.out_dir / "metrics.csv", metrics_csv(rows).encode())
-    atomic_write_json(plan.out_dir / "definitions.json", metric_definitions())
+    atomic_write_json(plan.out_dir / "definitions.json", metric_definitions(experiment_problem(cfg)))
     atomic_write_json(plan.out_dir / "verdicts.json", _nan_to_none(verdicts_of(cfg, rows)))
     manifest = {
         "experiment": cfg.name, "question": cfg.question, "runs": runs, "designs": designs,
@@ -367,7 +374,7 @@ def _lost(p: Planned, reason: str) -> dict:
     from experiments.metrics import failed_metrics
 
     return {"key": p.key, "run": p.run, "row": _row(p, {"success": False, "failure_reason": reason,
-                                                        "metrics": failed_metrics()}),
+                                                        "metrics": failed_metrics(_bound_names(p.run))}),
             "design": {}, "wall_time_s": 0.0, "has_trajectory": False, "failure_class": ENVIRONMENT}
 
 

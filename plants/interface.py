@@ -28,9 +28,19 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-__all__ = ["PlantInterface", "cartpole_interface", "fmu_units", "CARTPOLE_TABLE"]
+__all__ = ["PlantInterface", "cartpole_interface", "cartpole_layout", "fmu_units", "CARTPOLE_TABLE"]
 
 CARTPOLE_TABLE = Path(__file__).resolve().parent / "cartpole" / "model.toml"
+
+
+def cartpole_layout(states, position: str | None, angle: str | None, x_op) -> bool:
+    """Whether a plant has the cart-pole's layout: four states (position, its rate, angle, its
+    rate) with the position role at 0, the angle role at 2 and the operating point at zero
+    (``x_op``: the operating values in ``states`` order) — the shape the cascade PID and the
+    default cost weights assume. The one statement of that test."""
+    states = tuple(states)
+    return (len(states) == 4 and position == states[0] and angle == states[2]
+            and all(float(v) == 0.0 for v in x_op))
 
 
 def _frozen(mapping: Mapping) -> Mapping:
@@ -145,8 +155,7 @@ class PlantInterface:
     def has_cartpole_layout(self) -> bool:
         """Four states (position, its rate, angle, its rate) with the roles at 0 and 2 and the
         operating point at zero: the shape the cascade PID and the CasADi twin assume."""
-        return (self.n_x == 4 and self.position == self.states[0] and self.angle == self.states[2]
-                and all(v == 0.0 for v in self.x_op))
+        return cartpole_layout(self.states, self.position, self.angle, self.x_op)
 
     # ---- records -------------------------------------------------------------------------
     def as_dict(self) -> dict[str, Any]:

@@ -10,8 +10,8 @@
  *   minimize   sum_{k<N} (x~_k - r~)' Q~ (x~_k - r~) + R~ u~_k^2 + (x~_N - r~)' S~ (x~_N - r~)
  *              + sum_{k=1..N} sum_j rho1 sigma_kj + rho2 sigma_kj^2
  *   subject to x~_0 = x~(t), x~_{k+1} = A~ x~_k + B~ u~_k              (eliminated: condensed)
- *              F_min <= u_op + u_k <= F_max                             (hard)
- *              |u_k - u_{k-1}| <= dF_max, u_{-1} = the last command     (hard, HAS_RATE)
+ *              u_min <= u_op + u_k <= u_max                             (hard)
+ *              |u_k - u_{k-1}| <= du_max, u_{-1} = the last command     (hard, HAS_RATE)
  *              |x_kj - x_op,j| <= b_j (1 + sigma_kj), sigma >= 0        (soft, NSOFT states)
  *
  * with r the setpoint's deviation held over the horizon. When initialization ends, the
@@ -205,13 +205,13 @@ static void condense(MpcWork *mw, const double p[])
     r = 0;
     for (i = 0; i < N; i++) {
         mw->C[(r + i) * N + i] = 1.0;
-        mw->Hp[(r + i) * NP + I_ONE] = (p[P_F_max] - p[P_u_op]) / Du;
+        mw->Hp[(r + i) * NP + I_ONE] = (p[P_u_max] - p[P_u_op]) / Du;
     }
     block_shift(mw->shift, r, N, 1);
     r += N;
     for (i = 0; i < N; i++) {
         mw->C[(r + i) * N + i] = -1.0;
-        mw->Hp[(r + i) * NP + I_ONE] = -(p[P_F_min] - p[P_u_op]) / Du;
+        mw->Hp[(r + i) * NP + I_ONE] = -(p[P_u_min] - p[P_u_op]) / Du;
     }
     block_shift(mw->shift, r, N, 1);
     r += N;
@@ -222,7 +222,7 @@ static void condense(MpcWork *mw, const double p[])
             for (i = 0; i < N; i++) {
                 mw->C[(r + i) * N + i] = sign;
                 if (i > 0) mw->C[(r + i) * N + i - 1] = -sign;
-                mw->Hp[(r + i) * NP + I_ONE] = p[P_dF_max] / Du;
+                mw->Hp[(r + i) * NP + I_ONE] = p[P_du_max] / Du;
             }
             mw->Hp[r * NP + I_UL] = sign;
             block_shift(mw->shift, r, N, 1);
@@ -305,7 +305,7 @@ int model_initialize(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS
     int i, code;
     (void)u;
 
-    if (!(p[P_F_min] < p[P_F_max]) || !(p[P_F_min] <= p[P_u_op] && p[P_u_op] <= p[P_F_max])) {
+    if (!(p[P_u_min] < p[P_u_max]) || !(p[P_u_min] <= p[P_u_op] && p[P_u_op] <= p[P_u_max])) {
         return 1;
     }
     condense(mw, p);
@@ -379,7 +379,7 @@ int model_output(const double u[N_INPUTS_ALLOC], const double p[N_PARAMETERS_ALL
         mw->status = 2;
         command = lqr_fallback(u, p);
     }
-    y[Y_COMMAND] = clip(command, p[P_F_min], p[P_F_max]);
+    y[Y_COMMAND] = clip(command, p[P_u_min], p[P_u_max]);
     return 0;
 }
 

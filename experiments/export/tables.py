@@ -225,9 +225,9 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
         _scalar("R", float(d.R[0, 0]), "stage weight on the force", min=0.0, min_exclusive=True),
         *_array("S", d.S, "terminal weight (DARE solution)"),
         *_array("K", d.lqr.K.reshape(-1), "LQR gain of the fallback"),
-        _scalar("F_min", d.F_min, "lower force bound (hard)", "N"),
-        _scalar("F_max", d.F_max, "upper force bound (hard)", "N"),
-        _scalar("dF_max", 1.0 if d.dF_max is None else d.dF_max,
+        _scalar("u_min", d.u_min, "lower force bound (hard)", "N"),
+        _scalar("u_max", d.u_max, "upper force bound (hard)", "N"),
+        _scalar("du_max", 1.0 if d.du_max is None else d.du_max,
                 "bound on the force change per sample (used when built with a rate bound)", "N",
                 min=0.0, min_exclusive=True),
         _scalar("slack_l1", d.slack_l1, "L1 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
@@ -251,11 +251,11 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
     if d.position_index != ctx.plant.states.index(_reference_state(ctx)):
         raise ValueError("mpc: the design's reference state is not the plant's position")
     constants = _constants(ctx, len(measured_fmu), HORIZON=d.horizon, NSOFT=len(d.soft_index),
-                           HAS_RATE=int(d.dF_max is not None))
+                           HAS_RATE=int(d.du_max is not None))
     constants.update({f"SOFT_INDEX_{j}": int(i) for j, i in enumerate(d.soft_index)})
     return ControllerGroups(("mpc.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                          "discrete": discrete},
-                            constants, _mpc_work_doubles(d.horizon, d.n_x, len(d.soft_index), d.dF_max is not None),
+                            constants, _mpc_work_doubles(d.horizon, d.n_x, len(d.soft_index), d.du_max is not None),
                             d.dt, tuple(measured_fmu), output,
                             f"linear MPC, horizon {d.horizon}, condensed QP solved by the dual active-set kernel",
                             includes=(MPC_KERNEL,))

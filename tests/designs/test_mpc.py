@@ -11,6 +11,7 @@ from designs.mpc import QPLayout, build_qp, mpc_design
 from designs.mpc_cvxpy import CvxpyMPC, cvxpy_solve
 from designs.mpc_osqp import MPCSolverError, OsqpMPC
 from plants.casadi_model import cartpole_model
+from plants.problem import Bound, symmetric_bounds
 
 DT = 0.02
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
@@ -25,7 +26,7 @@ def model_d():
 
 @pytest.fixture(scope="module")
 def design(model_d):
-    return mpc_design(model_d, 50, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    return mpc_design(model_d, 50, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}))
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +174,7 @@ def test_cart_riding_the_track_bound_is_solved_in_every_step(model_d):
     on the track end ADMM needs 1e4–1e5 iterations, so OSQP stops at max_iter and its
     multipliers seed the active-set polish, which finishes the step exactly. Every step of a
     walk along the bound must return the Clarabel/cvxpy move, never a retry or a fallback."""
-    d = mpc_design(model_d, 40, Q, R, 15.0, x_max=0.3, theta_max=0.5)
+    d = mpc_design(model_d, 40, Q, R, 15.0, bounds=symmetric_bounds({"x": 0.3, "theta": 0.5}))
     ctrl = OsqpMPC(d, on_failure="raise")
     solvers = set()
     for xp in (0.2996, 0.3, 0.3003, 0.301, 0.305):
@@ -194,7 +195,7 @@ def test_l1_penalty_is_exact(model_d):
     """A state whose prediction touches the track bound: the soft bound holds exactly (σ = 0)
     and a 100× larger penalty changes nothing, as the exact-penalty argument says."""
     x = np.array([0.8, 0.5, 0.0, 0.0])
-    sols = [cvxpy_solve(mpc_design(model_d, 50, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX,
+    sols = [cvxpy_solve(mpc_design(model_d, 50, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}),
                                    slack_l1=rho), x) for rho in (1e3, 1e5)]
     assert np.max(sols[0].x_pred[:, 0]) == pytest.approx(X_MAX, abs=1e-5)   # bound active
     assert np.max(sols[0].slack) <= 1e-7
@@ -202,7 +203,7 @@ def test_l1_penalty_is_exact(model_d):
 
 
 def test_reference_and_rate_bound_equal_clarabel(model_d):
-    d = mpc_design(model_d, 30, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX, dF_max=0.8)
+    d = mpc_design(model_d, 30, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), du_max=0.8)
     oracle = CvxpyMPC(d)
     ctrl = OsqpMPC(d, reference=lambda t: 0.4, on_failure="raise")
     x = np.array([0.0, 0.0, 0.1, 0.0])
@@ -253,22 +254,22 @@ def test_nan_state_is_a_failure_not_a_crash(design):
 @pytest.mark.parametrize("kwargs, name", [
     (dict(horizon=0), "horizon"),
     (dict(horizon=2.5), "horizon"),
-    (dict(F_max=-1.0), "F_max"),
-    (dict(F_max=0.0), "F_max"),
-    (dict(x_max=-0.5), "x_max"),
-    (dict(theta_max=0.0), "theta_max"),
-    (dict(dF_max=-1.0), "dF_max"),
+    (dict(u_max=-1.0), "u_max"),
+    (dict(u_max=0.0), "u_max"),
+    (dict(bounds=[Bound("omega_dot", 1.0, 2.0)]), "omega_dot"),   # no such state or output
+    (dict(bounds=[object()]), "bounds"),
+    (dict(du_max=-1.0), "du_max"),
     (dict(Q=np.eye(3)), "Q"),
     (dict(Q=-np.eye(4)), "Q"),
     (dict(R=np.eye(2)), "R"),
     (dict(R=0.0), "R"),
-    (dict(F_min=6.0), "F_min"),
-    (dict(F_min=0.5), "F_max/F_min"),           # hard force bounds exclude u_op = 0: infeasible
+    (dict(u_min=6.0), "u_min"),
+    (dict(u_min=0.5), "u_max/u_min"),           # hard force bounds exclude u_op = 0: infeasible
     (dict(slack_l1=0.0), "slack_l1"),
     (dict(control_input="G"), "control_input"),
 ])
 def test_bad_parameters_raise_value_error_naming_them(model_d, kwargs, name):
-    args = dict(model_d=model_d, horizon=10, Q=Q, R=R, F_max=F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    args = dict(model_d=model_d, horizon=10, Q=Q, R=R, u_max=F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}))
     args.update(kwargs)
     with pytest.raises(ValueError, match=name.replace("/", ".")):
         mpc_design(**args)
@@ -285,7 +286,7 @@ def test_operating_point_off_centre_equals_clarabel():
     """Deviation variables around x_op = 0.3 m: bounds stay absolute (|x| ≤ x_max) in both
     formulations, so the track end is 0.7 m away on one side and 1.3 m on the other."""
     model_off = discretize(linearize(cartpole_model(), x_op=[0.3, 0.0, 0.0, 0.0]), DT)
-    d = mpc_design(model_off, 30, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    d = mpc_design(model_off, 30, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}))
     oracle = CvxpyMPC(d)
     ctrl = OsqpMPC(d, on_failure="raise")
     for k, x in enumerate([np.array([0.8, 0.4, 0.0, 0.0]), np.array([-0.2, -0.4, 0.1, 0.0]),

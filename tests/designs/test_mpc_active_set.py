@@ -13,6 +13,7 @@ from designs.mpc import ClarabelReference, MPCSolverError, mpc_design
 from designs.mpc_active_set import ActiveSetMPC, condense, dual_data
 from designs.mpc_osqp import OsqpMPC
 from plants.casadi_model import cartpole_model
+from plants.problem import symmetric_bounds
 
 DT = 0.02
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
@@ -30,7 +31,7 @@ def model_d():
 
 @pytest.fixture(scope="module")
 def design(model_d):
-    return mpc_design(model_d, 30, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX, dF_max=DF_MAX)
+    return mpc_design(model_d, 30, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), du_max=DF_MAX)
 
 
 @pytest.fixture(scope="module")
@@ -41,10 +42,10 @@ def reference(design):
 @pytest.fixture(scope="module")
 def constrained_states(design, reference):
     """Random (state, last force) pairs at which the reference optimum has an active bound,
-    until each of force, rate, track and angle is active at ≥ 3 of them; with their moves."""
+    until each of the input, rate, x and theta bounds is active at ≥ 3 of them; with their moves."""
     rng = np.random.default_rng(13)
     half = np.array([0.35, 1.2, 0.55, 2.0])
-    picked, seen = [], {"force": 0, "rate": 0, "track": 0, "angle": 0}
+    picked, seen = [], {"input": 0, "rate": 0, "x": 0, "theta": 0}
     while len(picked) < 40 or min(seen.values()) < 3:
         x = half * (2 * rng.random(4) - 1)
         u_prev = float(rng.uniform(-F_MAX, F_MAX))
@@ -98,7 +99,7 @@ def test_first_move_equals_clarabel_warm(design, constrained_states):
 def test_closed_loop_from_a_large_tilt_equals_clarabel(model_d):
     """large_tilt's problem (N = 40, no rate bound) in closed loop on the linear model: every
     move within 1e-6 N of the reference, never a retry; the track bound is reached."""
-    d = mpc_design(model_d, 40, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    d = mpc_design(model_d, 40, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}))
     ref = ClarabelReference(d)
     ctrl = ActiveSetMPC(d)
     x = np.array([0.0, 0.0, 0.3, 0.0])
@@ -148,7 +149,7 @@ def test_prediction_and_slack_match_the_reference(design, reference):
 
 
 def test_reference_setpoint_equals_clarabel(model_d):
-    d = mpc_design(model_d, 30, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    d = mpc_design(model_d, 30, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}))
     ref = ClarabelReference(d)
     ctrl = ActiveSetMPC(d, reference=lambda t: 0.25)
     x = np.array([-0.2, 0.0, 0.05, 0.0])
@@ -183,7 +184,7 @@ def test_operating_point_off_centre_equals_clarabel():
     """Deviation variables around x_op = 0.3 m: the soft bounds stay absolute (|x| ≤ x_max)
     in the condensed rows too; the move equals the reference's, and 0 at the operating point."""
     model_off = discretize(linearize(cartpole_model(), x_op=[0.3, 0.0, 0.0, 0.0]), DT)
-    d = mpc_design(model_off, 30, Q, R, F_MAX, x_max=0.5, theta_max=THETA_MAX)
+    d = mpc_design(model_off, 30, Q, R, F_MAX, bounds=symmetric_bounds({"x": 0.5, "theta": THETA_MAX}))
     ref = ClarabelReference(d)
     ctrl = ActiveSetMPC(d, on_failure="raise")
     hard = []

@@ -13,6 +13,7 @@ from designs.mpc_cvxpy import CvxpyMPC
 from designs.mpc_osqp import MPCSolverError
 from designs.nmpc_casadi import NonlinearMPC
 from plants.casadi_model import cartpole_model
+from plants.problem import Bound, symmetric_bounds
 
 DT, N = 0.02, 20
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
@@ -27,12 +28,12 @@ def model():
 
 @pytest.fixture(scope="module")
 def nmpc(model):
-    return NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise")
+    return NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), on_failure="raise")
 
 
 @pytest.fixture(scope="module")
 def linear_oracle(model):
-    return CvxpyMPC(mpc_design(discretize(linearize(model), DT), N, Q, R, F_MAX, x_max=X_MAX, theta_max=THETA_MAX))
+    return CvxpyMPC(mpc_design(discretize(linearize(model), DT), N, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX})))
 
 
 def rk4(model, x, F, dt=DT):
@@ -98,14 +99,14 @@ def test_warm_start_and_reset(nmpc):
 @pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
 def test_other_solvers_agree(model, nmpc, solver):
     x = np.array([0.2, -0.1, 0.2, 0.3])
-    other = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver=solver, on_failure="raise")
+    other = NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), solver=solver, on_failure="raise")
     nmpc.reset()
     assert other.step(0.0, x).u[0] == pytest.approx(nmpc.step(0.0, x).u[0], abs=1e-5)
 
 
 def test_real_time_iteration_converges_at_a_fixed_state(model, nmpc):
     x = np.array([0.0, 0.0, 0.15, 0.0])
-    rti = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver="rti-hpipm", on_failure="raise")
+    rti = NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), solver="rti-hpipm", on_failure="raise")
     for k in range(8):          # one SQP step per call, each warm started from the last
         u = rti.step(k * DT, x).u[0]
     nmpc.reset()
@@ -115,12 +116,12 @@ def test_real_time_iteration_converges_at_a_fixed_state(model, nmpc):
 def test_forced_failure_triggers_each_policy(model):
     x = np.array([0.3, 0.5, 0.3, -0.5])
     few = {"max_iter": 1}
-    make = lambda policy: NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX,
+    make = lambda policy: NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}),
                                        on_failure=policy, solver_options=few, retry_solver=None)
-    rescued = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise",
+    rescued = NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), on_failure="raise",
                            solver_options=few).step(0.0, x)       # the retry solver takes over
     assert rescued.status == STATUS_OK_RETRY and rescued.extras["solver"] == "sqp-osqp"
-    ref = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver="ipopt", retry_solver=None,
+    ref = NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), solver="ipopt", retry_solver=None,
                        on_failure="raise").step(0.0, x)           # independent: interior point
     assert ref.status == STATUS_OK
     assert rescued.u[0] == pytest.approx(ref.u[0], abs=1e-4)
@@ -145,7 +146,7 @@ def test_solver_exception_is_a_failure_not_a_crash(model, capfd):
     policy and record the status. (HPIPM's stall there is a KKT point, now taken: its move is
     IPOPT's; test_hpipm_stall_at_a_kkt_point_is_a_solution.)"""
     x = np.array([-0.88542271, -2.11522544, 0.64496017, 2.43439927])
-    c = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, solver="sqp-osqp", retry_solver=None,
+    c = NonlinearMPC(model, DT, 15, Q, R, 20.0, symmetric_bounds({"x": 1.0}), solver="sqp-osqp", retry_solver=None,
                      on_failure="fallback_lqr")
     st = c.step(1.5, x)
     status = st.extras["solver_status"]
@@ -163,7 +164,7 @@ def test_hpipm_sqp_converges_from_the_large_tilt_start(model, nmpc):
     SQP stall ("Search_Direction_Becomes_Too_Small") there; with SQP_TOL_DU it converges
     without the retry, to the interior-point (IPOPT) move within the ~2e-5 N that tolerance
     allows."""
-    args = (model, DT, 25, Q, R, 15.0, 0.3, 0.5)
+    args = (model, DT, 25, Q, R, 15.0, symmetric_bounds({"x": 0.3, "theta": 0.5}))
     x = np.array([-0.001, 0.0, 0.3, 0.0])
     st = NonlinearMPC(*args, solver="sqp-hpipm", retry_solver=None, on_failure="raise").step(0.0, x)
     assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
@@ -173,7 +174,7 @@ def test_hpipm_sqp_converges_from_the_large_tilt_start(model, nmpc):
 
 
 def test_nan_state_holds_the_last_input(model):
-    ctrl = NonlinearMPC(model, DT, 5, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="fallback_lqr")
+    ctrl = NonlinearMPC(model, DT, 5, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), on_failure="fallback_lqr")
     ctrl.observe_applied(0.0, np.array([0.5]))
     st = ctrl.step(0.0, np.array([np.nan, 0.0, 0.0, 0.0]))
     assert st.status == STATUS_HOLD_LAST and st.u[0] == 0.5
@@ -184,25 +185,25 @@ def test_nan_state_holds_the_last_input(model):
     (dict(dt=-0.02), "dt"),
     (dict(Q=np.eye(2)), "Q"),
     (dict(R=np.eye(2)), "R"),
-    (dict(F_max=-5.0), "F_max"),
-    (dict(x_max=-1.0), "x_max"),
-    (dict(theta_max=0.0), "theta_max"),
+    (dict(u_max=-5.0), "u_max"),
+    (dict(bounds=[Bound("omega_dot", 1.0, 2.0)]), "omega_dot"),   # no such state or output
+    (dict(bounds=[object()]), "bounds"),
     (dict(solver="snopt"), "solver"),
     (dict(on_failure="ignore"), "on_failure"),
     (dict(substeps=0), "substeps"),
-    (dict(dF_max=-0.5), "dF_max"),
+    (dict(du_max=-0.5), "du_max"),
     (dict(retry_solver="snopt"), "retry_solver"),
     (dict(hessian="bfgs"), "hessian"),
 ])
 def test_bad_parameters_raise_value_error_naming_them(model, kwargs, name):
-    args = dict(model=model, dt=DT, horizon=5, Q=Q, R=R, F_max=F_MAX, x_max=X_MAX, theta_max=THETA_MAX)
+    args = dict(model=model, dt=DT, horizon=5, Q=Q, R=R, u_max=F_MAX, bounds=symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}))
     args.update(kwargs)
     with pytest.raises(ValueError, match=name):
         NonlinearMPC(**args)
 
 
 def test_reference_moves_the_cart_like_the_linear_mpc(model, linear_oracle):
-    ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, reference=lambda t: 0.3, on_failure="raise")
+    ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), reference=lambda t: 0.3, on_failure="raise")
     x = np.array([0.299, 0.0, 0.001, 0.0])        # near the new set point: linear regime
     assert ctrl.step(0.0, x).u[0] == pytest.approx(linear_oracle.solve(x, reference=0.3).u[0], abs=1e-5)
 
@@ -212,9 +213,9 @@ def test_rate_bound_matches_the_linear_mpc(model, solver, tol):
     """With |ΔF| ≤ 0.5 N per sample both controllers ramp the force the same way near upright.
     With the rate bound active, HPIPM's default QP tolerance leaves the SQP ~3e-4 N short of
     the optimum (measured; tighter HPIPM tolerances cost 10× the time), OSQP-based SQP not."""
-    lin = CvxpyMPC(mpc_design(discretize(linearize(model), DT), N, Q, R, F_MAX, x_max=X_MAX,
-                              theta_max=THETA_MAX, dF_max=0.5))
-    ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, dF_max=0.5, on_failure="raise",
+    lin = CvxpyMPC(mpc_design(discretize(linearize(model), DT), N, Q, R, F_MAX, bounds=symmetric_bounds({"x": X_MAX,
+                              "theta": THETA_MAX}), du_max=0.5))
+    ctrl = NonlinearMPC(model, DT, N, Q, R, F_MAX, symmetric_bounds({"x": X_MAX, "theta": THETA_MAX}), du_max=0.5, on_failure="raise",
                         solver=solver)
     x = np.array([0.0, 0.0, 0.004, 0.0])          # LQR would ask for ~0.7 N at once
     u_prev = None
@@ -234,7 +235,7 @@ def test_cold_start_at_rest_is_a_solution_not_a_failure(model):
     the L1 slack penalty's gradient looked like a dual residual, the SQP made a zero step and
     reported "Search_Direction_Becomes_Too_Small" (then LQR fallback); consistent multipliers
     let it converge at iteration 0."""
-    c = NonlinearMPC(model, DT, 10, Q, R, 20.0, 1.0, 0.5, retry_solver=None, on_failure="raise")
+    c = NonlinearMPC(model, DT, 10, Q, R, 20.0, symmetric_bounds({"x": 1.0, "theta": 0.5}), retry_solver=None, on_failure="raise")
     st = c.step(0.0, np.zeros(4))
     assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
     assert st.u[0] == 0.0
@@ -248,7 +249,7 @@ def test_hpipm_stall_at_a_kkt_point_is_a_solution(model, x0):
     QP step is zero, but its dual test with HPIPM's multipliers stays above 1e-6. The iterate
     is primal feasible, so it is a KKT point and is taken (no retry); its move and predicted
     states equal IPOPT's at tol 1e-12."""
-    args = (model, DT, 15, Q, R, 20.0, 1.0, None)
+    args = (model, DT, 15, Q, R, 20.0, symmetric_bounds({"x": 1.0}))
     x = np.array(x0)
     ctrl = NonlinearMPC(*args, solver="sqp-hpipm", retry_solver=None, on_failure="raise")
     st = ctrl.step(0.0, x)
@@ -263,7 +264,7 @@ def test_hpipm_stall_at_a_kkt_point_is_a_solution(model, x0):
 def test_a_stall_away_from_feasibility_is_not_taken(model):
     """The stall test accepts an iterate only when every bound and constraint holds: the same
     solution with one predicted state moved off its dynamics is refused."""
-    ctrl = NonlinearMPC(model, DT, 15, Q, R, 20.0, 1.0, None, solver="sqp-hpipm", retry_solver=None,
+    ctrl = NonlinearMPC(model, DT, 15, Q, R, 20.0, symmetric_bounds({"x": 1.0}), solver="sqp-hpipm", retry_solver=None,
                         on_failure="raise")
     ctrl.step(0.0, np.array([0.0, 0.0, -0.2947, 0.0]))
     p = 0.0

@@ -14,12 +14,13 @@ from designs.mpc import mpc_design
 from designs.mpc_cvxpy import CvxpyMPC
 from designs.nmpc_casadi import DEFAULT_SOLVER, FMU_SOLVER, OWN_SQP, NonlinearMPC
 from plants.casadi_model import NonlinearModel, cartpole_model, rk4
+from plants.problem import symmetric_bounds
 
 DT = 0.02
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
 R = 1.0 / 400.0
 #: large_tilt's problem: N = 25, |F| ≤ 15 N, |x| ≤ 0.3 m and |θ| ≤ 0.5 rad soft
-LARGE_TILT = dict(dt=DT, horizon=25, Q=Q, R=R, F_max=15.0, x_max=0.3, theta_max=0.5)
+LARGE_TILT = dict(dt=DT, horizon=25, Q=Q, R=R, u_max=15.0, bounds=symmetric_bounds({"x": 0.3, "theta": 0.5}))
 #: the first move and the predicted states against IPOPT at 1e-12 [N], [state units]
 TOL_U = 1e-6
 TOL_X = 1e-6
@@ -51,7 +52,7 @@ def test_derivatives_equal_casadi_symbolic_ones(model):
     CasADi's symbolic gradient, Jacobian and Hessian of the single-shooting rollout."""
     ctrl = NonlinearMPC(model, **LARGE_TILT)
     sqp, N = ctrl._sqp, ctrl.horizon
-    n_s = len(ctrl.soft_index)
+    n_s = len(ctrl.constraints)
     xs, us = ctrl.x_scale, ctrl.u_scale
     u = ca.SX.sym("u", N)
     x0 = ca.SX.sym("x0", 4)
@@ -62,7 +63,7 @@ def test_derivatives_equal_casadi_symbolic_ones(model):
     for k in range(N):
         J += ca.bilin(Qt, x, x) + Rt * u[k] ** 2
         x = ctrl._F(x, u[k])
-        soft += [x[i] for i in ctrl.soft_index]
+        soft += [x[i] for i in ctrl.design.soft_index]
     J += ca.bilin(St, x, x)
     soft = ca.vertcat(*soft)
     ref = ca.Function("ref", [u, x0, nu], [J, ca.gradient(J, u), soft, ca.jacobian(soft, u),
@@ -116,7 +117,7 @@ def test_swing_state_far_from_upright_converges(model):
     """Monte Carlo point 9's swing at t = 1.5 s (θ = 0.64 rad, cart near the 1 m track end,
     |F| ≤ 20 N, N = 15): 14 of 15 moves at a bound and an indefinite Hessian on the others
     until the active rows are convexified; the move equals IPOPT's."""
-    kw = dict(dt=DT, horizon=15, Q=Q, R=R, F_max=20.0, x_max=1.0, theta_max=None)
+    kw = dict(dt=DT, horizon=15, Q=Q, R=R, u_max=20.0, bounds=symmetric_bounds({"x": 1.0, "theta": None}))
     x = np.array([-0.88542271, -2.11522544, 0.64496017, 2.43439927])
     st = NonlinearMPC(model, **kw, retry_solver=None, on_failure="raise").step(1.5, x)
     rs = ipopt(model, **kw).step(1.5, x)
@@ -142,9 +143,9 @@ def test_closed_loop_from_the_large_tilt_start_equals_ipopt(model):
 def test_rate_bound_matches_the_linear_mpc_near_upright_and_ipopt_away(model):
     """|ΔF| ≤ 0.5 N per sample: near upright the moves ramp as the linear MPC's (cvxpy), and
     from a tilt they equal IPOPT's on the nonlinear problem."""
-    kw = dict(dt=DT, horizon=20, Q=Q, R=R, F_max=10.0, x_max=0.5, theta_max=0.5, dF_max=0.5)
-    lin = CvxpyMPC(mpc_design(discretize(linearize(model), DT), 20, Q, R, 10.0, x_max=0.5,
-                              theta_max=0.5, dF_max=0.5))
+    kw = dict(dt=DT, horizon=20, Q=Q, R=R, u_max=10.0, bounds=symmetric_bounds({"x": 0.5, "theta": 0.5}), du_max=0.5)
+    lin = CvxpyMPC(mpc_design(discretize(linearize(model), DT), 20, Q, R, 10.0, bounds=symmetric_bounds({"x": 0.5,
+                              "theta": 0.5}), du_max=0.5))
     ctrl = NonlinearMPC(model, **kw, retry_solver=None, on_failure="raise")
     x = np.array([0.0, 0.0, 0.004, 0.0])
     u_prev = None
@@ -183,9 +184,9 @@ def test_a_model_that_does_not_expand_gets_the_casadi_sqp(model):
 def test_a_pure_l1_slack_penalty_gets_the_casadi_sqp(model):
     """ρ₂ = 0 on the soft bounds: the active-set kernel's soft rows need ρ₂ > 0, so the
     default is the CasADi SQP (which takes the pure L1 penalty), and the own SQP says why."""
-    assert NonlinearMPC(model, DT, 5, Q, R, 20.0, 1.0, slack_l2=0.0).solver_name == FMU_SOLVER
+    assert NonlinearMPC(model, DT, 5, Q, R, 20.0, symmetric_bounds({"x": 1.0}), slack_l2=0.0).solver_name == FMU_SOLVER
     with pytest.raises(ValueError, match="slack_l2"):
-        NonlinearMPC(model, DT, 5, Q, R, 20.0, 1.0, slack_l2=0.0, solver=OWN_SQP)
+        NonlinearMPC(model, DT, 5, Q, R, 20.0, symmetric_bounds({"x": 1.0}), slack_l2=0.0, solver=OWN_SQP)
 
 
 class _Opaque(ca.Callback):

@@ -9,6 +9,7 @@ from cosim import FmuPlant, Schedule, run_closed_loop
 from designs import (ActiveSetMPC, LQGController, LQIController, NonlinearMPC, OsqpMPC, PIDController, StateFeedbackController,
                      default_cascade_tuning, discretize, dlqr, kalman, lqi, mpc_design)
 from plants import cartpole_model
+from plants.problem import symmetric_bounds
 
 DT = 0.02
 Q = np.diag([4.0, 0.25, 100.0, 1.0])
@@ -30,9 +31,9 @@ def _controllers(lin, reference):
         "lqg": (LQGController(reg, kf, u_max=20.0, reference=reference), ("x", "theta")),
         "pid": (PIDController(default_cascade_tuning(), DT, u_max=20.0, reference=reference,
                               y_names=("x", "theta")), ("x", "theta")),
-        "mpc-osqp": (OsqpMPC(mpc_design(md, 20, Q, R, F_max=20.0, x_max=1.0), reference=reference), None),
-        "mpc-active-set": (ActiveSetMPC(mpc_design(md, 20, Q, R, F_max=20.0, x_max=1.0), reference=reference), None),
-        "nmpc-casadi": (NonlinearMPC(cartpole_model(), DT, 10, Q, R, F_max=20.0, x_max=1.0,
+        "mpc-osqp": (OsqpMPC(mpc_design(md, 20, Q, R, u_max=20.0, bounds=symmetric_bounds({"x": 1.0})), reference=reference), None),
+        "mpc-active-set": (ActiveSetMPC(mpc_design(md, 20, Q, R, u_max=20.0, bounds=symmetric_bounds({"x": 1.0})), reference=reference), None),
+        "nmpc-casadi": (NonlinearMPC(cartpole_model(), DT, 10, Q, R, u_max=20.0, bounds=symmetric_bounds({"x": 1.0}),
                                      reference=reference), None),
     }
 

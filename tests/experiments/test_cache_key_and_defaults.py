@@ -119,7 +119,8 @@ def test_code_version_changes_with_a_source(tmp_path):
 
 
 def test_loader_defaults_are_the_metric_defaults():
-    """A file without [settling] and [cost] gets exactly MetricSettings' defaults."""
+    """A file without [settling] and [cost] gets exactly MetricSettings' settling defaults, and a
+    cart-pole layout the default Bryson weights (0.5 m, 2 m/s, 0.1 rad, 1 rad/s; 20 N)."""
     config = load_experiment(GOOD)
     assert "[settling]" not in GOOD.read_text() and "[cost]" not in GOOD.read_text()
     run = expand_runs(config)[0]
@@ -127,6 +128,8 @@ def test_loader_defaults_are_the_metric_defaults():
     assert run["settling"] == {k: defaults[k] for k in ("band", "x_abs", "theta_abs", "final_window")}
     assert {f.name: f.default for f in dataclasses.fields(SettlingConfig)} == run["settling"]
     settings = metric_settings(run)
-    for name in ("band", "x_abs", "theta_abs", "final_window", "R", "states", "control_input"):
+    for name in ("band", "x_abs", "theta_abs", "final_window"):
         assert getattr(settings, name) == defaults[name], name
-    np.testing.assert_array_equal(np.array(settings.Q, dtype=float), np.array(defaults["Q"], dtype=float))
+    assert settings.R == 1 / 20.0 ** 2 and settings.states == ("x", "v", "theta", "omega")
+    assert settings.control_input == "F"
+    np.testing.assert_array_equal(np.array(settings.Q, dtype=float), np.diag([4.0, 0.25, 100.0, 1.0]))

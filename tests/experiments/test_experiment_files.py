@@ -37,7 +37,7 @@ EXPECTED = {
     "unknown_fmu_input": ("plant.input", "'Force' is not an input of CartPole; allowed: F, F_dist, tau_dist"),
     "missing_scenarios": ("scenarios", "missing; allowed: one or more [[scenarios]] tables"),
     "mpc_without_force_limit": ("controllers[0].kind", "needs a [constraints] force limit; "
-                                "allowed: set constraints.force, or another kind"),
+                                "allowed: set constraints.force (or a bound on the input in [constraints.bounds]), or another kind"),
     "unknown_plant_parameter": ("plant.parameters.mass", "'mass' is not a parameter of CartPole; "
                                 "allowed: M, m, l, J, b_cart, b_pole, g, h_int, x0, v0, theta0, omega0"),
     "Q_wrong_shape": ("cost.Q", "has shape (3,), expected (4, 4); allowed: a number, a list of 4 diagonal "

@@ -9,15 +9,19 @@ from designs import discretize, linearize
 from designs.nmpc_casadi import DEFAULT_SOLVER, SOLVERS
 from experiments.registry import KINDS, DesignContext
 from plants import cartpole_model
+from plants.interface import cartpole_interface
+from plants.problem import Problem, bounds_from_constraints
 
 
 @pytest.fixture(scope="module")
 def ctx() -> DesignContext:
     model = cartpole_model()
     lin = linearize(model, inputs=("F",))
+    problem = Problem(plant=cartpole_interface(), Q=np.diag([4.0, 0.25, 100.0, 1.0]), R=[[1 / 400]],
+                      bounds=bounds_from_constraints({"force": 20.0, "track": 1.0}, control_input="F",
+                                                     position="x", angle="theta", op={}))
     return DesignContext(linear=lin, linear_d=discretize(lin, 0.02), nonlinear=model, control_period=0.02,
-                         Q=np.diag([4.0, 0.25, 100.0, 1.0]), R=np.array([[1 / 400]]), force=20.0,
-                         track=1.0, angle=None, rate=None, reference=None)
+                         reference=None, problem=problem)
 
 
 @pytest.mark.parametrize("solver", [None, "ipopt"])

@@ -11,6 +11,19 @@ from cosim.trajectory import Trajectory
 from experiments.metrics import (
     ID_COLUMNS, METRIC_COLUMNS, MetricSettings, compute_metrics, metric_definitions, settling_time,
 )
+from plants.interface import cartpole_interface
+from plants.problem import Problem, bounds_from_constraints
+
+CARTPOLE_Q = ((4.0, 0, 0, 0), (0, 0.25, 0, 0), (0, 0, 100.0, 0), (0, 0, 0, 1.0))
+
+
+def cartpole_settings(force_limit=None, track_limit=None, angle_limit=None, Q=CARTPOLE_Q, R=1 / 400,
+                      control_period=0.02, **settling) -> MetricSettings:
+    """The metric settings of a cart-pole run with the given limits (|F|, |x|, |theta|)."""
+    bounds = bounds_from_constraints({"force": force_limit, "track": track_limit, "angle": angle_limit},
+                                     control_input="F", position="x", angle="theta", op={})
+    problem = Problem(plant=cartpole_interface(), Q=Q, R=[[R]], bounds=bounds)
+    return MetricSettings(problem=problem, control_period=control_period, **settling)
 
 STATES = ("x", "v", "theta", "omega")
 
@@ -46,7 +59,7 @@ def make_traj(t, x=None, theta=None, u=None, u_cmd=None, solve_ms=None, status=N
 def test_columns_and_definitions():
     assert list(METRIC_COLUMNS) == REQUIRED
     assert ID_COLUMNS == ("experiment", "controller", "scenario", "seed", "success", "failure_reason")
-    defs = metric_definitions()
+    defs = metric_definitions(cartpole_settings().problem)
     assert list(defs) == REQUIRED
     for name, d in defs.items():
         assert d["unit"] and len(d["doc"]) > 20, name
@@ -56,14 +69,14 @@ def test_columns_and_definitions():
 
 def test_constant_force():
     t = np.linspace(0.0, 1.0, 11)
-    m = compute_metrics(make_traj(t, u=np.full(11, -2.0)), MetricSettings(force_limit=2.0))
+    m = compute_metrics(make_traj(t, u=np.full(11, -2.0)), cartpole_settings(force_limit=2.0))
     assert m["effort_u2"] == pytest.approx(4.0)        # 4 N² × 1 s
     assert m["effort_abs"] == pytest.approx(2.0)
     assert m["u_peak"] == 2.0
     assert m["u_variation"] == 0.0
     assert m["saturation_frac"] == pytest.approx(1.0)  # at the bound the whole time
     assert m["viol_force_count"] == 0.0                # the command never exceeded it
-    m5 = compute_metrics(make_traj(t, u=np.full(11, 2.0)), MetricSettings(force_limit=5.0))
+    m5 = compute_metrics(make_traj(t, u=np.full(11, 2.0)), cartpole_settings(force_limit=5.0))
     assert m5["saturation_frac"] == 0.0
 
 
@@ -71,7 +84,7 @@ def test_force_step_and_commanded_violation():
     t = np.linspace(0.0, 1.0, 11)
     u = np.where(np.arange(11) >= 5, 3.0, 0.0)         # 3 N from t = 0.5 s
     cmd = np.where(np.arange(11) >= 5, 4.0, 0.0)       # the controller asked for 4 N
-    m = compute_metrics(make_traj(t, u=u, u_cmd=cmd), MetricSettings(force_limit=3.0))
+    m = compute_metrics(make_traj(t, u=u, u_cmd=cmd), cartpole_settings(force_limit=3.0))
     assert m["effort_u2"] == pytest.approx(9 * 0.5)    # held on [0.5, 1.0)
     assert m["effort_abs"] == pytest.approx(3 * 0.5)
     assert m["u_variation"] == pytest.approx(3.0)
@@ -84,7 +97,7 @@ def test_force_step_and_commanded_violation():
 
 def test_ramp_track_violation():
     t = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
-    m = compute_metrics(make_traj(t, x=t), MetricSettings(track_limit=0.3))
+    m = compute_metrics(make_traj(t, x=t), cartpole_settings(track_limit=0.3))
     # excess = [0, 0, 0.2, 0.45, 0.7]
     assert m["viol_track_count"] == 3.0
     assert m["viol_track_time"] == pytest.approx(0.5)
@@ -109,7 +122,7 @@ def test_settling_time_hand_values():
 def test_settling_metrics_of_a_run():
     t = np.arange(6.0)
     theta = np.array([0.05, 0.02, 0.004, 0.0015, 0.001, 0.0])
-    s = MetricSettings(theta_abs=0.002, x_abs=0.005)
+    s = cartpole_settings(theta_abs=0.002, x_abs=0.005)
     m = compute_metrics(make_traj(t, theta=theta), s)
     assert m["settling_time_theta"] == 3.0              # band max(0.001, 0.002): last out at t = 2
     assert m["settling_time_x"] == 0.0                  # x ≡ 0 never leaves its band
@@ -122,15 +135,15 @@ def test_settling_metrics_of_a_run():
 def test_overshoot_and_steady_state_error_with_setpoint():
     t = np.arange(5.0)
     x = np.array([0.0, 0.8, 1.2, 1.05, 1.0])
-    s = MetricSettings(setpoints=((0.0, 1.0),), final_window=0.25)
+    s = cartpole_settings(setpoints=((0.0, 1.0),), final_window=0.25)
     m = compute_metrics(make_traj(t, x=x), s)
     assert m["overshoot_x"] == pytest.approx(0.2)
     assert m["ss_error_x"] == pytest.approx(abs((0.05 + 0.0) / 2))   # samples t >= 3
     # regulation (no net travel): the peak deviation
-    m0 = compute_metrics(make_traj(t, x=[0.0, 0.3, -0.1, 0.0, 0.0]), MetricSettings())
+    m0 = compute_metrics(make_traj(t, x=[0.0, 0.3, -0.1, 0.0, 0.0]), cartpole_settings())
     assert m0["overshoot_x"] == pytest.approx(0.3)
     # a step later in the run: the error is measured against the step, not against 0
-    s2 = MetricSettings(setpoints=((2.0, 0.5),), final_window=0.5)
+    s2 = cartpole_settings(setpoints=((2.0, 0.5),), final_window=0.5)
     m2 = compute_metrics(make_traj(t, x=[0.0, 0.0, 0.1, 0.4, 0.45]), s2)
     assert m2["ss_error_x"] == pytest.approx(abs(np.mean([0.1 - 0.5, 0.4 - 0.5, 0.45 - 0.5])))
     assert m2["overshoot_x"] == 0.0                     # never passed 0.5
@@ -141,14 +154,14 @@ def test_settling_and_overshoot_of_x_count_from_the_last_setpoint_step():
     1.5 m excursion before the step is not part of the step response."""
     t = np.arange(11.0)
     x = np.array([0.0, 1.5, 0.0, 0.0, 0.5, 0.9, 1.1, 1.01, 1.0, 1.0, 1.0])
-    s = MetricSettings(setpoints=((3.0, 1.0), (20.0, 2.0)), x_abs=0.005)
+    s = cartpole_settings(setpoints=((3.0, 1.0), (20.0, 2.0)), x_abs=0.005)
     m = compute_metrics(make_traj(t, x=x), s)
     # e from t = 3: [-1, -0.5, -0.1, 0.1, 0.01, 0, 0, 0]; band max(2 % of 1, 0.005) = 0.02;
     # last sample outside at t = 6, so settled at t = 7, i.e. 4 s after the step
     assert m["settling_time_x"] == 4.0
     assert m["overshoot_x"] == pytest.approx(0.1)      # 1.1 − 1, not the 1.5 before the step
     # two steps: measured from the last one (t = 6, 1 → 0.5 m)
-    s2 = MetricSettings(setpoints=((1.0, 1.0), (6.0, 0.5)), x_abs=0.005)
+    s2 = cartpole_settings(setpoints=((1.0, 1.0), (6.0, 0.5)), x_abs=0.005)
     x2 = np.array([0.0, 0.0, 0.6, 1.0, 1.0, 1.0, 1.0, 0.7, 0.45, 0.5, 0.5])
     m2 = compute_metrics(make_traj(t, x=x2), s2)
     # e from t = 6: [0.5, 0.2, -0.05, 0, 0]; band 0.01; last outside at t = 8 -> 9 − 6 = 3 s
@@ -159,7 +172,7 @@ def test_settling_and_overshoot_of_x_count_from_the_last_setpoint_step():
 def test_never_settling_offset():
     t = np.linspace(0.0, 10.0, 101)
     x = 0.1 * (1 - np.exp(-t))                          # converges to a 0.1 m offset
-    m = compute_metrics(make_traj(t, x=x), MetricSettings(x_abs=0.005))
+    m = compute_metrics(make_traj(t, x=x), cartpole_settings(x_abs=0.005))
     assert math.isnan(m["settling_time_x"])             # reference 0: the error stays 0.1
     assert m["ss_error_x"] == pytest.approx(np.mean(x[t >= 9.0 - 1e-12]))
 
@@ -168,7 +181,7 @@ def test_solver_timing_and_failures():
     t = np.linspace(0.0, 0.08, 5)
     m = compute_metrics(make_traj(t, solve_ms=[1.0, 2.0, 3.0, 4.0, 1.5],
                                   status=["ok", "fallback_lqr", "hold_last", "ok_retry", "ok"]),
-                        MetricSettings(control_period=0.0025))
+                        cartpole_settings(control_period=0.0025))
     assert m["solve_ms_median"] == pytest.approx(2.0)
     assert m["solve_ms_p95"] == pytest.approx(3.8)      # linear interpolation at 0.95·4 = 3.8: 3 + 0.8·1
     assert m["solve_ms_max"] == pytest.approx(4.0)
@@ -180,11 +193,11 @@ def test_solver_timing_and_failures():
 def test_cost_J():
     t = np.linspace(0.0, 1.0, 11)
     Q = tuple(tuple(r) for r in np.diag([4.0, 0.25, 100.0, 1.0]))
-    s = MetricSettings(Q=Q, R=0.25)
+    s = cartpole_settings(Q=Q, R=0.25)
     m = compute_metrics(make_traj(t, x=np.full(11, 0.1), u=np.full(11, 2.0), theta=np.full(11, 0.01)), s)
     assert m["cost_J"] == pytest.approx(4 * 0.01 + 100 * 1e-4 + 0.25 * 4.0)
     # with a setpoint the position enters as x − r
-    s_ref = MetricSettings(Q=Q, R=0.25, setpoints=((0.0, 0.1),))
+    s_ref = cartpole_settings(Q=Q, R=0.25, setpoints=((0.0, 0.1),))
     assert compute_metrics(make_traj(t, x=np.full(11, 0.1)), s_ref)["cost_J"] == pytest.approx(0.0)
 
 
@@ -196,7 +209,7 @@ def test_controllers_and_metrics_share_one_setpoint():
 
     steps = ((0.3, 0.5), (0.7, -0.25))
     t = np.arange(101) * 0.01
-    r = cart_reference(make_traj(t), MetricSettings(setpoints=steps))
+    r = cart_reference(make_traj(t), cartpole_settings(setpoints=steps))
     assert [reference_function(steps)(float(tk)) for tk in t] == list(r)
     assert r[29] == 0.0 and r[30] == 0.5 and r[69] == 0.5 and r[70] == -0.25
     assert reference_function(()) is None

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from experiments.capture import record_text
-from experiments.config import expand_runs, load_experiment
+from experiments.config import expand_runs, experiment_problem, load_experiment
 from experiments.execute import metric_settings
 from experiments.metrics import (
     NO_SUCH_ROLE, NOT_CONFIGURED, NOT_SETTLED, RUN_FAILED, METRIC_COLUMNS, metric_definitions, row_roles,
@@ -179,7 +179,9 @@ def test_verdicts_json_of_a_batch_equals_a_count_from_metrics_csv(tmp_path, cart
     run_files([path], tmp_path / "out")
     exp = tmp_path / "out" / "req"
     verdicts = json.loads((exp / "verdicts.json").read_text())
-    assert json.loads((exp / "definitions.json").read_text()) == metric_definitions()
+    problem = experiment_problem(load_experiment(path))
+    assert json.loads((exp / "definitions.json").read_text()) == metric_definitions(problem)
+    assert problem.input_unit == "N" and json.loads((exp / "definitions.json").read_text())["u_peak"]["unit"] == "N"
     with (exp / "metrics.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     sc = verdicts["scenarios"][0]

@@ -38,7 +38,7 @@ class ExactMPC(StatelessObserveMixin):
     def __init__(self, design, reference=None):
         self.d, self.reference = design, reference
         self.qp = build_qp(design)
-        assert design.dF_max is None  # the scenarios used here have no rate bound
+        assert design.du_max is None  # the scenarios used here have no rate bound
         L = self.qp.layout
         l, u = np.clip(self.qp.l, -1e30, 1e30), np.clip(self.qp.u, -1e30, 1e30)
         self.l, self.u = l, u
@@ -70,7 +70,7 @@ class ExactMPC(StatelessObserveMixin):
                                      self.settings).solve()
         assert str(sol.status) == "Solved", sol.status
         force = d.model.u_op + np.asarray(sol.x)[self.z_u0] * d.u_scale
-        return ControlStep(u=np.clip(force, d.F_min, d.F_max), status=STATUS_OK)
+        return ControlStep(u=np.clip(force, d.u_min, d.u_max), status=STATUS_OK)
 
 
 @pytest.mark.parametrize("coupling", ["controller-first", "jacobi"])
@@ -171,7 +171,7 @@ def test_mpc_fmu_with_a_rate_bound_equals_the_python_mpc(tmp_path, cartpole_fmu)
     entry = manifest["controllers"][0]
     s = setup(config, "MPC")
     d = s.built.controller.design
-    assert d.dF_max == pytest.approx(300.0 * config.control_period)
+    assert d.du_max == pytest.approx(300.0 * config.control_period)
     python = closed_loop(s)
     fmu = closed_loop(s, fmu_controller(s, entry))
     assert python.success and fmu.success
@@ -180,4 +180,4 @@ def test_mpc_fmu_with_a_rate_bound_equals_the_python_mpc(tmp_path, cartpole_fmu)
     # the applied force the master reports, so their commands differ at the first move, which
     # the actuator's rate limit then clips to the same force)
     steps = np.abs(np.diff(fmu.u_cmd[::round(config.control_period / config.comm_step), 0]))
-    assert d.dF_max - 1e-6 < steps.max() < d.dF_max + 1e-6  # the rate bound is active, and holds
+    assert d.du_max - 1e-6 < steps.max() < d.du_max + 1e-6  # the rate bound is active, and holds
