@@ -52,6 +52,15 @@ OWN_SQP = "sqp-active-set"
 DEFAULT_SOLVER = "sqp-active-set"
 FMU_SOLVER = "sqp-hpipm"
 
+#: The default retry chain. "sqp-osqp" (exact-Hessian SQP, OSQP's QPs polished) converged on
+#: the hard states tried far outside a soft bound where HPIPM's line search stalled, but its
+#: line search is itself marginal on some states: from x = [0.3, 0.5, 0.3, −0.5], |F| ≤ 5 N
+#: (N = 20) it took 2 to 17 iterations over states 0.01 apart on one machine and stopped on
+#: "Search_Direction_Becomes_Too_Small" on another with the same package versions. IPOPT
+#: (interior point, its own filter line search) converged from all of them in 5–11 iterations,
+#: so it ends the chain: a step fails only when every solver of the chain has failed.
+RETRY_SOLVERS = ("sqp-osqp", "ipopt")
+
 #: Dual (stationarity) tolerance of the SQP solvers, in the scaled variables (ũ = u / u_scale,
 #: u_scale = 1/√R = 20 N for R = 1/400). From θ = 0.3 rad with the track bound active
 #: (large_tilt) HPIPM's QP multipliers leave a stationarity residual of ~1e-7 against a cost
@@ -138,10 +147,14 @@ class NonlinearMPC:
     hessian : for the SQP and RTI solvers, "exact" (default: Hessian of the Lagrangian) or
         "gauss-newton" (the constant Hessian of the quadratic cost: always convex QPs, but only
         linear convergence, so tight tolerances take many iterations)
-    retry_solver : solver tried once more, warm started alike, when ``solver`` fails (None =
-        none); a step it rescues has status ``ok_retry`` (:data:`cosim.protocol.STATUS_OK_RETRY`).
-        The default "sqp-osqp" is slower than HPIPM but converged on every hard state tried
-        (far outside a soft bound) where HPIPM's line search stalled
+    retry_solver : the retry chain: one solver name or a sequence of names from :data:`SOLVERS`,
+        tried in order when ``solver`` fails, each on the multiple-shooting NLP from the same
+        guess (None or () = none); the first that converges gives the move, with status
+        ``ok_retry`` (:data:`cosim.protocol.STATUS_OK_RETRY`), and ``extras["solver_status"]``
+        lists every solver tried with its status ("sqp-active-set: …; sqp-osqp: …; ipopt: …").
+        The default :data:`RETRY_SOLVERS` (see there)
+    retry_options : extra options of the retry solvers, by solver name (e.g.
+        ``{"ipopt": {"ipopt": {"tol": 1e-10}}}``), merged as ``solver_options`` is
     dF_max : hard bound on |F_k − F_{k−1}| [N per sample] (None = none), F_{−1} the last
         applied force. The previous force is carried as an extra state, u_{k−1} = z_k,
         z_{k+1} = u_k, so the bound stays within one stage
@@ -162,8 +175,8 @@ class NonlinearMPC:
                  solver: str | None = None, on_failure: str = "fallback_lqr",
                  reference: Callable[[float], float] | None = None, *, substeps: int = 1,
                  slack_l1: float = 1.0e3, slack_l2: float = 10.0, hessian: str = "exact",
-                 retry_solver: str | None = "sqp-osqp", dF_max: float | None = None,
-                 solver_options: dict | None = None, x_op=None, u_op=None,
+                 retry_solver: str | tuple[str, ...] | None = RETRY_SOLVERS, dF_max: float | None = None,
+                 solver_options: dict | None = None, retry_options: dict | None = None, x_op=None, u_op=None,
                  track_state: str = TRACK_STATE, angle_state: str | None = ANGLE_STATE) -> None:
         if not isinstance(model, NonlinearModel):
             raise ValueError("model must be a NonlinearModel (plants.cartpole_model())")
@@ -174,13 +187,14 @@ class NonlinearMPC:
                             control_input=model.control_input, slack_l1=slack_l1, slack_l2=slack_l2,
                             track_state=track_state, angle_state=angle_state)
         self._init_from_design(model, design, solver, on_failure, reference, substeps, hessian,
-                               retry_solver, solver_options)
+                               retry_solver, solver_options, retry_options)
 
     @classmethod
     def from_design(cls, model: NonlinearModel, design: MPCDesign, *, solver: str | None = None,
                     on_failure: str = "fallback_lqr", reference: Callable[[float], float] | None = None,
-                    substeps: int = 1, hessian: str = "exact", retry_solver: str | None = "sqp-osqp",
-                    solver_options: dict | None = None) -> "NonlinearMPC":
+                    substeps: int = 1, hessian: str = "exact",
+                    retry_solver: str | tuple[str, ...] | None = RETRY_SOLVERS,
+                    solver_options: dict | None = None, retry_options: dict | None = None) -> "NonlinearMPC":
         """The NMPC of a linear :class:`~designs.mpc.MPCDesign`: the same horizon, period, weights,
         terminal cost S, force, rate and soft bounds, slack penalty and Bryson scaling, with the
         dynamics of the nonlinear ``model`` instead of the design's linear model."""
@@ -190,11 +204,11 @@ class NonlinearMPC:
             raise ValueError("design must be an MPCDesign (designs.mpc.mpc_design)")
         self = cls.__new__(cls)
         self._init_from_design(model, design, solver, on_failure, reference, substeps, hessian,
-                               retry_solver, solver_options)
+                               retry_solver, solver_options, retry_options)
         return self
 
     def _init_from_design(self, model, design: MPCDesign, solver, on_failure, reference, substeps,
-                          hessian, retry_solver, solver_options) -> None:
+                          hessian, retry_solver, solver_options, retry_options) -> None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if solver is None:
@@ -205,8 +219,11 @@ class NonlinearMPC:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         if hessian not in ("gauss-newton", "exact"):
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {hessian!r}")
-        if retry_solver is not None and retry_solver not in SOLVERS:
-            raise ValueError(f"retry_solver must be None or one of {SOLVERS}, got {retry_solver!r}")
+        chain = _chain_of(retry_solver)
+        retry_options = {} if retry_options is None else retry_options
+        if not isinstance(retry_options, dict) or any(k not in chain for k in retry_options):
+            raise ValueError(f"retry_options must be a dict keyed by solvers of the retry chain {chain}, "
+                             f"got {retry_options!r}")
         if tuple(design.model.state_names) != tuple(model.state_names):
             raise ValueError(f"design states {design.model.state_names} differ from the model's {model.state_names}")
         self.design = design
@@ -214,7 +231,8 @@ class NonlinearMPC:
         self.u_op = np.asarray(design.model.u_op, float).reshape(1)
         self.track_state = design.track_state
         self.hessian = hessian
-        self.retry_solver = None if retry_solver == solver else retry_solver
+        #: the retry chain, in order (the primary solver left out)
+        self.retry_solvers = tuple(name for name in chain if name != solver)
         self.on_failure = check_failure_policy(on_failure)
         n_x = model.n_x
         self.model, self.dt, self.horizon = model, design.dt, design.horizon
@@ -230,7 +248,7 @@ class NonlinearMPC:
         self._n_plant = n_x
         n_xa = n_x + (1 if self.dF_max is not None else 0)   # + previous force, scaled
         self.layout = StageLayout(self.horizon, n_xa, 1, len(self.soft_index))
-        self._build(float(slack_l1), float(slack_l2), solver_options or {})
+        self._build(float(slack_l1), float(slack_l2), solver_options or {}, retry_options)
         # the cold start's first guess: the linear MPC of the same design (not with ρ₂ = 0,
         # which the active-set kernel does not take)
         self._linear = None
@@ -246,7 +264,7 @@ class NonlinearMPC:
         self.reset()
 
     # ---- NLP, built once -------------------------------------------------------------------
-    def _build(self, rho1: float, rho2: float, extra: dict) -> None:
+    def _build(self, rho1: float, rho2: float, extra: dict, retry_extra: dict) -> None:
         L = self.layout
         N, n_s = L.horizon, L.n_soft
         n_x, n_xa = self._n_plant, L.n_x
@@ -341,7 +359,7 @@ class NonlinearMPC:
             self._solver = None
         else:
             self._solver = self._make_solver(self.solver_name, extra)
-        self._retry = None if self.retry_solver is None else self._make_solver(self.retry_solver, {})
+        self._retries = [(name, self._make_solver(name, retry_extra.get(name, {}))) for name in self.retry_solvers]
 
     def _make_own_sqp(self, Qt, St, Rt, xop_t, uop_t, ipos, extra: dict):
         """The condensed SQP of designs/nmpc_sqp.py on this NLP (``extra``: its keyword options,
@@ -420,15 +438,11 @@ class NonlinearMPC:
         if self._sqp is not None:
             return self._step_own_sqp(t0, t, x, r, p)
         args = self._casadi_args(t, x, p, warm=self._have_ws)
-        ok, status, iterations, sol = self._solve(self._solver, self.solver_name, args)
-        if not ok and status == STALL_STATUS and self._stalled_but_converged(sol, args):
-            ok, status = True, f"{STALL_STATUS} (a KKT point: zero step, primal feasible)"
+        ok, status, iterations, sol = self._solve_accepting_kkt_stall(self._solver, self.solver_name, args)
         used = self.solver_name
-        if not ok and self._retry is not None:
-            ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
-            status = f"{self.solver_name}: {status}; {self.retry_solver}: {r_status}"
-            iterations = max(iterations, 0) + max(r_iter, 0)
-            used = self.retry_solver
+        if not ok and self._retries:
+            status = f"{self.solver_name}: {status}"
+            ok, used, status, iterations, sol = self._retry_chain(args, status, max(iterations, 0))
         if not ok:
             self._have_ws = False
             return self._failure(t0, x, status, iterations)
@@ -472,7 +486,9 @@ class NonlinearMPC:
                      iterations: int, used: str) -> ControlStep:
         """The ControlStep of a CasADi solution ``sol`` of the multiple-shooting NLP."""
         w = np.asarray(sol["x"]).reshape(-1)
-        u = np.array([w[self._u0][0] * self.u_scale])
+        # an interior-point solver may end past a bound by its bound relaxation (IPOPT: ~1e-8
+        # relative, 2e-7 N at u_scale = 20 N); the move is the bound then
+        u = np.clip(np.array([w[self._u0][0] * self.u_scale]), self.F_min, self.F_max)
         self._u_cmd_last = u
         x_pred = w[self._x_idx].reshape(-1, self.layout.n_x)[:, : self._n_plant] * self.x_scale
         slack = w[self._s_idx]
@@ -516,17 +532,28 @@ class NonlinearMPC:
         self._have_ws = False
         self._u_moves = None
         sqp.reset()
-        if self._retry is None:
+        if not self._retries:
             return self._failure(t0, x, res.status, res.iterations)
-        status = f"{OWN_SQP}: {res.status}"
-        # the retry: the multiple-shooting NLP from the linear MPC's cold guess
+        # the retry chain: the multiple-shooting NLP from the linear MPC's cold guess
         args = self._casadi_args(t, x, r_t, warm=False)
-        ok, r_status, r_iter, sol = self._solve(self._retry, self.retry_solver, args)
-        status = f"{status}; {self.retry_solver}: {r_status}"
-        iterations = res.iterations + max(r_iter, 0)
+        ok, used, status, iterations, sol = self._retry_chain(args, f"{OWN_SQP}: {res.status}", res.iterations)
         if not ok:
             return self._failure(t0, x, status, iterations)
-        return self._casadi_step(t0, sol, x, r, STATUS_OK_RETRY, status, iterations, self.retry_solver)
+        return self._casadi_step(t0, sol, x, r, STATUS_OK_RETRY, status, iterations, used)
+
+    def _retry_chain(self, args: dict, status: str, iterations: int):
+        """The retry solvers in order on the NLP call ``args`` until one converges: (usable,
+        the solver that gave the solution, the status of every solver tried ("a: …; b: …"),
+        total iterations, solution). ``status``, ``iterations``: the primary solver's."""
+        ok, used, sol = False, self.solver_name, None
+        for name, solver in self._retries:
+            ok, r_status, r_iter, sol = self._solve_accepting_kkt_stall(solver, name, args)
+            status = f"{status}; {name}: {r_status}"
+            iterations += max(r_iter, 0)
+            used = name
+            if ok:
+                break
+        return ok, used, status, iterations, sol
 
     def _linear_moves(self, t: float, x: np.ndarray) -> np.ndarray:
         """The cold start of the own SQP: the linear MPC's optimal moves on the same design (and
@@ -602,6 +629,14 @@ class NonlinearMPC:
         ok = ok and bool(np.all(np.isfinite(np.asarray(sol["x"]))))
         return ok, status, iterations, sol
 
+    def _solve_accepting_kkt_stall(self, solver: ca.Function, name: str, args: dict):
+        """:meth:`_solve`, with an SQP stop on :data:`STALL_STATUS` at a KKT point taken as a
+        solution (:meth:`_stalled_but_converged`; its status then says so)."""
+        ok, status, iterations, sol = self._solve(solver, name, args)
+        if not ok and status == STALL_STATUS and self._stalled_but_converged(sol, args):
+            ok, status = True, f"{STALL_STATUS} (a KKT point: zero step, primal feasible)"
+        return ok, status, iterations, sol
+
     def _stalled_but_converged(self, sol, args: dict) -> bool:
         """Whether an SQP that stopped on :data:`STALL_STATUS` ended at a solution.
 
@@ -658,6 +693,20 @@ class NonlinearMPC:
         return apply_failure_policy(
             self.on_failure, status, x0 - self.x_op, self.lqr.K, self.u_op, self.F_min, self.F_max,
             self._u_applied if self._u_applied is not None else self._u_cmd_last, extras, t0)
+
+
+def _chain_of(retry_solver) -> tuple[str, ...]:
+    """The retry chain as a tuple of solver names from ``retry_solver`` (a name, a sequence of
+    names or None); ValueError naming ``retry_solver`` for anything else."""
+    chain = () if retry_solver is None else (retry_solver,) if isinstance(retry_solver, str) else retry_solver
+    try:
+        chain = tuple(chain)
+    except TypeError:
+        chain = (retry_solver,)
+    if any(name not in SOLVERS for name in chain) or len(set(chain)) != len(chain):
+        raise ValueError(f"retry_solver must be None, one of {SOLVERS} or a sequence of distinct "
+                         f"ones, got {retry_solver!r}")
+    return chain
 
 
 def _expands_to_sx(f: ca.Function) -> bool:

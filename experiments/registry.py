@@ -447,7 +447,7 @@ def build_nmpc_casadi(ctx: DesignContext, params) -> Built:
     ctrl = NonlinearMPC.from_design(model, d, on_failure=params["on_failure"],
                                     reference=ctx.reference, **kwargs)
     return Built(ctrl, ctx.plant.states, {"gains": {}, "poles": [], "horizon": params["horizon"],
-                                          "solver": ctrl.solver_name, "retry_solver": ctrl.retry_solver or "none",
+                                          "solver": ctrl.solver_name, "retry_solver": ", ".join(ctrl.retry_solvers) or "none",
                                           "margins": {}})
 
 

@@ -112,29 +112,111 @@ def test_real_time_iteration_converges_at_a_fixed_state(model, nmpc):
     assert u == pytest.approx(nmpc.step(0.0, x).u[0], abs=1e-6)
 
 
-def test_forced_failure_triggers_each_policy(model):
-    x = np.array([0.3, 0.5, 0.3, -0.5])
-    few = {"max_iter": 1}
-    make = lambda policy: NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX,
-                                       on_failure=policy, solver_options=few, retry_solver=None)
-    rescued = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise",
-                           solver_options=few).step(0.0, x)       # the retry solver takes over
-    assert rescued.status == STATUS_OK_RETRY and rescued.extras["solver"] == "sqp-osqp"
-    ref = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver="ipopt", retry_solver=None,
-                       on_failure="raise").step(0.0, x)           # independent: interior point
-    assert ref.status == STATUS_OK
-    assert rescued.u[0] == pytest.approx(ref.u[0], abs=1e-4)
+#: A failure that is certain on any machine: ``max_iter = 0`` lets no solver take a step, so
+#: the own SQP solves no QP and reports "Maximum_Iterations_Exceeded" whatever the state, and
+#: CasADi's SQP does the same unless its first guess is already a KKT point (at θ = 0.3 rad
+#: the linear MPC's guess violates the RK4 dynamics by ~1e-3 against a tolerance of 1e-8).
+NO_ITERATIONS = {"max_iter": 0}
+
+#: The issue's hard start: |F| ≤ 5 N cannot hold the pole, the first move is on its bound.
+HARD_START = np.array([0.3, 0.5, 0.3, -0.5])
+
+#: A start well inside the linear regime where −K x stays within |F| ≤ 5 N: the fallback's
+#: value is the LQR law itself, not a clipped one.
+MILD_START = np.array([0.05, 0.0, 0.01, 0.0])
+
+
+@pytest.mark.parametrize("solver, x0", [("sqp-active-set", MILD_START), ("sqp-hpipm", HARD_START)])
+def test_forced_failure_triggers_each_policy(model, solver, x0):
+    """Each policy on a certain failure (:data:`NO_ITERATIONS`, retry chain off), on both step
+    paths (the own condensed SQP and a CasADi solver)."""
+    make = lambda policy: NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, solver=solver,
+                                       on_failure=policy, solver_options=NO_ITERATIONS, retry_solver=None)
     fb = make("fallback_lqr")
-    st = fb.step(0.0, x)
+    assert fb.retry_solvers == ()
+    st = fb.step(0.0, x0)
     assert st.status == STATUS_FALLBACK_LQR
-    assert st.extras["solver_status"] == "Maximum_Iterations_Exceeded"
-    assert st.u[0] == pytest.approx(np.clip(-(fb.lqr.K @ x)[0], -F_MAX, F_MAX))
+    assert st.extras["solver_status"] == "Maximum_Iterations_Exceeded" and st.extras["solver"] == "none"
+    lqr_move = -(fb.lqr.K @ x0)[0]
+    if solver == "sqp-active-set":
+        assert 0.1 < abs(lqr_move) < F_MAX            # the law's value, not a bound
+    assert st.u[0] == pytest.approx(np.clip(lqr_move, -F_MAX, F_MAX), abs=1e-12)
     hold = make("hold_last")
     hold.observe_applied(0.0, np.array([-0.75]))
-    st = hold.step(0.0, x)
+    st = hold.step(0.0, x0)
     assert st.status == STATUS_HOLD_LAST and st.u[0] == -0.75
-    with pytest.raises(MPCSolverError):
-        make("raise").step(0.0, x)
+    with pytest.raises(MPCSolverError, match="Maximum_Iterations_Exceeded"):
+        make("raise").step(0.0, x0)
+
+
+def test_retry_rescues_a_forced_failure(model):
+    """The own SQP forced to fail, the retry (IPOPT) solves the same problem from a mild start:
+    status ``ok_retry``, both statuses recorded, and the move and prediction of the own SQP
+    run without the forced failure (a different method: condensed SQP, active-set QPs)."""
+    x = MILD_START
+    rescued = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, on_failure="raise",
+                           solver_options=NO_ITERATIONS, retry_solver="ipopt").step(0.0, x)
+    assert rescued.status == STATUS_OK_RETRY and rescued.extras["solver"] == "ipopt"
+    assert rescued.extras["solver_status"] == "sqp-active-set: Maximum_Iterations_Exceeded; ipopt: Solve_Succeeded"
+    own = NonlinearMPC(model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX, retry_solver=None,
+                       on_failure="raise").step(0.0, x)
+    assert own.status == STATUS_OK
+    assert abs(own.u[0]) < F_MAX - 0.5                 # an interior move: the optimum, not a bound
+    assert rescued.u[0] == pytest.approx(own.u[0], abs=1e-5)
+    assert np.max(np.abs(rescued.extras["x_pred"] - own.extras["x_pred"])) < 1e-6
+
+
+def test_the_retry_chain_goes_on_until_a_solver_converges(model):
+    """The default chain is sqp-osqp, then IPOPT. With the primary and sqp-osqp both forced to
+    fail, IPOPT gives the move and the status lists all three; with IPOPT forced to fail too,
+    ``on_failure`` applies and the status still lists all three."""
+    from designs.nmpc_casadi import RETRY_SOLVERS
+
+    assert RETRY_SOLVERS == ("sqp-osqp", "ipopt")
+    x = np.array([0.1, 0.0, 0.1, 0.0])
+    args = (model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX)
+    second = NonlinearMPC(*args, on_failure="raise", solver_options=NO_ITERATIONS,
+                          retry_options={"sqp-osqp": NO_ITERATIONS})
+    assert second.retry_solvers == RETRY_SOLVERS
+    st = second.step(0.0, x)
+    assert st.status == STATUS_OK_RETRY and st.extras["solver"] == "ipopt"
+    assert st.extras["solver_status"] == ("sqp-active-set: Maximum_Iterations_Exceeded; "
+                                          "sqp-osqp: Maximum_Iterations_Exceeded; ipopt: Solve_Succeeded")
+    none = NonlinearMPC(*args, on_failure="fallback_lqr", solver_options=NO_ITERATIONS,
+                        retry_options={"sqp-osqp": NO_ITERATIONS, "ipopt": {"ipopt": {"max_iter": 0}}})
+    st = none.step(0.0, x)
+    assert st.status == STATUS_FALLBACK_LQR and st.extras["solver"] == "none"
+    assert st.extras["solver_status"] == ("sqp-active-set: Maximum_Iterations_Exceeded; "
+                                          "sqp-osqp: Maximum_Iterations_Exceeded; "
+                                          "ipopt: Maximum_Iterations_Exceeded")
+    assert st.u[0] == pytest.approx(np.clip(-(none.lqr.K @ x)[0], -F_MAX, F_MAX), abs=1e-12)
+
+
+def test_the_chain_ends_in_a_solver_that_converges_from_the_hard_start(model):
+    """From the hard start (|F| ≤ 5 N) the SQP retry sqp-osqp is marginal (2–17 iterations over
+    starts 0.01 apart on one machine; "Search_Direction_Becomes_Too_Small" on another with the
+    same package versions), so the chain ends in IPOPT. With both SQPs forced to fail, IPOPT
+    solves the hard start and four starts about it (5–12 of its 200 iterations measured: not
+    a marginal solve), each to the own SQP's unforced solution (an independent method)."""
+    args = (model, DT, N, Q, R, F_MAX, X_MAX, THETA_MAX)
+    chain_end = NonlinearMPC(*args, on_failure="raise", solver_options=NO_ITERATIONS,
+                             retry_options={"sqp-osqp": NO_ITERATIONS})
+    own = NonlinearMPC(*args, retry_solver=None, on_failure="raise")
+    rng = np.random.default_rng(1)
+    for x in [HARD_START] + [HARD_START + rng.uniform(-0.02, 0.02, 4) for _ in range(4)]:
+        chain_end.reset()
+        own.reset()
+        st = chain_end.step(0.0, x)
+        assert st.status == STATUS_OK_RETRY and st.extras["solver"] == "ipopt", st.extras["solver_status"]
+        assert st.extras["solver_status"].endswith("ipopt: Solve_Succeeded")
+        assert st.u[0] == F_MAX                        # on the bound, not past it
+        ref = own.step(0.0, x)
+        assert ref.status == STATUS_OK
+        assert np.max(np.abs(st.extras["x_pred"] - ref.extras["x_pred"])) < 1e-5
+    # the default chain, whichever of its solvers converges, gives a usable move there
+    st = NonlinearMPC(*args, on_failure="raise", solver_options=NO_ITERATIONS).step(0.0, HARD_START)
+    assert st.status == STATUS_OK_RETRY and st.extras["solver"] in ("sqp-osqp", "ipopt")
+    assert st.u[0] == F_MAX
 
 
 def test_solver_exception_is_a_failure_not_a_crash(model, capfd):
@@ -192,6 +274,8 @@ def test_nan_state_holds_the_last_input(model):
     (dict(substeps=0), "substeps"),
     (dict(dF_max=-0.5), "dF_max"),
     (dict(retry_solver="snopt"), "retry_solver"),
+    (dict(retry_solver=("ipopt", "ipopt")), "retry_solver"),
+    (dict(retry_options={"fatrop": {}}), "retry_options"),
     (dict(hessian="bfgs"), "hessian"),
 ])
 def test_bad_parameters_raise_value_error_naming_them(model, kwargs, name):

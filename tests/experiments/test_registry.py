@@ -27,4 +27,6 @@ def test_nmpc_design_records_the_solver_it_uses(ctx, solver):
     expected = DEFAULT_SOLVER if solver is None else solver
     assert expected in SOLVERS
     assert built.design["solver"] == expected == built.controller.solver_name
-    assert built.design["retry_solver"] == (built.controller.retry_solver or "none")
+    # the retry chain, without the primary solver
+    chain = "sqp-osqp, ipopt" if solver is None else "sqp-osqp"
+    assert built.design["retry_solver"] == chain == ", ".join(built.controller.retry_solvers)
