@@ -85,11 +85,8 @@ class _Recorder:
 
 def record_segments(root: Path = Path(".")) -> list[Segment]:
     """Run the MPC of each experiment file on its FMU and record the states (module docstring)."""
-    from cosim import Schedule, run_closed_loop
-    from designs.mpc import mpc_design
     from experiments import execute
     from experiments.config import expand_runs, load_experiment
-    from experiments.registry import KINDS, _mpc_limits, _weights
 
     segments: list[Segment] = []
     for path, limit in EXPERIMENTS:
@@ -100,19 +97,11 @@ def record_segments(root: Path = Path(".")) -> list[Segment]:
             if ctl["kind"] != RECORD_KIND:
                 continue
             fmu = str(root / run["plant"]["fmu"]) if not os.path.isabs(run["plant"]["fmu"]) else run["plant"]["fmu"]
-            ctx = execute.design_context(run, fmu)
-            built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
-            rec = _Recorder(built.controller, limit)
-            states = ctx.plant.states
-            outputs = tuple(built.measured)
-            plant = execute._plant(run, fmu, ctx.plant, outputs)
-            schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
-                                comm_step=run["comm_step"])
-            run_closed_loop(plant, rec, schedule, execute._signals(run, ctx.plant, outputs),
-                            x0=[run["scenario"]["x0"][s] for s in states],
-                            parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"])
-            Q, R = _weights(ctx, ctl["params"])
-            design = mpc_design(ctx.linear_d, ctl["params"]["horizon"], Q, R, **_mpc_limits(ctx))
+            loop = execute.build_closed_loop(run, fmu)
+            ctx = loop.context
+            rec = _Recorder(loop.built.controller, limit)
+            loop.simulate(rec)
+            design = loop.built.controller.design   # the MPC the run used
             key = design.horizon, design.model.A.tobytes(), design.F_max, design.soft_bound.tobytes()
             ref = refs.setdefault(key, ClarabelReference(design))
             X = np.array(rec.ys)

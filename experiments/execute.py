@@ -1,9 +1,9 @@
 """One run, from its resolved description to metrics: what a batch worker executes.
 
-``execute_run(task)`` builds the design model, the controller, the FMU plant (extracted once per
-worker process and reset between runs; freed by :func:`close_plants` at the end of the batch
-or when the process exits), the schedule and the signals, calls
-``cosim.run_closed_loop`` and computes the metrics. It never raises: a design or set-up error
+``execute_run(task)`` builds the run's closed loop (:func:`build_closed_loop`: the design model,
+the controller, the FMU plant (extracted once per worker process and reset between runs; freed
+by :func:`close_plants` at the end of the batch or when the process exits), the schedule and
+the signals), simulates it with ``cosim.run_closed_loop`` and computes the metrics. It never raises: a design or set-up error
 becomes a failed run with its reason, so one bad run cannot lose the others' results.
 """
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing.util
 import time
 import traceback
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -180,9 +181,66 @@ def execute_run(task: dict) -> dict:
     return result
 
 
-def _execute_run(task: dict) -> dict:
-    from cosim import Schedule, run_closed_loop
+@dataclass(frozen=True)
+class ClosedLoop:
+    """One run's closed loop, built and ready to simulate (what :func:`build_closed_loop` returns).
 
+    run : the resolved run description (``experiments.config.expand_runs``)
+    context : the :class:`~experiments.registry.DesignContext` the controller was designed in
+        (``context.plant`` the plant interface, ``context.reference`` the setpoint function)
+    built : the registry's :class:`~experiments.registry.Built` (controller, measured names, design)
+    plant : the :class:`cosim.FmuPlant` of this process (extracted once, reset by each simulation)
+    schedule : duration, control period and communication step [s]
+    signals : the scenario's noise, disturbances, actuator limits, delay and safe set
+    x0 : initial state in ``context.plant.states`` order, shape (n_x,)
+    """
+
+    run: dict
+    context: DesignContext
+    built: Any
+    plant: Any
+    schedule: Any
+    signals: Any
+    x0: tuple[float, ...]
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The FMU names the controller reads, in its input order."""
+        return tuple(self.built.measured)
+
+    def simulate(self, controller=None, *, signals=None, coupling: str | None = None, meta=None):
+        """The :class:`cosim.Trajectory` of ``controller`` (default: the run's own, ``built``)
+        in this loop; ``signals`` and ``coupling`` default to the run's."""
+        from cosim import run_closed_loop
+
+        run = self.run
+        return run_closed_loop(
+            self.plant, self.built.controller if controller is None else controller, self.schedule,
+            self.signals if signals is None else signals, x0=list(self.x0),
+            parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
+            on_controller_error=run["on_controller_error"],
+            coupling=run.get("coupling", "controller-first") if coupling is None else coupling, meta=meta)
+
+
+def build_closed_loop(run: dict, fmu_path: str) -> ClosedLoop:
+    """Design the run's controller, open its plant and set up its signals: the closed loop of
+    one resolved run, as a batch worker simulates it (raises on a design or set-up error)."""
+    from cosim import Schedule
+
+    ctl = run["controller"]
+    ctx = design_context(run, fmu_path, linear=KINDS[ctl["kind"]].linear_model)
+    built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
+    iface = ctx.plant
+    outputs = tuple(built.measured)
+    plant = _plant(run, fmu_path, iface, outputs)
+    schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
+                        comm_step=run["comm_step"])
+    return ClosedLoop(run=run, context=ctx, built=built, plant=plant, schedule=schedule,
+                      signals=_signals(run, iface, outputs),
+                      x0=tuple(float(run["scenario"]["x0"][s]) for s in iface.states))
+
+
+def _execute_run(task: dict) -> dict:
     wall = time.perf_counter()
     run = task["run"]
     design_info: dict = {}
@@ -192,25 +250,12 @@ def _execute_run(task: dict) -> dict:
         iface = plant_interface(run, task["fmu_path"])
         roles = {r: iface.deviation_label(getattr(iface, r)) for r in ("position", "angle") if getattr(iface, r)}
         ctl = run["controller"]
-        ctx = design_context(run, task["fmu_path"], linear=KINDS[ctl["kind"]].linear_model)
-        built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
-        design_info = {"kind": ctl["kind"], **built.design}
-        iface = ctx.plant
-        states = iface.states
-        outputs = tuple(built.measured)
-        plant = _plant(run, task["fmu_path"], iface, outputs)
-        schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
-                            comm_step=run["comm_step"])
-        x0 = [run["scenario"]["x0"][s] for s in states]
-        traj = run_closed_loop(
-            plant, built.controller, schedule, _signals(run, iface, outputs), x0=x0,
-            parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
-            on_controller_error=run["on_controller_error"],
-            coupling=run.get("coupling", "controller-first"),
-            meta={"experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
-                  "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
-                  "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": iface.as_dict()},
-        )
+        loop = build_closed_loop(run, task["fmu_path"])
+        design_info = {"kind": ctl["kind"], **loop.built.design}
+        traj = loop.simulate(meta={
+            "experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
+            "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
+            "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": loop.context.plant.as_dict()})
         metrics = compute_metrics(traj, metric_settings(run))
         success, reason = bool(traj.success), str(traj.failure_reason)
         failure_class = classify_reason(success, reason)

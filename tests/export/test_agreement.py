@@ -106,7 +106,7 @@ def test_mpc_fmus_equal_the_python_mpcs_in_our_master(exported, entries, experim
 def test_mpc_fmu_equals_the_exactly_solved_mpc_under_active_constraints(exported, entries):
     config = exported["large_tilt"][0]
     s = setup(config, "MPC (OSQP)")
-    exact = closed_loop(s, ExactMPC(s.built.controller.design, s.ctx.reference))
+    exact = closed_loop(s, ExactMPC(s.built.controller.design, s.context.reference))
     fmu = closed_loop(s, fmu_controller(s, entries("large_tilt")["MPC (OSQP)"]))
     assert exact.success and fmu.success
     np.testing.assert_allclose(fmu.u, exact.u, rtol=0, atol=1e-6)
