@@ -65,7 +65,14 @@ class BenchProblem:
     def design(self, model: NonlinearModel, horizon: int) -> MPCDesign:
         md = discretize(linearize(model), self.dt)
         return mpc_design(md, horizon, np.diag(self.Q), self.R, self.u_max,
-                          x_max=self.x_max, theta_max=self.theta_max)
+                          bounds=self.bounds)
+
+    @property
+    def bounds(self) -> tuple:
+        """|x| ≤ x_max, |theta| ≤ theta_max, soft."""
+        from plants.problem import symmetric_bounds
+
+        return symmetric_bounds({"x": self.x_max, "theta": self.theta_max})
 
 
 def plant_step_function(model: NonlinearModel, dt: float, substeps: int) -> ca.Function:
@@ -268,7 +275,7 @@ def _active_set_record(design: MPCDesign, X: np.ndarray, U_ref: np.ndarray, dt: 
 def _nmpc_record(problem: BenchProblem, model: NonlinearModel, X: np.ndarray, U_ref40: np.ndarray, **kwargs) -> dict:
     dt = problem.dt
     nm = NonlinearMPC(model, dt, problem.nmpc_horizon, np.diag(problem.Q), problem.R, problem.u_max,
-                      problem.x_max, problem.theta_max, on_failure="hold_last", **kwargs)
+                      problem.bounds, on_failure="hold_last", **kwargs)
     statuses: list[str] = []
     its: list[int] = []
     used: list[str] = []

@@ -85,11 +85,8 @@ class _Recorder:
 
 def record_segments(root: Path = Path(".")) -> list[Segment]:
     """Run the MPC of each experiment file on its FMU and record the states (module docstring)."""
-    from cosim import Schedule, run_closed_loop
-    from designs.mpc import mpc_design
     from experiments import execute
     from experiments.config import expand_runs, load_experiment
-    from experiments.registry import KINDS, _mpc_limits, _weights
 
     segments: list[Segment] = []
     for path, limit in EXPERIMENTS:
@@ -100,19 +97,11 @@ def record_segments(root: Path = Path(".")) -> list[Segment]:
             if ctl["kind"] != RECORD_KIND:
                 continue
             fmu = str(root / run["plant"]["fmu"]) if not os.path.isabs(run["plant"]["fmu"]) else run["plant"]["fmu"]
-            ctx = execute.design_context(run, fmu)
-            built = KINDS[ctl["kind"]].factory(ctx, ctl["params"])
-            rec = _Recorder(built.controller, limit)
-            states = ctx.plant.states
-            outputs = tuple(built.measured)
-            plant = execute._plant(run, fmu, ctx.plant, outputs)
-            schedule = Schedule(duration=run["duration"], control_period=run["control_period"],
-                                comm_step=run["comm_step"])
-            run_closed_loop(plant, rec, schedule, execute._signals(run, ctx.plant, outputs),
-                            x0=[run["scenario"]["x0"][s] for s in states],
-                            parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"])
-            Q, R = _weights(ctx, ctl["params"])
-            design = mpc_design(ctx.linear_d, ctl["params"]["horizon"], Q, R, **_mpc_limits(ctx))
+            loop = execute.build_closed_loop(run, fmu)
+            ctx = loop.context
+            rec = _Recorder(loop.built.controller, limit)
+            loop.simulate(rec)
+            design = loop.built.controller.design   # the MPC the run used
             key = design.horizon, design.model.A.tobytes(), design.u_max, design.soft_bound.tobytes()
             ref = refs.setdefault(key, ClarabelReference(design))
             X = np.array(rec.ys)
@@ -503,7 +492,7 @@ class Nmpc:
 
         model, horizon = nmpc
         d = mpc_design(design.model, horizon, design.Q, design.R, design.u_max,
-                       x_max=_bound(design, "x"), theta_max=_bound(design, "theta"), du_max=design.du_max)
+                       bounds=_bounds(design), du_max=design.du_max, reference_state=design.reference_state)
         self.c = NonlinearMPC.from_design(model, d, solver=self.solver)
 
     def reset(self) -> None:
@@ -522,9 +511,13 @@ class NmpcHpipm(Nmpc):
     solver = "sqp-hpipm"
 
 
-def _bound(design: MPCDesign, state: str) -> float | None:
-    i = design.model.state_names.index(state)
-    return float(design.soft_bound[design.soft_index.index(i)]) if i in design.soft_index else None
+def _bounds(design: MPCDesign) -> tuple:
+    """The bounds of a design's constraints, as :func:`designs.mpc.mpc_design` takes them."""
+    from plants.problem import Bound
+
+    return tuple(Bound(c.variable, c.op + c.lower if np.isfinite(c.lower) else None,
+                       c.op + c.upper if np.isfinite(c.upper) else None, soft=c.soft, name=c.name)
+                 for c in design.constraints)
 
 
 METHODS = (OursActiveSet, OursOsqp, DaqpWarm, PiqpSparse, ClarabelSparse, OsqpTextbook, QpoasesCasadi,
