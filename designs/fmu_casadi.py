@@ -11,6 +11,7 @@ finite differences of them). ``p`` is empty: the parameters are set once, when i
 from __future__ import annotations
 
 import multiprocessing.util
+import re
 import shutil
 import tempfile
 import zipfile
@@ -89,6 +90,6 @@ def fmu_model(fmu_path: str | Path, states: Sequence[str], inputs: Sequence[str]
         if fmu_inputs else ca.SX(0, 1)
     xdot_fmu = ode(x_fmu, u_fmu)
     xdot = ca.vertcat(*[xdot_fmu[fmu_states.index(n)] for n in states])
-    f = ca.Function(f"{md.modelName}_f", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+    f = ca.Function(re.sub(r"[^A-Za-z0-9_]", "_", f"{md.modelName}_f").strip("_"), [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
     return NonlinearModel(f=f, state_names=states, input_names=inputs, param_names=(),
                           params=NoParameters(), control_input=control_input)

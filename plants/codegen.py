@@ -28,7 +28,7 @@ _SYMBOLS: dict[str, dict[str, int]] = {
     "kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "A": {"A": 1}, "K": {"K": 1},
     "mol": {"mol": 1}, "cd": {"cd": 1}, "rad": {"rad": 1},
     "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2}, "W": {"kg": 1, "m": 2, "s": -3},
-    "Hz": {"s": -1},
+    "Hz": {"s": -1}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "Ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
 }
 _FACTOR = re.compile(r"^([A-Za-z]+)(-?\d+)?$")
 
@@ -129,7 +129,7 @@ def _sampled_fmi2_description(table: ModelTable) -> str:
     sources = "".join(f'\n      <File name="{f}"/>' for f in c_files(table, 2))
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="2.0" modelName="{table.identifier}" guid="{table.guid()}"',
+        f'<fmiModelDescription fmiVersion="2.0" modelName="{table.fmi_model_name}" guid="{table.guid()}"',
         f"  description={quoteattr(table.description)} author={quoteattr(table.author)} version={quoteattr(table.version)}",
         f'  generationTool="{GENERATION_TOOL}" variableNamingConvention="structured" numberOfEventIndicators="0">',
         f'  <CoSimulation modelIdentifier="{table.identifier}" needsExecutionTool="false" '
@@ -174,7 +174,7 @@ def _sampled_fmi3_description(table: ModelTable) -> str:
     vr = table.value_references()
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="3.0" modelName="{table.identifier}" instantiationToken="{table.guid()}"',
+        f'<fmiModelDescription fmiVersion="3.0" modelName="{table.fmi_model_name}" instantiationToken="{table.guid()}"',
         f"  description={quoteattr(table.description)} author={quoteattr(table.author)} version={quoteattr(table.version)}",
         f'  generationTool="{GENERATION_TOOL}" variableNamingConvention="structured">',
         f'  <CoSimulation modelIdentifier="{table.identifier}" needsExecutionTool="false" '
@@ -212,7 +212,7 @@ def _fmi2_description(table: ModelTable) -> str:
              f'providesDirectionalDerivative="{"true" if table.directional_derivatives else "false"}"')
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="2.0" modelName="{table.identifier}" guid="{table.guid()}"',
+        f'<fmiModelDescription fmiVersion="2.0" modelName="{table.fmi_model_name}" guid="{table.guid()}"',
         f"  description={quoteattr(table.description)} author={quoteattr(table.author)} version={quoteattr(table.version)}",
         f'  generationTool="{GENERATION_TOOL}" variableNamingConvention="structured" numberOfEventIndicators="0">',
         f'  <ModelExchange modelIdentifier="{table.identifier}" {flags}>',
@@ -269,7 +269,7 @@ def _fmi3_description(table: ModelTable) -> str:
              f'providesDirectionalDerivatives="{directional}" providesAdjointDerivatives="{directional}"')
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="3.0" modelName="{table.identifier}" instantiationToken="{table.guid()}"',
+        f'<fmiModelDescription fmiVersion="3.0" modelName="{table.fmi_model_name}" instantiationToken="{table.guid()}"',
         f"  description={quoteattr(table.description)} author={quoteattr(table.author)} version={quoteattr(table.version)}",
         f'  generationTool="{GENERATION_TOOL}" variableNamingConvention="structured">',
         f'  <ModelExchange modelIdentifier="{table.identifier}" {flags}/>',
@@ -333,7 +333,8 @@ def build_description(table: ModelTable) -> str:
 def c_enum_names(table: ModelTable) -> dict[str, str]:
     """FMI variable name -> C enumerator name (``der(x)`` -> ``vr_der_x``, ``K[2]`` -> ``vr_K_2``)."""
     c = {v.name: v.c_name for v in table.variables}
-    return {name: "vr_" + c.get(name, name.replace("der(", "der_").rstrip(")")) for name in table.value_references()}
+    return {name: "vr_" + c.get(name, re.sub(r"[\[\],.]", "_", name.replace("der(", "der_").rstrip(")")).rstrip("_"))
+            for name in table.value_references()}
 
 
 def _index_enum(prefix: str, what: str, group) -> list[str]:
@@ -347,7 +348,7 @@ def _index_enum(prefix: str, what: str, group) -> list[str]:
     arrays: dict[str, list[int]] = {}
     for i, v in enumerate(group):
         if "[" in v.name:
-            arrays.setdefault(v.base, []).append(i)
+            arrays.setdefault(v.base.replace(".", "_"), []).append(i)
     for base, at in arrays.items():
         lines.append(f"#define {prefix}_{base} {at[0]}")
         lines.append(f"#define N_{prefix}_{base} {len(at)}")

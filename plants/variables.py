@@ -51,6 +51,10 @@ from pathlib import Path
 
 _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _VARIABLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[1-9][0-9]*(,[1-9][0-9]*)*\])?$")
+#: A variable's name: a C identifier, indexed (``K[1]``, ``A[2,3]``) and dotted as a Modelica
+#: tool writes structured names (``arm.phi``, ``y[1]``); its C name replaces ``.[],`` by ``_``.
+_STRUCTURED_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[1-9][0-9]*(,[1-9][0-9]*)*\])?"
+                              r"(\.[A-Za-z_][A-Za-z0-9_]*(\[[1-9][0-9]*(,[1-9][0-9]*)*\])?)*$")
 _KINDS = ("states", "inputs", "outputs", "discrete", "parameters")
 MODEL_KINDS = ("continuous", "sampled")
 #: Groups each model kind may fill.
@@ -65,7 +69,7 @@ _ALLOWED_KEYS = {
     "parameters": _PLAIN,
 }
 _MODEL_KEYS = {"identifier", "kind", "description", "author", "version", "sources", "integration_step",
-               "directional_derivatives", "initial_parameters", "sample_period"}
+               "directional_derivatives", "initial_parameters", "sample_period", "model_name"}
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,8 @@ class Variable:
 
     Attributes
     ----------
-    name : FMI variable name: a C identifier, or one with a structured index (``K[1]``, ``A[2,3]``)
+    name : FMI variable name: a C identifier, or one with a structured index (``K[1]``, ``A[2,3]``);
+        a state, input or output also a structured name (``arm.phi``, ``y[1]``)
     kind : "state", "input", "output", "discrete" or "parameter"
     description, unit : documentation; ``unit`` in Modelica notation ("m/s2", "N.m")
     start : start value
@@ -110,7 +115,7 @@ class Variable:
     @property
     def c_name(self) -> str:
         """A C identifier for the name (``K[2]`` -> ``K_2``, ``A[1,2]`` -> ``A_1_2``)."""
-        return re.sub(r"[\[\],]", "_", self.name).rstrip("_")
+        return re.sub(r"[\[\],.]", "_", self.name).rstrip("_")
 
 
 @dataclass(frozen=True)
@@ -147,6 +152,13 @@ class ModelTable:
     includes: tuple[Path, ...] = ()
     default_step: float = 0.01
     default_stop: float = 10.0
+    model_name: str = ""
+
+    @property
+    def fmi_model_name(self) -> str:
+        """The modelDescription's ``modelName``: ``model_name`` (e.g. a qualified Modelica class
+        name, ``Pendulums.Furuta``) when the table gives one, else the identifier."""
+        return self.model_name or self.identifier
 
     @property
     def variables(self) -> tuple[Variable, ...]:
@@ -178,6 +190,8 @@ class ModelTable:
             "integration_step": self.integration_step, "directional_derivatives": self.directional_derivatives,
             "variables": [asdict(v) for v in self.variables],
         }
+        if self.model_name:
+            content["model_name"] = self.model_name
         if self.kind != "continuous":
             content.update(kind=self.kind, sample_period=self.sample_period, constants=list(self.constants),
                            work_size=self.work_size, sources=list(self.sources),
@@ -203,9 +217,10 @@ def _variable(path: Path, kind: str, index: int, entry: object) -> Variable:
     if unknown:
         raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}; allowed: {sorted(_ALLOWED_KEYS[kind])}")
     name = entry.get("name")
-    pattern = _VARIABLE_NAME if kind in ("parameters", "discrete") else _IDENTIFIER
+    pattern = _STRUCTURED_NAME
     if not isinstance(name, str) or not pattern.match(name):
-        raise ValueError(f"{where}: field 'name' must be a C identifier, got {name!r}")
+        raise ValueError(f"{where}: field 'name' must be a C identifier, optionally indexed (K[1], A[2,3]) "
+                         f"and dotted (arm.phi), got {name!r}")
     where = f"{path}: [[{kind}]] {name!r}"
     for key in ("description", "unit"):
         if not isinstance(entry.get(key, ""), str):
@@ -237,6 +252,14 @@ def _variable(path: Path, kind: str, index: int, entry: object) -> Variable:
     if var.nominal <= 0:
         raise ValueError(f"{where}: field 'nominal' must be > 0")
     return var
+
+
+def _model_name(path, name) -> str:
+    """A ``model_name`` is any non-empty text without XML markup characters or control characters."""
+    if not isinstance(name, str) or any(c in name for c in '<>&"') or any(ord(c) < 32 for c in name):
+        raise ValueError(f"{path}: [model] field 'model_name' must be text without <, >, &, \" or control "
+                         f"characters, got {name!r}")
+    return name
 
 
 def load_table(path: str | Path) -> ModelTable:
@@ -377,6 +400,7 @@ def make_table(where: str | Path, model: dict, groups: dict, folder: str | Path,
         includes=includes,
         default_step=float(default_step),
         default_stop=float(default_stop),
+        model_name=_model_name(path, model.get("model_name", "")),
     )
 
 

@@ -5,6 +5,9 @@
 - ``rod_fmu``: ``build/test-fmus/RodCart.fmu``, a second small plant (uniform rod on a cart,
   other variable names, no directional derivatives) built from ``tests/fixtures/rod/`` by the
   same glue, to show that importers do not depend on the cart-pole's names.
+- ``rotary_fmu``: ``build/test-fmus/RotaryPendulum-fmi3.fmu`` (FMI 3.0), a rotary pendulum whose
+  position is an arm angle in rad and whose input is a voltage, with a qualified modelName,
+  built from ``tests/fixtures/rotary_pendulum/`` by the same glue.
 - ``motor_fmu``, ``vanderpol_fmu``: ``build/test-fmus/MotorCartPole.fmu`` and
   ``VanDerPolFixture.fmu``, plants shaped as Modelica tools export them (local states with
   structured names, outputs ``y[1]``, ``y[2]``, upright at phi = pi; no input), built from
@@ -26,6 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 FMU_DIR = REPO / "build" / "fmus"
 TEST_FMU_DIR = REPO / "build" / "test-fmus"
 ROD_DIR = REPO / "tests" / "fixtures" / "rod"
+ROTARY_DIR = REPO / "tests" / "fixtures" / "rotary_pendulum"
 
 
 @contextmanager
@@ -64,6 +68,14 @@ def cartpole_fmi3_fmu() -> Path:
 def rod_fmu() -> Path:
     """Path to the FMI 2.0 rod-on-cart test FMU (states s, s_dot, phi, phi_dot; inputs u, u_dist)."""
     return _ensure(ROD_DIR, TEST_FMU_DIR, 2, "RodCart")
+
+
+@pytest.fixture(scope="session")
+def rotary_fmu() -> Path:
+    """Path to the FMI 3.0 rotary pendulum test FMU (modelName ``Pendulums.Rotary.FurutaServo``):
+    states arm.phi, arm.w [rad, rad/s], pendulum.alpha (from hanging, upright at pi), pendulum.w;
+    input motor.u [V]; built from ``tests/fixtures/rotary_pendulum/`` by the plants' glue."""
+    return _ensure(ROTARY_DIR, TEST_FMU_DIR, 3, "RotaryPendulum-fmi3")
 
 
 def _small_fmus():

@@ -12,7 +12,8 @@
  *   subject to x~_0 = x~(t), x~_{k+1} = A~ x~_k + B~ u~_k              (eliminated: condensed)
  *              u_min <= u_op + u_k <= u_max                             (hard)
  *              |u_k - u_{k-1}| <= du_max, u_{-1} = the last command     (hard, HAS_RATE)
- *              |x_kj - x_op,j| <= b_j (1 + sigma_kj), sigma >= 0        (soft, NSOFT states)
+ *              lo_j - w_j sigma_kj <= c_j x_k + d_j u_{k-1} <= hi_j + w_j sigma_kj, sigma >= 0
+ *                                              (NBOUND bounded signals, k = 1..N; w_j = 0 if hard)
  *
  * with r the setpoint's deviation held over the horizon. When initialization ends, the
  * condensed QP (designs.mpc_active_set.condense: the same rows in the same order, the same
@@ -38,7 +39,8 @@
 #include "mpc_dual_as.c"
 
 #define N HORIZON
-#define NS NSOFT
+#define NS NBOUND                            /* bounded signals (states and outputs) */
+#define NSS NBOUND_SOFT                      /* of which soft (a beta per row) */
 #define NP (NX + 3)                          /* p = (x~(t), r, u~_last, 1) */
 #define I_R NX
 #define I_UL (NX + 1)
@@ -46,17 +48,10 @@
 #define N_RATE_ROWS (HAS_RATE ? 2 * N : 0)
 #define N_SOFT_ROWS (2 * N * NS)
 #define M (2 * N + N_RATE_ROWS + N_SOFT_ROWS)  /* rows of the condensed QP */
-#define NV (M + N_SOFT_ROWS)                   /* dual variables: one per row, one beta per soft row */
+#define NV (M + 2 * N * NSS)                  /* dual variables: one per row, one beta per soft row */
+#define QP_INFTY 1e30                          /* a side without limit: a row that never binds */
 #define ROW_OFF 1e30                           /* added to a row's w: the row can never be violated */
 
-#if NS > 0
-static const int SOFT_INDEX_OF[NS > 0 ? NS : 1] = {
-    SOFT_INDEX_0
-#if NS > 1
-    , SOFT_INDEX_1
-#endif
-};
-#endif
 
 typedef struct {
     mpc_das das;
@@ -232,16 +227,34 @@ static void condense(MpcWork *mw, const double p[])
 #endif
 #if NS > 0
     {
+        /* bounded signals in the QP's scaling (designs.mpc.constraint_rows): s~ = Cs x~ + Ds u~,
+           Cs_j = c_j Dx / g_j, Ds_j = d_j Du / g_j, limits / g_j, slack width w_j / g_j (0: hard) */
+        double Cs[NS * NX], Ds[NS], lo[NS], hi[NS], wt[NS];
         int sign;
+        for (j = 0; j < NS; j++) {
+            const double g = p[P_bound_scale + j];
+            for (l = 0; l < NX; l++) Cs[j * NX + l] = PAR(P_bound_row, j, l) * Dx[l] / g;
+            Ds[j] = p[P_bound_d + j] * Du / g;
+            lo[j] = fmax(p[P_bound_lower + j] / g, -QP_INFTY);
+            hi[j] = fmin(p[P_bound_upper + j] / g, QP_INFTY);
+            wt[j] = p[P_bound_soft + j] > 0.5 ? p[P_bound_width + j] / g : 0.0;
+        }
         for (sign = 1; sign >= -1; sign -= 2) {
             for (k = 1; k <= N; k++)
                 for (j = 0; j < NS; j++) {
-                    const int st = SOFT_INDEX_OF[j], row = r + (k - 1) * NS + j;
-                    const double b = p[P_soft_bound + j] / Dx[st];
-                    for (c = 0; c < N; c++) mw->C[row * N + c] = sign * Gam[k * NX * N + st * N + c];
-                    for (l = 0; l < NX; l++) mw->Hp[row * NP + l] = -sign * Phi[k * NX * NX + st * NX + l];
-                    mw->Hp[row * NP + I_ONE] = b;
-                    mw->e[row] = b;
+                    const int row = r + (k - 1) * NS + j;
+                    for (c = 0; c < N; c++) {
+                        double v = 0.0;
+                        for (l = 0; l < NX; l++) v += Cs[j * NX + l] * Gam[k * NX * N + l * N + c];
+                        mw->C[row * N + c] = sign * (v + (c == k - 1 ? Ds[j] : 0.0));
+                    }
+                    for (i = 0; i < NX; i++) {
+                        double v = 0.0;
+                        for (l = 0; l < NX; l++) v += Cs[j * NX + l] * Phi[k * NX * NX + l * NX + i];
+                        mw->Hp[row * NP + i] = -sign * v;
+                    }
+                    mw->Hp[row * NP + I_ONE] = sign > 0 ? hi[j] : -lo[j];
+                    mw->e[row] = wt[j];
                 }
             block_shift(mw->shift, r, N * NS, NS);
             r += N * NS;

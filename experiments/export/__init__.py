@@ -52,10 +52,44 @@ def _design(config: ExperimentConfig, controller, scenario):
     return KINDS[controller.kind].factory(ctx, controller.params), ctx, run
 
 
-def _plant_variables(fmu: Path) -> set[str]:
+def _plant_variables(fmu: Path) -> tuple[set[str], set[str], set[str]]:
+    """(every variable name, the outputs, the variables whose start value a tool may set before
+    initialization: parameters, inputs and the others with initial = "exact" or "approx")."""
     from fmpy import read_model_description
 
-    return {v.name for v in read_model_description(str(fmu)).modelVariables}
+    md = read_model_description(str(fmu), validate=False)
+    from plants.elements import element_names
+
+    names, outputs, settable = set(), set(), set()
+    for v in md.modelVariables:
+        elems = list(element_names(v)) if v.dimensions else [v.name]
+        names.update(elems)
+        if v.causality == "output":
+            outputs.update(elems)
+        initial = getattr(v, "initial", None)
+        if v.causality in ("parameter", "input") or (v.start is not None and initial in (None, "exact", "approx")
+                                                     and v.variability != "constant"):
+            settable.update(elems)
+    return names, outputs, settable
+
+
+def _outputs_at(config: ExperimentConfig, run: dict, names: tuple[str, ...]) -> dict[str, float]:
+    """The plant FMU's values of the outputs ``names`` at the run's initial state (its
+    Co-Simulation instance set up as a run sets it up, read before the first step)."""
+    from cosim import FmuPlant
+    from plants.problem import problem_from_run
+
+    if not names:
+        return {}
+    iface = problem_from_run(run, config.plant.fmu).plant
+    plant = FmuPlant.from_interface(str(config.plant.fmu), iface, outputs=tuple(names))
+    try:
+        plant.reset(x0=[float(run["scenario"]["x0"][s]) for s in iface.states], parameters=run["plant"]["parameters"],
+                    start_time=0.0, inputs=list(iface.u_op) + [0.0] * len(iface.disturbance_inputs))
+        vals = plant.hot_path().read()
+        return {n: float(vals[i]) for n, i in zip(plant.output_names, plant.output_index)}
+    finally:
+        plant.close()
 
 
 def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs: int | None = None,
@@ -77,7 +111,7 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
     folder = Path(out) / config.name
     folder.mkdir(parents=True, exist_ok=True)
     plant_fmu = Path(config.plant.fmu)
-    plant_vars = _plant_variables(plant_fmu)
+    plant_vars, plant_outputs, plant_settable = _plant_variables(plant_fmu)
     states = tuple(config.plant.states)
     skipped, planned = [], []
     for c in config.controllers:
@@ -118,19 +152,23 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             run = base_run(config, c, sc, config.seeds[0])
             plant_params = dict(run["plant"]["parameters"])
             x0 = run["scenario"]["x0"]
+            # the initial state: the plant's <state>0 parameters, else the states' own start values
             plant_params.update({f"{s}0": float(x0[s]) for s in states if f"{s}0" in plant_vars})
-            missing = [s for s in states if f"{s}0" not in plant_vars and x0[s] != 0.0]
-            unstarted = [n for n in g.inputs if n not in x0]
-            if missing or unstarted:
-                reason = (f"the plant FMU has no initial-state parameters for {missing}" if missing else
-                          f"the controller measures outputs that are not states ({unstarted}): their start "
-                          "values at the initial state are not known here")
+            plant_params.update({s: float(x0[s]) for s in states if f"{s}0" not in plant_vars and s in plant_settable})
+            missing = [s for s in states if f"{s}0" not in plant_vars and s not in plant_settable and x0[s] != 0.0]
+            unexposed = [n for n in g.inputs if n not in plant_outputs]
+            if missing or unexposed:
+                reason = (f"the plant FMU has no initial-state parameters for {missing}, and their start "
+                          "values cannot be set" if missing else
+                          f"the plant FMU does not expose {unexposed} as outputs, so an SSP cannot connect them "
+                          "(they are local variables or states of the FMU)")
                 ssp_skipped[sc.name] = f"no SSP: {reason}"
                 log(f"{config.name}: {c.name}: scenario {sc.name!r}: no SSP: {reason}")
                 continue
             ref_start = next(float(v["start"]) for v in g.groups["inputs"] if v["name"] == "ref")
             ref0 = next((v for t, v in reversed(sc.setpoints) if t <= 0.0), ref_start)
-            ctrl_start = {n: float(x0[n]) for n in g.inputs}
+            at_x0 = _outputs_at(config, run, tuple(n for n in g.inputs if n not in x0))
+            ctrl_start = {n: float(x0[n]) if n in x0 else at_x0[n] for n in g.inputs}
             ctrl_start["ref"] = float(ref0)
             components = [
                 SspComponent("plant", plant_fmu, inputs=(config.plant.input,), outputs=states, parameters=plant_params),

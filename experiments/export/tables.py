@@ -20,7 +20,7 @@ import numpy as np
 C_DIR = Path(__file__).resolve().parents[1].parent / "designs" / "c"
 #: The dual active-set kernel of the Python ``mpc-active-set``, included as it is by ``mpc.c``.
 MPC_KERNEL = C_DIR.parent / "csrc" / "mpc_dual_as.c"
-#: Force limit written when the design has none (the largest double): no saturation.
+#: Input limit written when the design has none (the largest double): no saturation.
 NO_LIMIT = sys.float_info.max
 
 
@@ -54,14 +54,31 @@ def _array(name: str, values, description: str, unit: str = "") -> list[dict]:
             for i in range(a.shape[0]) for j in range(a.shape[1])]
 
 
-def _common_parameters(dt: float, u_max: float | None, x_op, u_op: float) -> list[dict]:
+def _input_unit(ctx) -> str:
+    """The plant's control input's unit, as the FMU declares it (none when it declares none)."""
+    return _unit(ctx.plant.unit(ctx.plant.control_input))
+
+
+def _state_units(ctx) -> list[str]:
+    return [_unit(ctx.plant.unit(s)) for s in ctx.plant.states]
+
+
+def _common_parameters(ctx, dt: float, u_max: float | None, x_op, u_op: float) -> list[dict]:
+    u = _input_unit(ctx)
     return [
         _scalar("dt", dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
-        _scalar("u_max", NO_LIMIT if u_max is None else u_max, "saturation of the command |F| <= u_max "
-                "(the largest double: none)", "N", min=0.0, min_exclusive=True),
-        *_array("x_op", x_op, "operating point of the design states"),
-        _scalar("u_op", u_op, "force at the operating point", "N"),
+        _scalar("u_max", NO_LIMIT if u_max is None else u_max, "saturation of the command |u| <= u_max "
+                "(the largest double: none)", u, min=0.0, min_exclusive=True),
+        *_states_array("x_op", x_op, "operating point of", ctx),
+        _scalar("u_op", u_op, "input at the operating point", u),
     ]
+
+
+def _states_array(name: str, values, what: str, ctx) -> list[dict]:
+    """One entry per state, ``name[i]`` described as ``<what> <state>`` in the state's unit."""
+    return [_scalar(f"{name}[{i + 1}]", float(v), f"{what} {s}", unit)
+            for i, (v, s, unit) in enumerate(zip(np.asarray(values, float).reshape(-1), ctx.plant.states,
+                                                 _state_units(ctx)))]
 
 
 def _io(ctx, measured: tuple[str, ...], output: str):
@@ -111,7 +128,7 @@ def _check_single_input(u_op, who: str) -> float:
 def state_feedback_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     c = built.controller
     inputs, outputs = _io(ctx, measured_fmu, output)
-    params = _common_parameters(ctx.control_period, c.u_max, c.model.x_op, _check_single_input(c.model.u_op, "K"))
+    params = _common_parameters(ctx, ctx.control_period, c.u_max, c.model.x_op, _check_single_input(c.model.u_op, "K"))
     params += _array("K", np.asarray(c.K).reshape(-1), "state-feedback gain u = u_op - K (x - x_ref)")
     return ControllerGroups(("state_feedback.c",), {"inputs": inputs, "outputs": outputs, "parameters": params},
                             _constants(ctx, len(measured_fmu)), 0, ctx.control_period, tuple(measured_fmu), output,
@@ -125,7 +142,7 @@ def lqi_table(built, ctx, measured_fmu, output) -> ControllerGroups:
         raise ValueError("lqi: only the position as the one tracked output is exported")
     inputs, outputs = _io(ctx, measured_fmu, output)
     codes = {"clamping": 0, "back-calculation": 1, "none": 2}
-    params = _common_parameters(d.dt, c.u_max, d.model_d.x_op, _check_single_input(d.model_d.u_op, "lqi"))
+    params = _common_parameters(ctx, d.dt, c.u_max, d.model_d.x_op, _check_single_input(d.model_d.u_op, "lqi"))
     params += _array("Kx", d.Kx.reshape(-1), "state part of the gain")
     params += [_scalar("Ki", float(d.Ki[0, 0]), "integrator gain")]
     params += _array("C_track", d.C_track.reshape(-1), "row selecting the tracked output from x")
@@ -146,7 +163,7 @@ def lqg_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     if md.n_u != 1:
         raise ValueError(f"lqg: only single-input filters are exported, got inputs {list(md.input_names)}")
     inputs, outputs = _io(ctx, measured_fmu, output)
-    params = _common_parameters(kd.dt, c.u_max, md.x_op, _check_single_input(md.u_op, "lqg"))
+    params = _common_parameters(ctx, kd.dt, c.u_max, md.x_op, _check_single_input(md.u_op, "lqg"))
     params += _array("K", np.asarray(c.K).reshape(-1), "state-feedback gain on the estimate")
     params += _array("Ad", md.A, "discrete model x[k+1] = Ad x[k] + Bd u[k] (deviations)")
     params += _array("Bd", md.B.reshape(-1), "discrete input column")
@@ -170,9 +187,9 @@ def pid_table(built, ctx, measured_fmu, output) -> ControllerGroups:
     t = c.tuning
     params = [
         _scalar("dt", c.dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
-        _scalar("u_max", NO_LIMIT if c.u_max is None else c.u_max, "saturation |F| <= u_max", "N",
+        _scalar("u_max", NO_LIMIT if c.u_max is None else c.u_max, "saturation |u| <= u_max", _input_unit(ctx),
                 min=0.0, min_exclusive=True),
-        _scalar("u_op", c.u_op, "force at the operating point", "N"),
+        _scalar("u_op", c.u_op, "input at the operating point", _input_unit(ctx)),
     ]
     for loop, g in (("x", t.position), ("theta", t.angle)):
         params += [_scalar(f"kp_{loop}", g.kp, f"proportional gain of the {loop} loop"),
@@ -215,34 +232,33 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
     max_iter, tol = _kernel_settings(built.controller)
     inputs, outputs = _io(ctx, measured_fmu, output)
     m = d.model
+    u = _input_unit(ctx)
     params = [
         _scalar("dt", d.dt, "sample period of the controller", "s", min=0.0, min_exclusive=True),
-        *_array("x_op", m.x_op, "operating point of the design states"),
-        _scalar("u_op", _check_single_input(m.u_op, "mpc"), "force at the operating point", "N"),
+        *_states_array("x_op", m.x_op, "operating point of", ctx),
+        _scalar("u_op", _check_single_input(m.u_op, "mpc"), "input at the operating point", u),
         *_array("A", m.A, "discrete model x[k+1] = A x[k] + B u[k] (deviations)"),
         *_array("B", m.B.reshape(-1), "discrete input column"),
         *_array("Q", d.Q, "stage weight on the states"),
-        _scalar("R", float(d.R[0, 0]), "stage weight on the force", min=0.0, min_exclusive=True),
+        _scalar("R", float(d.R[0, 0]), "stage weight on the input", min=0.0, min_exclusive=True),
         *_array("S", d.S, "terminal weight (DARE solution)"),
         *_array("K", d.lqr.K.reshape(-1), "LQR gain of the fallback"),
-        _scalar("u_min", d.u_min, "lower force bound (hard)", "N"),
-        _scalar("u_max", d.u_max, "upper force bound (hard)", "N"),
+        _scalar("u_min", d.u_min, "lower input bound (hard)", u),
+        _scalar("u_max", d.u_max, "upper input bound (hard)", u),
         _scalar("du_max", 1.0 if d.du_max is None else d.du_max,
-                "bound on the force change per sample (used when built with a rate bound)", "N",
+                "bound on the input change per sample (used when built with a rate bound)", u,
                 min=0.0, min_exclusive=True),
         _scalar("slack_l1", d.slack_l1, "L1 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
         _scalar("slack_l2", d.slack_l2, "L2 weight of the soft-bound slacks", min=0.0, min_exclusive=True),
-        *_array("x_scale", d.x_scale, "scaling of the states in the QP (x~ = (x - x_op) / x_scale)"),
-        _scalar("u_scale", float(d.u_scale[0]), "scaling of the force in the QP", "N", min=0.0, min_exclusive=True),
+        *_states_array("x_scale", d.x_scale, "scaling in the QP (x~ = (x - x_op) / x_scale) of", ctx),
+        _scalar("u_scale", float(d.u_scale[0]), "scaling of the input in the QP", u, min=0.0, min_exclusive=True),
         _scalar("qp_max_iter", max_iter, "active-set iterations per sample before the LQR fallback", min=1.0),
         _scalar("qp_tol", tol, "largest accepted violation of a QP row (scaled units)", min=0.0,
                 min_exclusive=True),
     ]
-    if len(d.soft_index):
-        params += _array("soft_bound", d.soft_bound, "soft bounds |x_j - x_op,j| <= b_j of the soft states "
-                         "(position, angle)")
+    params += _bound_parameters(d, ctx)
     discrete = [
-        {"name": "u_prev", "start": 0.0, "unit": "N", "description": "the last command"},
+        {"name": "u_prev", "start": 0.0, "unit": u, "description": "the last command"},
         {"name": "has_prev", "start": 0.0, "description": "1 once a command was given"},
         {"name": "solver_status", "start": 0.0,
          "description": "0 QP solved with active rows, 1 the unconstrained optimum was feasible, 2 LQR fallback"},
@@ -250,15 +266,41 @@ def mpc_table(built, ctx, measured_fmu, output, params_cfg) -> ControllerGroups:
     ]
     if d.position_index != ctx.plant.states.index(_reference_state(ctx)):
         raise ValueError("mpc: the design's reference state is not the plant's position")
-    constants = _constants(ctx, len(measured_fmu), HORIZON=d.horizon, NSOFT=len(d.soft_index),
-                           HAS_RATE=int(d.du_max is not None))
-    constants.update({f"SOFT_INDEX_{j}": int(i) for j, i in enumerate(d.soft_index)})
+    constants = _constants(ctx, len(measured_fmu), HORIZON=d.horizon, NBOUND=len(d.constraints),
+                           NBOUND_SOFT=sum(1 for c in d.constraints if c.soft), HAS_RATE=int(d.du_max is not None))
     return ControllerGroups(("mpc.c",), {"inputs": inputs, "outputs": outputs, "parameters": params,
                                          "discrete": discrete},
-                            constants, _mpc_work_doubles(d.horizon, d.n_x, len(d.soft_index), d.du_max is not None),
+                            constants, _mpc_work_doubles(d.horizon, d.n_x, len(d.constraints), d.du_max is not None),
                             d.dt, tuple(measured_fmu), output,
                             f"linear MPC, horizon {d.horizon}, condensed QP solved by the dual active-set kernel",
                             includes=(MPC_KERNEL,))
+
+
+def _bound_parameters(d, ctx) -> list[dict]:
+    """Every bounded signal of the MPC (:class:`designs.mpc.SignalConstraint`, in the design's
+    order), one array per quantity (the C indexes each array from its first element): its row c
+    on the state deviation (``bound_row[j,i]``) and d on the input's, its deviation limits,
+    width, QP scale and softness, each described with the variable it limits."""
+    cs = d.constraints
+    if not cs:
+        return []
+    BIG = NO_LIMIT
+    unit = [_unit(ctx.plant.unit(c.variable)) for c in cs]
+    out = [_scalar(f"bound_row[{j + 1},{i + 1}]", float(v), f"{c.variable}: row on the deviation of {s}")
+           for j, c in enumerate(cs) for i, (v, s) in enumerate(zip(c.c, ctx.plant.states))]
+    out += [_scalar(f"bound_d[{j + 1}]", float(c.d[0]), f"{c.variable}: row on the input's deviation (an output's D)")
+            for j, c in enumerate(cs)]
+    out += [_scalar(f"bound_lower[{j + 1}]", max(c.lower, -BIG), f"{c.variable}: lower limit of its deviation from "
+                    f"{c.op!r} (the largest double: none)", unit[j]) for j, c in enumerate(cs)]
+    out += [_scalar(f"bound_upper[{j + 1}]", min(c.upper, BIG), f"{c.variable}: upper limit of its deviation from "
+                    f"{c.op!r} (the largest double: none)", unit[j]) for j, c in enumerate(cs)]
+    out += [_scalar(f"bound_width[{j + 1}]", c.width, f"{c.variable}: one unit of slack (a soft bound's violation "
+                    "as a fraction of it)", unit[j], min=0.0, min_exclusive=True) for j, c in enumerate(cs)]
+    out += [_scalar(f"bound_scale[{j + 1}]", c.scale(d.x_scale), f"{c.variable}: scale of its rows in the QP",
+                    unit[j], min=0.0, min_exclusive=True) for j, c in enumerate(cs)]
+    out += [_scalar(f"bound_soft[{j + 1}]", 1.0 if c.soft else 0.0, f"{c.variable}: 1 soft (slack), 0 hard",
+                    min=0.0, max=1.0) for j, c in enumerate(cs)]
+    return out
 
 
 def _kernel_settings(controller) -> tuple[float, float]:
@@ -311,9 +353,6 @@ def controller_groups(kind: str, built, ctx, measured_fmu: tuple[str, ...], outp
     """The groups of ``kind``'s table; ValueError for a kind or design that cannot be exported."""
     if kind not in TABLES:
         raise ValueError(not_exported(kind, params))
-    if ctx.plant.n_x != 4:
-        raise ValueError(f"the exported C controllers are written for the cart-pole's four states; the plant has "
-                         f"{ctx.plant.n_x} ({', '.join(ctx.plant.states)})")
     if TABLES[kind] is mpc_table:
         return mpc_table(built, ctx, measured_fmu, output, params)
     return TABLES[kind](built, ctx, measured_fmu, output)
