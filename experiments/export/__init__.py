@@ -52,25 +52,22 @@ def _design(config: ExperimentConfig, controller, scenario):
     return KINDS[controller.kind].factory(ctx, controller.params), ctx, run
 
 
-def _plant_variables(fmu: Path) -> tuple[set[str], set[str], set[str]]:
-    """(every variable name, the outputs, the variables whose start value a tool may set before
-    initialization: parameters, inputs and the others with initial = "exact" or "approx")."""
+def _plant_variables(fmu: Path) -> tuple[set[str], set[str], dict[str, float]]:
+    """(every variable name, the outputs, the declared start value of each real scalar that has one)."""
     from fmpy import read_model_description
 
     md = read_model_description(str(fmu), validate=False)
-    from plants.elements import element_names
-
-    names, outputs, settable = set(), set(), set()
+    names, outputs, starts = set(), set(), {}
     for v in md.modelVariables:
-        elems = list(element_names(v)) if v.dimensions else [v.name]
-        names.update(elems)
+        names.add(v.name)
         if v.causality == "output":
-            outputs.update(elems)
-        initial = getattr(v, "initial", None)
-        if v.causality in ("parameter", "input") or (v.start is not None and initial in (None, "exact", "approx")
-                                                     and v.variability != "constant"):
-            settable.update(elems)
-    return names, outputs, settable
+            outputs.add(v.name)
+        if not v.dimensions and v.start is not None:
+            try:
+                starts[v.name] = float(v.start)
+            except (TypeError, ValueError):
+                pass
+    return names, outputs, starts
 
 
 def _outputs_at(config: ExperimentConfig, run: dict, names: tuple[str, ...]) -> dict[str, float]:
@@ -111,7 +108,7 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
     folder = Path(out) / config.name
     folder.mkdir(parents=True, exist_ok=True)
     plant_fmu = Path(config.plant.fmu)
-    plant_vars, plant_outputs, plant_settable = _plant_variables(plant_fmu)
+    plant_vars, plant_outputs, plant_starts = _plant_variables(plant_fmu)
     states = tuple(config.plant.states)
     skipped, planned = [], []
     for c in config.controllers:
@@ -152,14 +149,14 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             run = base_run(config, c, sc, config.seeds[0])
             plant_params = dict(run["plant"]["parameters"])
             x0 = run["scenario"]["x0"]
-            # the initial state: the plant's <state>0 parameters, else the states' own start values
+            # the initial state: the plant's <state>0 parameters (SSP engines set parameters and
+            # inputs only: libcosim ignores a parameter set's value for any other variable)
             plant_params.update({f"{s}0": float(x0[s]) for s in states if f"{s}0" in plant_vars})
-            plant_params.update({s: float(x0[s]) for s in states if f"{s}0" not in plant_vars and s in plant_settable})
-            missing = [s for s in states if f"{s}0" not in plant_vars and s not in plant_settable and x0[s] != 0.0]
+            missing = [s for s in states if f"{s}0" not in plant_vars and x0[s] != plant_starts.get(s, 0.0)]
             unexposed = [n for n in g.inputs if n not in plant_outputs]
             if missing or unexposed:
-                reason = (f"the plant FMU has no initial-state parameters for {missing}, and their start "
-                          "values cannot be set" if missing else
+                reason = (f"the plant FMU has no initial-state parameters for {missing} (<state>0), and an "
+                          "SSP sets no start value of a state" if missing else
                           f"the plant FMU does not expose {unexposed} as outputs, so an SSP cannot connect them "
                           "(they are local variables or states of the FMU)")
                 ssp_skipped[sc.name] = f"no SSP: {reason}"
@@ -171,7 +168,10 @@ def export_experiment(config: ExperimentConfig, out: str | os.PathLike, *, jobs:
             ctrl_start = {n: float(x0[n]) if n in x0 else at_x0[n] for n in g.inputs}
             ctrl_start["ref"] = float(ref0)
             components = [
-                SspComponent("plant", plant_fmu, inputs=(config.plant.input,), outputs=states, parameters=plant_params),
+                # the plant's connectors: its states that it exposes as outputs, and what the controller reads
+                SspComponent("plant", plant_fmu, inputs=(config.plant.input,),
+                             outputs=tuple(dict.fromkeys([n for n in states if n in plant_outputs] + list(g.inputs))),
+                             parameters=plant_params),
                 # only connected inputs are connectors: fmpy's runner (0.3.32) wires an unconnected
                 # input connector to the source of the connection before it; ref is set by its binding
                 SspComponent("controller", fmus[(i, 2)], inputs=g.inputs, outputs=(g.output,),
