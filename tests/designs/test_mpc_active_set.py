@@ -194,3 +194,61 @@ def test_operating_point_off_centre_equals_clarabel():
         assert abs(s.u[0] - u_ref) <= TOL_N, (x, s.u[0], u_ref)
     assert hard[0]                                     # the track end 0.2 m away is reached
     assert abs(s.u[0]) <= 1e-9
+
+
+def _row_multipliers(ctrl) -> np.ndarray:
+    """λ (m,) of the condensed rows from the kernel's last solution: α, plus β on a soft row."""
+    xp = ctrl._work["x_prev"]
+    m = ctrl.cq.m
+    return xp[:m] + np.bincount(ctrl._vrow[m:], weights=xp[m:], minlength=m)
+
+
+def test_warm_start_from_the_previous_solution_shifted_by_one_stage(design):
+    """The kernel's warm start (warm = 1) takes the previous sample's multipliers one stage on.
+    From x0 the optimum saturates the first moves and leaves the tail of the horizon free, so
+    at x1 = x_pred[1] (the design's own model, the optimal move applied) the principle of
+    optimality makes the shifted solution plus one LQR move the optimum again (checked here on
+    the moves): started from its shifted multipliers the kernel needs exactly one iteration,
+    where the cold start needs several and the unshifted multipliers (the previous problem's
+    active set one stage off) more than one."""
+    ctrl, cold = ActiveSetMPC(design, retry=False), ActiveSetMPC(design, retry=False)
+    x0 = np.array([-0.2, 0.0, 0.25, 0.0])
+    s0 = ctrl.step(0.0, x0)
+    z0 = ctrl._z.copy()
+    assert s0.extras["iterations"] >= 3 and s0.u[0] == pytest.approx(11.7695, abs=1e-4)
+    lam0 = _row_multipliers(ctrl)
+    x1 = s0.extras["x_pred"][1]
+    ctrl.observe_applied(0.0, s0.u)
+    s1 = ctrl.step(DT, x1)
+    cold.observe_applied(0.0, s0.u)
+    c1 = cold.step(DT, x1)
+    np.testing.assert_allclose(ctrl._z[:-1], z0[1:], atol=1e-9)   # the shifted moves are optimal
+    assert s1.u[0] == pytest.approx(c1.u[0], abs=1e-9)
+    assert c1.extras["iterations"] >= 3
+    assert s1.extras["iterations"] == 1
+    # the same problem from the unshifted multipliers (warm = 2): not its optimum
+    unshifted = ActiveSetMPC(design, retry=False)
+    unshifted.observe_applied(0.0, s0.u)
+    unshifted.set_multipliers(lam0)
+    u1 = unshifted.step(DT, x1)
+    assert u1.u[0] == pytest.approx(c1.u[0], abs=1e-9) and u1.extras["iterations"] > 1
+
+
+def test_multipliers_of_the_same_problem_start_at_its_optimum(design):
+    """``set_multipliers`` (warm = 2) starts the kernel from the given multipliers as they are:
+    given the optimum's own, the same problem is solved in one iteration; the same
+    multipliers shifted one stage (warm = 1) are one stage off and need more."""
+    x0 = np.array([0.0, 0.0, 0.3, 0.0])
+    ctrl = ActiveSetMPC(design, retry=False)
+    s0 = ctrl.step(0.0, x0)
+    assert s0.extras["iterations"] >= 10
+    lam = _row_multipliers(ctrl)
+    again = ActiveSetMPC(design, retry=False)
+    again.set_multipliers(lam)
+    s = again.step(0.0, x0)
+    assert s.u[0] == pytest.approx(s0.u[0], abs=1e-9)
+    assert s.extras["iterations"] == 1
+    shifted = ActiveSetMPC(design, retry=False)
+    shifted.step(0.0, x0)                          # leaves warm = 1 with the same multipliers
+    s = shifted.step(0.0, x0)
+    assert s.u[0] == pytest.approx(s0.u[0], abs=1e-9) and s.extras["iterations"] > 1

@@ -108,3 +108,29 @@ def test_misuse_is_an_error(lqi):
     fmu.fmu.enterInitializationMode()
     with pytest.raises(FMICallException):
         fmu.set({"dt": 0.0})  # the sample period must be > 0
+
+
+def test_clamping_holds_the_integrator_at_either_limit(lqi):
+    """The LQI FMU's clamping anti-windup on both sides: the cart held at x = −0.5 m drives the
+    command to −15 N (a negative excess) with an increment −Ki·dt·e < 0 that would push it
+    further, then at +0.5 m the same at +15 N; both must leave q as it was, so the commands
+    after the cart returns (unsaturated, 37.4 N per unit of q) equal the Python twin's. Plain
+    integration over both phases changes them by 0.75 N, over the negative one alone by 1.9 N."""
+    from designs.controllers import LQIController
+
+    ctrl, fmu, T = lqi
+    assert ctrl.anti_windup == "clamping" and ctrl.design.Ki[0, 0] < 0
+    small = 0.01 * np.random.default_rng(5).standard_normal((6, 4)) + [0.02, 0.0, 0.01, 0.0]
+    ys = [[-0.5, 0.0, 0.0, 0.0]] * 5 + [[0.5, 0.0, 0.0, 0.0]] * 3 + list(small)
+    expected = _python_commands(ctrl, ys)
+    assert np.all(expected[:5] == -ctrl.u_max) and np.all(expected[5:8] == ctrl.u_max)
+    assert np.all(np.abs(expected[8:]) < ctrl.u_max)
+    plain = _python_commands(LQIController(ctrl.design, ctrl.u_max, anti_windup="none"), ys)
+    assert np.abs(plain[8:] - expected[8:]).min() > 0.5          # the input tells clamping apart
+    fmu.start(dict(zip(STATES, ys[0])))
+    got = []
+    for j, y in enumerate(ys):
+        fmu.set(dict(zip(STATES, y)))
+        fmu.fmu.doStep(j * T, T)
+        got.append(fmu.get("F"))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
