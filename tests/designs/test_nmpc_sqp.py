@@ -81,6 +81,49 @@ def test_derivatives_equal_casadi_symbolic_ones(model):
         np.testing.assert_allclose(H_c, H_r, rtol=0, atol=1e-10 * np.abs(H_r).max())
 
 
+def test_the_stationarity_test_holds_at_the_solution_with_the_kernels_multipliers(model):
+    """At a solution with the force bound and soft track rows active (their multipliers carry
+    a gradient term of ~4e3 in the scaled units), the Lagrangian gradient ∇J + Σ λ_i ∇c_i,
+    computed here from CasADi's symbolic ∇J and soft-row Jacobian and the kernel's row
+    multipliers λ, vanishes to the SQP's dual tolerance, and the SQP's own KKT test (which ends
+    a solve after a full step without another QP) accepts the point. With the multiplier
+    term's sign flipped the gradient is ~8e3: the test would never pass at an active bound,
+    and every such solve would take one more QP than it needs (the moves stay the same, which
+    is why no test of the moves alone can tell)."""
+    from designs.nmpc_sqp import TOL_DU
+
+    ctrl = NonlinearMPC(model, **LARGE_TILT, retry_solver=None, on_failure="raise")
+    x = np.array([0.2, 0.3, 0.2, 0.1])
+    st = ctrl.step(0.0, x)
+    assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
+    assert st.u[0] == pytest.approx(15.0) and st.extras["slack_max"] > 0.1    # force and track rows active
+    sqp, N, n_s = ctrl._sqp, ctrl.horizon, len(ctrl.soft_index)
+    u, x0 = ctrl._u_moves.copy(), x / ctrl.x_scale
+    lam, _ = sqp._row_lambdas()
+    b = sqp.blocks
+    # CasADi's gradient of the cost and Jacobian of the soft rows (the predicted soft states)
+    uu = ca.SX.sym("u", N)
+    xs, us = ctrl.x_scale, ctrl.u_scale
+    Qt, St = ca.DM(ctrl.Q * np.outer(xs, xs)), ca.DM(ctrl.S * np.outer(xs, xs))
+    Rt = float(ctrl.R[0, 0] * us * us)
+    J, xk, soft = 0, ca.DM(x0), []
+    for k in range(N):
+        J += ca.bilin(Qt, xk, xk) + Rt * uu[k] ** 2
+        xk = ctrl._F(xk, uu[k])
+        soft += [xk[i] for i in ctrl.soft_index]
+    J += ca.bilin(St, xk, xk)
+    soft = ca.vertcat(*soft)
+    g, Js = (np.asarray(v) for v in ca.Function("kkt", [uu], [ca.gradient(J, uu), ca.jacobian(soft, uu)])(u))
+    term = lam[b["input_upper"]] - lam[b["input_lower"]] + Js.T @ (lam[b["soft_upper"]] - lam[b["soft_lower"]])
+    assert np.abs(term).max() > 10.0                 # the multipliers matter here
+    assert np.abs(g.ravel() + term).max() <= TOL_DU
+    assert np.abs(g.ravel() - term).max() > 10.0
+    nu = (lam[b["soft_upper"]] - lam[b["soft_lower"]]).reshape(N, n_s)
+    _, _, s_now, _, _ = sqp.derivatives(u, x0, 0.0, nu)
+    assert sqp._kkt_point(s_now, s_now, lam)
+    assert not sqp._kkt_point(s_now, s_now, 0.0 * lam)   # without the multipliers: not stationary
+
+
 def _random_constrained_states(n: int, seed: int) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     lo = np.array([-0.35, -1.0, -0.4, -1.5])
