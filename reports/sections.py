@@ -249,7 +249,7 @@ def _seed_order(seed: str) -> tuple:
         return (1, 0.0, seed)
 
 
-def _scenario_setpoints(results: ExperimentResults, scenario: str) -> list[tuple[float, float]]:
+def scenario_setpoints(results: ExperimentResults, scenario: str) -> list[tuple[float, float]]:
     """The scenario's cart setpoint steps [(time [s], position [m])] from experiment.json."""
     for sc in results.config.get("scenarios", []) or []:
         if isinstance(sc, dict) and sc.get("name") == scenario:
@@ -273,7 +273,7 @@ def trajectories(ctx: Context, figures: FigureBag) -> tuple[list[dict[str, Any]]
         shown = [runs[0] for runs in per_controller.values() if runs]
         drawn += [r.trajectory for r in shown if r.trajectory is not None]
         missing = [r.controller for r in shown if r.trajectory is None]
-        setpoints = _scenario_setpoints(ctx.results, s)
+        setpoints = scenario_setpoints(ctx.results, s)
         summary_id = figures.add(fig.trajectory_summary_figure(s, per_controller, ctx.colors, bounds, setpoints)) \
             if len(missing) < len(shown) else None
         every = [r for runs in per_controller.values() for r in runs]
