@@ -97,7 +97,7 @@ def run_closed_loop(
         in ``plant.output_names`` order and must return ``u`` of shape (n_u,)
     schedule : time grid (duration, controller period, communication step, start) [s]
     signals : noise, disturbances, actuator limits, delay, safe set; default: none of them and
-        the default safe set (|theta| <= pi/2 when the plant has ``theta``)
+        the default safe set (:data:`cosim.signals.DEFAULT_SAFE_SET`)
     x0 : initial state in ``plant.state_names`` order, shape (n_x,); None = FMU start values
     parameters : plant (FMU) parameter values for this run, by name — the *true* plant, set
         independently of what the design assumed
@@ -106,7 +106,7 @@ def run_closed_loop(
         ``meta["plant_parameters"]``
     on_controller_error : one of :data:`CONTROLLER_ERROR_POLICIES`
     reference_names : names of the components of ``ControlStep.extras["reference"]``
-        (default ``("x",)`` for one component, else ``r0, r1, ...``)
+        (default ``r0, r1, ...``; a run names its position's, ``experiments.execute``)
     record_predictions : at this many evenly spaced controller samples, a predicted horizon
         ``ControlStep.extras["x_pred"]`` (shape (N+1, n_x), one row per controller period) is
         stored in ``meta["predictions"]`` as ``{"t": t [s], "dt": control_period [s], "x": rows}``;
@@ -402,7 +402,7 @@ def run_closed_loop(
     x_hat, _ = _per_sample(xhat_rec, n_x, hold, "x_hat", notes)
     reference, n_r = _per_sample(ref_rec, None, hold, "reference", notes)
     if reference_names is None:
-        reference_names = ("x",) if n_r == 1 else tuple(f"r{i}" for i in range(n_r))
+        reference_names = tuple(f"r{i}" for i in range(n_r))
     elif len(reference_names) != n_r:
         notes.append(f"reference_names {list(reference_names)} do not match {n_r} reference component(s)")
         reference_names = tuple(f"r{i}" for i in range(n_r))

@@ -29,7 +29,7 @@ class Trajectory:
     d : (K, n_d) disturbance inputs applied to the plant
     x_hat : (K, n_x) controller's state estimate from its last sample ``<= t_k``, NaN where the
         controller has none
-    reference : (K, n_r) reference of the tracked outputs (``reference_names``), e.g. cart x [m]
+    reference : (K, n_r) reference of the tracked outputs (``reference_names``), e.g. the position setpoint
 
     Inputs are zero-order held: ``u[k]``, ``u_cmd[k]`` and ``d[k]`` act over ``[t_k, t_{k+1})``,
     so ``∫ g(u) dt = Σ_{k=0}^{K-2} g(u[k]) (t_{k+1} − t_k)`` exactly (left rectangles). Their last

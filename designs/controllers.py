@@ -2,10 +2,10 @@
 
 Every controller is sampled by the master loop at its design's sample time: ``reset()`` before a
 run, ``step(t, y)`` at every control instant, ``observe_applied(t, u)`` with what the plant
-really received (after saturation, rate limit and delay). ``u_max`` [N] saturates the command
+really received (after saturation, rate limit and delay). ``u_max`` [input unit] saturates the command
 inside the controller (None = unlimited); tracking controllers take ``reference(t)`` = the
-cart-position setpoint [m] at time t [s] (None = the operating point) and, when given one,
-return the setpoint they used in ``ControlStep.extras["reference"]`` (shape (1,), [m]), which the
+position setpoint (of the reference state, in its unit) at time t [s] (None = the operating point) and, when given one,
+return the setpoint they used in ``ControlStep.extras["reference"]`` (shape (1,), its unit), which the
 master loop records as ``Trajectory.reference``.
 
 * :class:`StateFeedbackController` — u = u_op − K (x − x_ref) (LQR, DLQR, pole placement)
@@ -45,11 +45,13 @@ def _gain(design_or_K, n_u: int, n_x: int) -> np.ndarray:
     return K
 
 
-def _reference_index(state_names: tuple[str, ...], reference_state: str, reference) -> int | None:
+def _reference_index(state_names: tuple[str, ...], reference_state: str | None, reference) -> int | None:
     if reference is None:
         return None
     if not callable(reference):
-        raise ValueError(f"reference must be a callable t [s] -> setpoint [m] or None, got {type(reference).__name__}")
+        raise ValueError(f"reference must be a callable t [s] -> setpoint or None, got {type(reference).__name__}")
+    if reference_state is None:
+        reference_state = state_names[0]        # a setpoint moves the first state unless told
     if reference_state not in state_names:
         raise ValueError(f"reference_state {reference_state!r} is not a state {list(state_names)}")
     return state_names.index(reference_state)
@@ -69,12 +71,12 @@ class StateFeedbackController(StatelessObserveMixin):
     ----------
     design : an object with ``K`` (n_u, n_x) (``LQRDesign``, ``PolePlacementDesign``) or K itself
     model : the LinearModel the gain was designed on (operating point and state names)
-    u_max : symmetric limit [N] on each input, None = unlimited
-    reference : t [s] -> setpoint of ``reference_state`` (default the cart position "x") [m]
+    u_max : symmetric limit on each input [its unit], None = unlimited
+    reference : t [s] -> setpoint of ``reference_state`` (default: the model's first state), in its unit
     """
 
     def __init__(self, design, model: LinearModel, u_max: float | None = None,
-                 reference: Callable[[float], float] | None = None, reference_state: str = "x"):
+                 reference: Callable[[float], float] | None = None, reference_state: str | None = None):
         self.K = _gain(design, model.n_u, model.n_x)
         self.model = model
         self.u_max = check_u_max(u_max)
@@ -220,7 +222,7 @@ class LQGController:
 
     def __init__(self, design, kalman_design: KalmanDesign, u_max: float | None = None,
                  reference: Callable[[float], float] | None = None, form: str = "current",
-                 x0_hat=None, reference_state: str = "x"):
+                 x0_hat=None, reference_state: str | None = None):
         md = kalman_design.model_d
         self.K = _gain(design, md.n_u, md.n_x)
         dt_design = getattr(design, "dt", None)  # None: a bare K or a discrete gain of unknown sample time

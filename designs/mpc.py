@@ -491,7 +491,7 @@ class ScaledQP:
 
     ``l`` and ``u`` are templates for x(t) = x_op, no reference and no previous input; the
     controller overwrites the rows named by the layout. The linear term is
-    q = q_ref @ r with r the position reference [m] at stages 0..N (q is 0 for r = 0).
+    q = q_ref @ r with r the reference state's setpoint deviation at stages 0..N (q is 0 for r = 0).
     """
 
     P: sp.csc_matrix
@@ -786,7 +786,7 @@ class LinearMPCController:
         return self._u_applied if self._u_applied is not None else self._u_cmd_last
 
     def _reference_dev(self, t: float) -> tuple[float, float]:
-        """(absolute setpoint [m], its deviation from the operating point) at time t."""
+        """(absolute setpoint of the reference state, its deviation from the operating point) at time t."""
         if self.reference is None or self._ipos is None:
             return self._ref_op, 0.0
         r_abs = float(self.reference(t))
@@ -838,9 +838,9 @@ CLARABEL_REFERENCE: dict = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1
 class ClarabelReference:
     """The reference solution of a design: its scaled sparse QP (:func:`build_qp`) solved by
     Clarabel at :data:`CLARABEL_REFERENCE`, independent of any warm start. ``solve(x, u_prev,
-    reference)`` takes the absolute state (n_x,), the last applied force [N] (None: no rate
-    window on the first move) and the absolute cart setpoint [m] (None: the operating point);
-    it returns (first move [N], status, z). "AlmostSolved" (Clarabel's reduced accuracy,
+    reference)`` takes the absolute state (n_x,), the last applied input (None: no rate
+    window on the first move) and the reference state's absolute setpoint (None: the operating point);
+    it returns (first move [input unit], status, z). "AlmostSolved" (Clarabel's reduced accuracy,
     reached at 1e-12 on some states) is accepted; any other status raises."""
 
     def __init__(self, design: MPCDesign, settings: dict | None = None) -> None:

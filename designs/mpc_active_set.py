@@ -86,7 +86,7 @@ class CondensedQP:
         return self.Fp.shape[1]
 
     def parameter(self, xt0: np.ndarray, r: float, ut_last: float) -> np.ndarray:
-        """p for the scaled state x̃(t), the reference deviation r [m] and the scaled last input."""
+        """p for the scaled state x̃(t), the reference deviation r and the scaled last input."""
         return np.concatenate([np.asarray(xt0, float), [r, ut_last, 1.0]])
 
 
@@ -273,7 +273,7 @@ class ActiveSetMPC(LinearMPCController):
     Parameters
     ----------
     design : MPCDesign (slack_l2 > 0 when there are soft bounds)
-    reference : cart-position setpoint [m] as a function of time [s], held over the horizon
+    reference : setpoint of the reference state as a function of time [s], held over the horizon
     on_failure : "raise", "hold_last" or "fallback_lqr", as :class:`designs.mpc_osqp.OsqpMPC`
     max_iter : active-set iterations per step before the kernel gives up (then the Clarabel
         retry, then ``on_failure``)

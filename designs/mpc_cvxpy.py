@@ -24,9 +24,9 @@ CLARABEL_TIGHT: dict = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10
 class CvxpySolution:
     """One solve of the MPC problem.
 
-    u : first move, absolute force (n_u,) [N]
+    u : first move, absolute input (n_u,) [input unit]
     x_pred : predicted absolute states (N+1, n_x)
-    u_pred : predicted absolute forces (N, n_u) [N]
+    u_pred : predicted absolute inputs (N, n_u) [input unit]
     slack : fractional soft-bound violations (N, n_soft)
     status : cvxpy status string
     """
@@ -45,7 +45,7 @@ def _sqrt_psd(M: np.ndarray) -> np.ndarray:
 
 class CvxpyMPC:
     """The MPC as a cvxpy Problem with Parameters ``x0`` (deviation state), ``r`` (position
-    reference deviation [m], held over the horizon) and the first-move rate window."""
+    reference deviation, held over the horizon) and the first-move rate window."""
 
     def __init__(self, design: MPCDesign) -> None:
         d = design
@@ -89,9 +89,9 @@ class CvxpyMPC:
 
     def solve(self, x, reference: float | None = None, u_prev=None, solver: str = "CLARABEL",
               solver_opts: dict | None = None) -> CvxpySolution:
-        """Solve at absolute state ``x`` (n_x,), absolute cart setpoint ``reference`` [m] (None
+        """Solve at absolute state ``x`` (n_x,), absolute setpoint ``reference`` of the reference state (None
         = the operating point, as in :class:`~designs.mpc_osqp.OsqpMPC`) and last applied force
-        ``u_prev`` [N] (None = no rate window on the first move). ``solver_opts`` None means
+        ``u_prev`` (None = no rate window on the first move). ``solver_opts`` None means
         :data:`CLARABEL_TIGHT` for Clarabel and the solver's defaults otherwise."""
         d = self.design
         self.x0.value = np.asarray(x, float) - d.model.x_op
@@ -125,6 +125,6 @@ def cvxpy_solve(design: MPCDesign, x0, reference: float | None = None, u_prev=No
 
 def cvxpy_first_move(design: MPCDesign, x0, reference: float | None = None, u_prev=None, solver: str = "CLARABEL",
                      solver_opts: dict | None = None) -> np.ndarray:
-    """The first move (absolute force (n_u,) [N]) of the MPC at ``x0``, solved by cvxpy
+    """The first move (absolute input (n_u,)) of the MPC at ``x0``, solved by cvxpy
     (Clarabel at tight tolerance by default): the independent check of :class:`OsqpMPC`."""
     return cvxpy_solve(design, x0, reference=reference, u_prev=u_prev, solver=solver, solver_opts=solver_opts).u

@@ -214,7 +214,7 @@ class Scenario:
     """Initial state, cart setpoint steps, disturbances, measurement noise and plant mismatch.
 
     x0 : initial state by FMU state name, absolute values (missing states start at the operating point)
-    setpoints : ((time [s], cart position [m]), ...) piecewise constant, 0 before the first
+    setpoints : ((time [s], position), ...) piecewise constant, the operating value before the first
     disturbances : profiles applied to the FMU's disturbance inputs
     noise : measurement noise standard deviation by state name (units of the state)
     plant_parameters : FMU parameters that differ from ``[plant.parameters]`` in this scenario

@@ -81,7 +81,7 @@ def run_fmu_path(run: dict) -> str:
 
 
 def reference_function(setpoints, before: float = 0.0):
-    """t [s] -> cart setpoint [m] (:func:`experiments.metrics.setpoint_values`, the same
+    """t [s] -> position setpoint (:func:`experiments.metrics.setpoint_values`, the same
     definition the metrics use); None if there are no steps."""
     steps = tuple((float(a), float(b)) for a, b in setpoints)
     if not steps:
@@ -227,7 +227,8 @@ class ClosedLoop:
             self.signals if signals is None else signals, x0=list(self.x0),
             parameters=run["plant"]["parameters"], design_parameters=run["design"]["parameters"],
             on_controller_error=run["on_controller_error"],
-            coupling=run.get("coupling", "controller-first") if coupling is None else coupling, meta=meta)
+            coupling=run.get("coupling", "controller-first") if coupling is None else coupling, meta=meta,
+            reference_names=(self.context.plant.position or self.context.plant.states[0],))
 
 
 def build_closed_loop(run: dict, fmu_path: str) -> ClosedLoop:

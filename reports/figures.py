@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import base64
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 
 from cosim.trajectory import Trajectory
-from plants.interface import PlantInterface, cartpole_interface
+from plants.interface import PlantInterface
 from reports.aggregate import CellSummary
 
 #: Display budget per trace (points); metrics never see downsampled data.
@@ -207,15 +207,31 @@ def _hline(y: float, axis_suffix: str, color=BOUND_COLOR) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Bounds:
-    """Constraint bounds drawn on the trajectory plots (None = unconstrained).
+    """Constraint bounds drawn on the trajectory plots (None = unconstrained), in the units of
+    the variables they limit.
 
-    force : |F| ≤ force [N]; track : |x| ≤ track [m]; angle : |θ| ≤ angle [rad]
+    u_max : |u| ≤ u_max (the control input's bound, the file's ``force``); track :
+    |position − op| ≤ track; angle : |angle − op| ≤ angle; names, units : the variable and unit
+    of each ({"u_max": "motor.u"}, {"u_max": "V"}; "" when unknown), as the results name them
     """
 
-    force: float | None = None
+    u_max: float | None = None
     track: float | None = None
     angle: float | None = None
     tolerance: float = 1e-6
+    names: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)
+
+    def caption(self, which: str) -> str:
+        """``|motor.u| ≤ 10 V``, ``|arm.phi − op| ≤ 1 rad``; ``arm.phi unbounded``."""
+        default = {"u_max": "u", "track": "position", "angle": "angle"}[which]
+        name = self.names.get(which) or default
+        limit = getattr(self, which)
+        if limit is None:
+            return f"{name} unbounded"
+        unit = self.units.get(which, "")
+        centre = "" if which == "u_max" else " − op"
+        return f"|{name}{centre}| ≤ {limit:g}" + (f" {unit}" if unit else "")
 
     def outside(self, y: np.ndarray, bound: float) -> np.ndarray:
         """Samples beyond ``bound`` by more than the results' violation tolerance
@@ -247,20 +263,22 @@ def _column(traj: Trajectory, group: str, name: str, fallback_index: int | None,
 
 
 def plant_of(traj: Trajectory | None) -> PlantInterface:
-    """The plant description a run recorded (``meta["plant"]``); the cart-pole's (from
-    ``plants/cartpole/model.toml``) for a trajectory recorded without one."""
+    """The plant description a run recorded (``meta["plant"]``); for a trajectory recorded
+    without one, its own state and input names with no roles and no units (nothing guessed)."""
     data = None if traj is None else traj.meta.get("plant")
     if data:
         try:
             return PlantInterface.from_dict(data)
         except (KeyError, TypeError, ValueError):
             pass
-    return cartpole_interface()
+    names = tuple(traj.names.get("state_names", ())) if traj is not None else ()
+    inputs = tuple(traj.names.get("input_names", ())) if traj is not None else ()
+    return PlantInterface(states=names or ("state",), inputs=inputs[:1])
 
 
 def role_label(traj: Trajectory | None, role: str) -> str:
-    """Axis title of a role as the plant names it: ``x [m]``, ``revolute.phi − π [rad]``;
-    the control input as ``F [N]`` (``role="input"``)."""
+    """Axis title of a role as the plant names it: ``arm.phi [rad]``, ``revolute.phi − π [rad]``;
+    the control input as ``motor.u [V]`` (``role="input"``); the unit only when declared."""
     plant = plant_of(traj)
     if role == "input":
         name = plant.control_input
@@ -301,19 +319,20 @@ def _force(traj: Trajectory, array: str) -> np.ndarray | None:
 def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str, str],
                       bounds: Bounds, predictions: bool = True,
                       setpoints: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
-    """Cart position, pole angle and force (applied solid, commanded dotted) of ``runs`` overlaid.
+    """Position, angle and control input (applied solid, commanded dotted) of ``runs`` overlaid.
 
     Bounds are dashed grey lines; stretches outside them are overdrawn in translucent red; a
     failed run ends with a black cross. A run's recorded MPC predictions (``meta["predictions"]``: list of
     ``{"t": t0 [s], "dt": step [s], "x": (N+1, n_x) nested list}``) are drawn as thick dotted
-    lines on the position and angle rows, up to the end of the run. Non-zero disturbance inputs and a non-zero cart
+    lines on the position and angle rows, up to the end of the run. Non-zero disturbance inputs and a non-zero position
     reference of the first run are drawn in black (dash-dot and dashed); when no trajectory
-    recorded a reference, the scenario's ``setpoints`` ((time [s], cart position [m]) steps,
-    0 before the first) are drawn instead.
+    recorded a reference, the scenario's ``setpoints`` ((time [s], position) steps, the
+    operating value before the first) are drawn instead. Axes and hovers name the roles and
+    units as the plant a run recorded (``meta["plant"]``) declares them.
     """
     layout = _base_layout(f"Trajectories — {scenario}", 720)
     first_traj = next((r.trajectory for r in runs if r.trajectory is not None), None)
-    unit_of = {role: role_label(first_traj, role).rpartition("[")[2].rstrip("]") for role in ("position", "angle", "input")}
+    unit_of = {role: _role_unit(first_traj, role) for role in ("position", "angle", "input")}
     layout.update(_stacked_axes([f"position {role_label(first_traj, 'position')}",
                                  f"angle {role_label(first_traj, 'angle')}",
                                  f"input {role_label(first_traj, 'input')}"]))
@@ -355,11 +374,11 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
         if u is not None:
             data.append(_line(t, u, label, color, group=group, showlegend=first, xaxis="x3", yaxis="y3",
                               hover_unit=f"{unit_of['input']} (applied)"))
-            if bounds.force is not None:
-                out = bounds.outside(u, bounds.force)
+            if bounds.u_max is not None:
+                out = bounds.outside(u, bounds.u_max)
                 if np.any(out):
                     data.append(_violations(t, u, out, label, group=group, xaxis="x3", yaxis="y3",
-                                            hover=f"{label}: applied input outside ±{bounds.force:g} {unit_of['input']}"))
+                                            hover=f"{label}: applied input outside ±{bounds.u_max:g} {unit_of['input']}"))
         if not run.success:
             end = {"position": "", "angle": "2"}
             for role, row in end.items():
@@ -369,10 +388,15 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
                                          symbol="x-thin", color="#000000", size=12,
                                          hover=f"{label} stopped: {run.failure_reason or 'failed'}"))
         if not ref_drawn and traj.reference is not None:
-            ref = _column(traj, "reference_names", "x", 0, "reference")
+            position = plant_of(traj).position or ""
+            ref = _column(traj, "reference_names", position, None, "reference")
+            recorded = np.asarray(traj.reference, dtype=float)
+            if ref is None and recorded.ndim == 2 and recorded.shape == (len(t), 1):
+                ref = recorded[:, 0]          # one reference component: the position's
             if ref is not None and np.any(np.isfinite(ref)) and np.nanmax(np.abs(ref)) > 0:
-                data.append(_line(t, ref, "reference x", "#000000", dash="dash", width=1.2, group="reference",
-                                  hover_unit="m (reference)"))
+                ref = ref - (plant_of(traj).op(position) if position in plant_of(traj).states else 0.0)
+                data.append(_line(t, ref, f"reference {position or 'position'}", "#000000", dash="dash", width=1.2,
+                                  group="reference", hover_unit=_unit_text(unit_of["position"], "reference")))
                 ref_drawn = True
         if not dist_traces:
             dist_traces = _disturbance_traces(traj)
@@ -382,19 +406,40 @@ def trajectory_figure(scenario: str, runs: Sequence[ShownRun], colors: dict[str,
     t_end = max((float(r.trajectory.t[-1]) for r in runs if r.trajectory is not None and len(r.trajectory.t)),
                 default=None)
     if not ref_drawn and setpoints and t_end is not None:
-        ts, xs = [0.0], [0.0]
-        for t_step, x_ref in sorted(setpoints):
-            ts += [float(t_step), float(t_step)]
-            xs += [xs[-1], float(x_ref)]
-        ts.append(max(t_end, ts[-1]))
-        xs.append(xs[-1])
-        data.append(_line(np.array(ts), np.array(xs), "setpoint x", "#000000", dash="dash", width=1.2,
-                          group="reference", hover_unit="m (setpoint)"))
-    for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.force, "3")):
+        data.append(_setpoint_line(setpoints, t_end, first_traj, unit_of["position"]))
+    for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.u_max, "3")):
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
     return _legend_below({"data": data, "layout": layout})
+
+
+def _unit_text(unit: str, what: str) -> str:
+    """A hover's unit: ``rad (setpoint)``, or ``(setpoint)`` for a variable without a unit."""
+    return f"{unit} ({what})" if unit else f"({what})"
+
+
+def _role_unit(traj: Trajectory | None, role: str) -> str:
+    """The declared unit of a role's variable ("" when none or unknown)."""
+    label = role_label(traj, role)
+    return label.rpartition("[")[2].rstrip("]") if label.endswith("]") else ""
+
+
+def _setpoint_line(setpoints, t_end: float, traj: Trajectory | None, unit: str) -> dict[str, Any]:
+    """The scenario's position setpoint steps as a dashed black line, measured as the position
+    axis is (from the position's operating value, in its unit); the operating value before the
+    first step."""
+    plant = plant_of(traj)
+    position = plant.position
+    op = plant.op(position) if position in plant.states else 0.0
+    ts, xs = [0.0], [0.0]
+    for t_step, x_ref in sorted(setpoints):
+        ts += [float(t_step), float(t_step)]
+        xs += [xs[-1], float(x_ref) - op]
+    ts.append(max(t_end, ts[-1]))
+    xs.append(xs[-1])
+    return _line(np.array(ts), np.array(xs), f"setpoint {position or 'position'}", "#000000", dash="dash",
+                 width=1.2, group="reference", hover_unit=_unit_text(unit, "setpoint"))
 
 
 def _stack(trajs: Sequence[Trajectory], column) -> tuple[np.ndarray, np.ndarray] | None:
@@ -434,8 +479,8 @@ def _band(t, stack, name, color, *, group, xaxis, yaxis) -> list[dict[str, Any]]
 
 def trajectory_summary_figure(scenario: str, runs: dict[str, Sequence[ShownRun]], colors: dict[str, str],
                               bounds: Bounds, setpoints: Sequence[tuple[float, float]] = ()) -> dict[str, Any]:
-    """One line per controller: the median over its seeds of cart position, pole angle and
-    applied force, in a band from the smallest to the largest seed (``runs[controller]``: the
+    """One line per controller: the median over its seeds of the position, the angle and the
+    applied input, in a band from the smallest to the largest seed (``runs[controller]``: the
     runs of one sweep point). Stretches where the median is outside a bound are highlighted
     in :data:`VIOLATION_COLOR` under the line; a cross marks where a failed run stopped; the
     scenario's setpoint is the dashed black line. Every seed, the commanded force and MPC
@@ -445,11 +490,14 @@ def trajectory_summary_figure(scenario: str, runs: dict[str, Sequence[ShownRun]]
     n_max = max((len(r) for r in runs.values()), default=0)
     layout = _base_layout(f"Trajectories — {scenario}" + (f": median over {n_max} seeds, band min–max"
                                                           if n_max > 1 else ""), 720)
-    layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]", "force F [N]"]))
+    first_traj = next((r.trajectory for shown in runs.values() for r in shown if r.trajectory is not None), None)
+    layout.update(_stacked_axes([f"position {role_label(first_traj, 'position')}",
+                                 f"angle {role_label(first_traj, 'angle')}",
+                                 f"input {role_label(first_traj, 'input')}"]))
     data: list[dict] = []
-    rows = (("", "position", bounds.track, "m", lambda tr: _state(tr, "position")),
-            ("2", "angle", bounds.angle, "rad", lambda tr: _state(tr, "angle")),
-            ("3", "force", bounds.force, "N", lambda tr: _force(tr, "u")))
+    rows = (("", "position", bounds.track, _role_unit(first_traj, "position"), lambda tr: _state(tr, "position")),
+            ("2", "angle", bounds.angle, _role_unit(first_traj, "angle"), lambda tr: _state(tr, "angle")),
+            ("3", "input", bounds.u_max, _role_unit(first_traj, "input"), lambda tr: _force(tr, "u")))
     t_end = None
     for c, shown in runs.items():
         trajs = [r.trajectory for r in shown if r.trajectory is not None]
@@ -488,16 +536,9 @@ def trajectory_summary_figure(scenario: str, runs: dict[str, Sequence[ShownRun]]
                                          yaxis=f"y{row}", symbol="x-thin", color=DEADLINE_COLOR, size=12,
                                          hover=f"{c} (failed, seed {r.seed}) stopped: {r.failure_reason or 'failed'}"))
     if setpoints and t_end is not None:
-        ts, xs = [0.0], [0.0]
-        for t_step, x_ref in sorted(setpoints):
-            ts += [float(t_step), float(t_step)]
-            xs += [xs[-1], float(x_ref)]
-        ts.append(max(t_end, ts[-1]))
-        xs.append(xs[-1])
-        data.append(_line(np.array(ts), np.array(xs), "setpoint x", "#000000", dash="dash", width=1.2,
-                          group="reference", hover_unit="m (setpoint)"))
+        data.append(_setpoint_line(setpoints, t_end, first_traj, _role_unit(first_traj, "position")))
     shapes = []
-    for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.force, "3")):
+    for bound, row in ((bounds.track, ""), (bounds.angle, "2"), (bounds.u_max, "3")):
         if bound is not None and math.isfinite(bound):
             shapes += [_hline(bound, row), _hline(-bound, row)]
     layout["shapes"] = shapes
@@ -598,7 +639,7 @@ def _prediction_traces(traj: Trajectory, color: str, group: str) -> list[dict]:
     if not isinstance(preds, list):
         return []
     out = []
-    names = tuple(traj.names.get("state_names", ("x", "v", "theta", "omega")))
+    names = tuple(traj.names.get("state_names", ()))
     t_end = float(traj.t[-1])
     for k, pred in enumerate(preds[:8]):
         try:
@@ -829,16 +870,17 @@ class Envelope:
 
 
 def envelope_figure(scenario: str, envelopes: dict[str, dict[str, Envelope]], colors: dict[str, str],
-                    band: tuple[float, float]) -> dict[str, Any]:
+                    band: tuple[float, float], traj: Trajectory | None = None) -> dict[str, Any]:
     """Median (line) and ``band`` percentiles (shaded) over all runs of each controller, for
-    cart position and pole angle. ``envelopes[controller]["position" | "angle"]``."""
+    the position and the angle, named and in the units of the plant a run of them recorded
+    (``traj``). ``envelopes[controller]["position" | "angle"]``."""
     layout = _base_layout(f"All runs — {scenario}: median and {band[0]:g}–{band[1]:g} % band", 560)
-    layout.update(_stacked_axes(["cart x [m]", "pole θ [rad]"]))
+    layout.update(_stacked_axes([f"position {role_label(traj, 'position')}", f"angle {role_label(traj, 'angle')}"]))
     data = []
     for c, rows in envelopes.items():
         color = colors.get(c, PALETTE[0])
         first = True
-        for row, role, unit in (("", "position", "m"), ("2", "angle", "rad")):
+        for row, role, unit in (("", "position", _role_unit(traj, "position")), ("2", "angle", _role_unit(traj, "angle"))):
             env = rows.get(role)
             if env is None:
                 continue

@@ -209,16 +209,25 @@ def _sweep_text(run) -> str:
 # ----------------------------------------------------------------------------- 3 trajectories
 
 def constraint_bounds(results: ExperimentResults) -> fig.Bounds:
-    """Force [N], track [m] and angle [rad] limits from experiment.json ``constraints``."""
+    """The force, track and angle limits from experiment.json ``constraints``, with the names
+    of the variables they limit (experiment.json ``plant``) and their units (definitions.json,
+    the units of ``viol_<bound>_max``)."""
     c = results.config.get("constraints") or {}
+    plant = results.config.get("plant") or {}
+    plant = plant if isinstance(plant, dict) else {}
+    defs = results.definitions if isinstance(results.definitions, dict) else {}
+    names = {k: plant.get(r) for k, r in (("u_max", "input"), ("track", "position"), ("angle", "angle"))
+             if isinstance(plant.get(r), str)}
+    units = {k: str((defs.get(f"viol_{c}_max") or {}).get("unit", ""))
+             for k, c in (("u_max", "force"), ("track", "track"), ("angle", "angle"))}
 
     def num(key):
         v = c.get(key) if isinstance(c, dict) else None
         return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
     tol = num("violation_tolerance")
-    return fig.Bounds(force=num("force"), track=num("track"), angle=num("angle"),
-                      tolerance=1e-6 if tol is None else tol)
+    return fig.Bounds(u_max=num("force"), track=num("track"), angle=num("angle"),
+                      tolerance=1e-6 if tol is None else tol, names=names, units=units)
 
 
 def shown_runs(results: ExperimentResults, scenario: str) -> list[fig.ShownRun]:
@@ -250,7 +259,7 @@ def _seed_order(seed: str) -> tuple:
 
 
 def scenario_setpoints(results: ExperimentResults, scenario: str) -> list[tuple[float, float]]:
-    """The scenario's cart setpoint steps [(time [s], position [m])] from experiment.json."""
+    """The scenario's position setpoint steps [(time [s], position)] from experiment.json."""
     for sc in results.config.get("scenarios", []) or []:
         if isinstance(sc, dict) and sc.get("name") == scenario:
             steps = []
@@ -321,7 +330,9 @@ def charts(ctx: Context, figures: FigureBag) -> dict[str, Any]:
                 envelopes = {c: _envelopes(res.runs_of(c, s)) for c in res.controllers}
                 envelopes = {c: e for c, e in envelopes.items() if e}
                 if envelopes:
-                    envelope_ids.append(figures.add(fig.envelope_figure(s, envelopes, ctx.colors, ENVELOPE_BAND)))
+                    first = next((r for c in res.controllers for r in res.runs_of(c, s)), None)
+                    envelope_ids.append(figures.add(fig.envelope_figure(
+                        s, envelopes, ctx.colors, ENVELOPE_BAND, first.load_trajectory() if first else None)))
     return {"ids": ids, "quiet": quiet, "distributions": distributions, "envelopes": envelope_ids, "box": box,
             "max_seeds": max_seeds}
 

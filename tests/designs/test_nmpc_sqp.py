@@ -98,7 +98,7 @@ def test_the_stationarity_test_holds_at_the_solution_with_the_kernels_multiplier
     st = ctrl.step(0.0, x)
     assert st.status == STATUS_OK and st.extras["solver_status"] == "Solve_Succeeded"
     assert st.u[0] == pytest.approx(15.0) and st.extras["slack_max"] > 0.1    # force and track rows active
-    sqp, N, n_s = ctrl._sqp, ctrl.horizon, len(ctrl.soft_index)
+    sqp, N, n_s = ctrl._sqp, ctrl.horizon, len(ctrl.constraints)
     u, x0 = ctrl._u_moves.copy(), x / ctrl.x_scale
     lam, _ = sqp._row_lambdas()
     b = sqp.blocks
@@ -111,7 +111,7 @@ def test_the_stationarity_test_holds_at_the_solution_with_the_kernels_multiplier
     for k in range(N):
         J += ca.bilin(Qt, xk, xk) + Rt * uu[k] ** 2
         xk = ctrl._F(xk, uu[k])
-        soft += [xk[i] for i in ctrl.soft_index]
+        soft += [xk[i] for i in ctrl.design.soft_index]
     J += ca.bilin(St, xk, xk)
     soft = ca.vertcat(*soft)
     g, Js = (np.asarray(v) for v in ca.Function("kkt", [uu], [ca.gradient(J, uu), ca.jacobian(soft, uu)])(u))

@@ -47,7 +47,8 @@ def plants(cartpole_fmu):
 @pytest.mark.parametrize("name", ["state-feedback", "lqi", "lqg", "pid", "mpc-osqp", "mpc-active-set", "nmpc-casadi"])
 def test_setpoint_step_is_recorded(plants, lin, name):
     ctrl, outputs = _controllers(lin, setpoint)[name]
-    traj = run_closed_loop(plants[outputs], ctrl, Schedule(duration=1.0, control_period=DT, comm_step=0.01))
+    traj = run_closed_loop(plants[outputs], ctrl, Schedule(duration=1.0, control_period=DT, comm_step=0.01),
+                           reference_names=("x",))
     assert traj.success, traj.failure_reason
     assert traj.names["reference_names"] == ("x",)
     assert traj.reference.shape == (traj.t.size, 1)

@@ -184,3 +184,26 @@ def test_every_kind_balances_the_rotary_pendulum(rotary_results):
     assert (units["u_peak"], units["effort_u2"], units["effort_abs"]) == ("V", "V²·s", "V·s")
     assert (units["overshoot_x"], units["viol_track_max"], units["viol_track_integral"]) == ("rad", "rad", "rad·s")
     assert not any(u in ("m", "N") or u.startswith(("m·", "N·", "N²")) for u in units.values()), units
+
+
+def test_the_rotary_pendulums_report_speaks_rad_and_volt(rotary_results, tmp_path):
+    """The report of the rotary pendulum: axes, hovers, bounds and metric headers in the FMU's
+    units (the arm angle in rad, the voltage in V), never a cart-pole unit ([m], [N])."""
+    import re
+
+    from reports.build import build_reports
+
+    build_reports([rotary_results.parent], tmp_path / "reports")
+    page = (tmp_path / "reports" / "rotary_pendulum.html").read_text(encoding="utf-8")
+    # the page without the inline plotly.js library (its own code has "[m]" in it): text and figure data
+    scripts = [(m.start(), m.end()) for m in re.finditer(r"<script\b[^>]*>.*?</script>", page, flags=re.S)]
+    start, end = max(scripts, key=lambda se: se[1] - se[0])
+    html = page[:start] + page[end:]
+    assert end - start > 1_000_000 and len(scripts) > 2
+    assert "position arm.phi [rad]" in html and "input motor.u [V]" in html
+    assert "angle pendulum.alpha − π [rad]" in html
+    assert "|motor.u| ≤ 10 V" in html and "|arm.phi − op| ≤ 1 rad" in html
+    assert "V²·s" in html
+    for unit in ("[m]", "[N]", "N²·s", " m (setpoint)", "(N)"):
+        assert unit not in html, unit
+    assert not re.search(r"\bcart x\b|\bforce F\b|\bpole θ\b", html)

@@ -23,6 +23,7 @@ from designs import dlqr
 from experiments.requirements import Bound, Requirements
 from experiments.verdicts import compute_verdicts
 from plants.casadi_model import cartpole_model
+from plants.interface import cartpole_interface
 
 STATES = ("x", "v", "theta", "omega")
 F_MAX, X_MAX, THETA_MAX = 20.0, 0.4, 0.25
@@ -109,7 +110,8 @@ def simulate(model, design, Ad, Bd, theta0: float, seed: int, duration: float, e
         names={"state_names": STATES, "output_names": STATES, "input_names": ("F",),
                "disturbance_names": ("F_dist", "tau_dist"), "reference_names": ("x",)},
         success=success, failure_reason=reason,
-        meta={"control_period": PERIOD, "seed": seed, **({"predictions": preds} if preds else {})},
+        meta={"control_period": PERIOD, "seed": seed, "plant": cartpole_interface().as_dict(),
+              **({"predictions": preds} if preds else {})},
     )
 
 
