@@ -36,9 +36,11 @@ def _parser() -> argparse.ArgumentParser:
                           "(default 60), keeping the finished results")
     val = sub.add_parser("validate", help="check experiment files without running anything")
     val.add_argument("files", nargs="+")
-    ver = sub.add_parser("verify", help="check every stored run of a results folder against its "
-                                        "result.json (sizes and sha256); exit 1 if one is damaged")
-    ver.add_argument("out", nargs="?", default="build/results", help="results folder (default build/results)")
+    ver = sub.add_parser("verify", help="check a results folder (or one experiment folder of it) against its "
+                                        "seals (sizes and sha256 of every file); exit 1 if something is "
+                                        "damaged, 2 if the folder holds no results")
+    ver.add_argument("out", nargs="?", default="build/results",
+                     help="results folder or experiment folder (default build/results)")
     exp = sub.add_parser("export", help="export the designed controllers as FMUs and the closed loops as SSP")
     exp.add_argument("files", nargs="+", help="experiment TOML files")
     exp.add_argument("--out", default="build/export", help="export folder (default build/export)")
@@ -83,19 +85,19 @@ def _validate(files) -> int:
 def _verify(out: str) -> int:
     import time
 
-    from experiments.integrity import verify_folder
+    from experiments.results import NoResults, verify
 
-    if not Path(out).is_dir():
-        print(f"invalid: {out!r} is not a results folder; allowed: a folder written by "
-              "`python -m experiments run`", file=sys.stderr)
-        return 2
     t0 = time.perf_counter()
-    checked, hashed, damaged = verify_folder(Path(out))
-    for run_dir, reason in damaged:
-        print(f"damaged: {run_dir}: {reason}", file=sys.stderr)
-    print(f"{checked} runs checked, {hashed / 2**20:.1f} MiB hashed, {len(damaged)} damaged "
-          f"in {time.perf_counter() - t0:.2f} s")
-    return 1 if damaged else 0
+    try:
+        check = verify(Path(out))
+    except NoResults as exc:
+        print(f"invalid: {exc}", file=sys.stderr)
+        return 2
+    for path, reason in check.damaged:
+        print(f"damaged: {path}: {reason}", file=sys.stderr)
+    print(f"{check.experiments} experiment(s), {check.runs} runs checked, {check.hashed / 2**20:.1f} MiB hashed, "
+          f"{len(check.damaged)} damaged in {time.perf_counter() - t0:.2f} s")
+    return 1 if check.damaged else 0
 
 
 def _command(args, argv) -> int:

@@ -1,16 +1,15 @@
 """The batch runner: expand experiments into runs, run what is not cached, write the results.
 
-Results of an experiment ``E`` under ``OUT`` (the layout the reports read)::
+Results of an experiment ``E`` under ``OUT`` are written through :mod:`experiments.results`
+(the layout, the seal and the readers are there)::
 
-    OUT/E/experiment.json       resolved configuration + "question" + "source"
-    OUT/E/metrics.csv           one row per run (sorted; floats written with repr)
-    OUT/E/manifest.json         runs, designs (gains, poles, margins), provenance
-    OUT/E/runs/<key>/trajectory.npz + trajectory.json
+    OUT/E/experiment.json, metrics.csv, definitions.json, verdicts.json, manifest.json, seal.json
+    OUT/E/runs/<key>/trajectory.npz + trajectory.json, output.log
     OUT/E/runs/<key>/result.json   metrics and design of the run; written last (the commit mark)
 
 Cache. A run's key is the sha256 of its resolved description, the FMU's sha256 and the code
 version (sha256 of the sources of plants/, designs/, cosim/, experiments/). A run whose
-``result.json`` exists, verifies (:mod:`experiments.integrity`: sizes and sha256 of its files
+``result.json`` exists, verifies (:mod:`experiments.results.seal`: sizes and sha256 of its files
 and of its own row) and is a success or a ``permanent`` failure (:mod:`experiments.failures`)
 is not run again; a damaged one is run again, and the batch says which and why; an
 ``environment`` failure (memory, files, a missing binary) is always retried, and
@@ -32,13 +31,10 @@ seconds stops with :class:`NoWorkers`, keeping every finished result.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import csv
 import datetime as _dt
 import hashlib
-import io
 import json
 import logging
-import math
 import multiprocessing
 import os
 import platform
@@ -52,21 +48,17 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from cosim.fmu_plant import file_sha256
-from cosim.trajectory import atomic_write_bytes as _atomic_write_file, json_default
-from experiments import integrity, workers
+from experiments import results, workers
 from experiments.config import ExperimentConfig, expand_runs, load_experiment
 from experiments.execute import close_plants, execute_run
-from experiments.capture import record_text
-from experiments.failures import ENVIRONMENT, PERMANENT, classify_reason
+from experiments.failures import ENVIRONMENT, PERMANENT
 from experiments.lock import FolderLock
-from experiments.metrics import ID_COLUMNS, METRIC_COLUMNS, metric_definitions, undefined_reasons
+from experiments.metrics import metric_definitions
 from experiments.verdicts import verdicts_of
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Packages whose sources define the code version of a result.
 CODE_PACKAGES = ("plants", "designs", "cosim", "experiments")
-#: Extra columns after the metrics.
-EXTRA_COLUMNS = ("kind", "sweep_index", "key", "position", "angle")
 PACKAGES = ("numpy", "scipy", "casadi", "osqp", "cvxpy", "clarabel", "control", "fmpy", "dask",
             "distributed", "tqdm")
 #: Relative cost of one simulated second per kind (to start the slow runs first).
@@ -104,20 +96,6 @@ def run_key(run: dict, fmu_sha256: str, code: str) -> str:
     """The cache key of one run: 24 hex digits of sha256(run, FMU sha256, code version)."""
     blob = canonical_json({"run": run, "fmu_sha256": fmu_sha256, "code_version": code})
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
-
-
-# --------------------------------------------------------------------------- atomic files
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Create ``path``'s folder if needed, then write ``data`` atomically (temporary file in
-    the same folder + os.replace, :func:`cosim.trajectory.atomic_write_bytes`)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_file(path, data)
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    """Indented, key-sorted JSON of ``obj`` written atomically (see :func:`atomic_write_bytes`)."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, default=json_default) + "\n").encode())
 
 
 # --------------------------------------------------------------------------- planning
@@ -168,106 +146,15 @@ def plan_experiment(config: ExperimentConfig, out: Path, code: str, fmu_shas: di
 
 # --------------------------------------------------------------------------- storing results
 
-def _row(p: Planned, result: dict) -> dict:
-    run = p.run
-    row = {
-        "experiment": run["experiment"], "controller": run["controller"]["name"],
-        "scenario": run["scenario"]["name"], "seed": run["seed"],
-        "success": bool(result["success"]),
-        # one line in the table (the trajectory keeps the full text)
-        "failure_reason": " ".join(str(result["failure_reason"]).split()),
-    }
-    row.update({k: result["metrics"][k] for k in METRIC_COLUMNS})
-    row.update({"kind": run["controller"]["kind"], "sweep_index": run["sweep"]["index"], "key": p.key})
-    # the states the position/angle metrics are about, as measured: "revolute.phi − π [rad]"
-    row.update({role: result.get("roles", {}).get(role, "") for role in ("position", "angle")})
-    for path, value in run["sweep"]["values"].items():
-        row[f"sweep.{path}"] = value
-    return row
-
-
 def store_result(p: Planned, result: dict) -> dict:
-    """Write a finished run: trajectory first, then result.json (atomic). Returns the record."""
-    traj = result.get("trajectory")
-    if traj is not None:
-        traj.save(p.run_dir / "trajectory")
-    output = result.get("output") or ""
-    if output:
-        atomic_write_bytes(p.run_dir / "output.log", output.encode())
-    else:   # no stale log of an earlier execution of this run under the new seal
-        (p.run_dir / "output.log").unlink(missing_ok=True)
-    failure_class = None if result["success"] else (
-        result.get("failure_class") or classify_reason(False, result["failure_reason"]))
-    record = {
-        "key": p.key, "run": p.run, "row": _row(p, result), "design": result["design"],
-        "wall_time_s": result["wall_time_s"], "has_trajectory": traj is not None,
-        "output": record_text(output), "failure_class": failure_class,
-    }
-    stored = integrity.seal(json.loads(json.dumps(_nan_to_none(record), default=json_default)), p.run_dir)
-    atomic_write_json(p.result_path, stored)
-    return _none_to_nan(stored)
-
-
-def _nan_to_none(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return {"float": repr(obj)}
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_nan_to_none(v) for v in obj]
-    return obj
-
-
-def _none_to_nan(obj):
-    if isinstance(obj, dict):
-        if set(obj) == {"float"} and isinstance(obj["float"], str):
-            return float(obj["float"])
-        return {k: _none_to_nan(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_none_to_nan(v) for v in obj]
-    return obj
+    """Write a finished run (:func:`experiments.results.store_run`). Returns the record."""
+    return results.store_run(p.run_dir, p.key, p.run, result)
 
 
 def load_result(p: Planned) -> tuple[dict | None, str | None]:
     """(record, None) for a completed run whose files verify, (None, None) for a run not
-    stored yet, (None, reason) for a damaged one (:func:`experiments.integrity.check_record`)."""
-    stored, problem = integrity.read_stored(p.result_path)
-    if stored is not None:
-        problem = integrity.check_record(stored, p.run_dir, p.key)
-    if problem is not None:
-        return None, problem
-    return (None, None) if stored is None else (_none_to_nan(stored), None)
-
-
-def failure_class(record: dict) -> str | None:
-    """``permanent`` / ``environment`` for a failed run's record, None for a success (records
-    written before the classes existed are classified from their reason)."""
-    row = record["row"]
-    if row.get("success"):
-        return None
-    return record.get("failure_class") or classify_reason(False, row.get("failure_reason", ""))
-
-
-def format_value(v: Any) -> str:
-    """Deterministic CSV text: repr for floats (round-trips exactly), str otherwise."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
-
-
-def metrics_csv(rows: Sequence[dict]) -> str:
-    """The metrics table: rows sorted by (controller, scenario, sweep_index, seed)."""
-    sweep_cols = sorted({k for r in rows for k in r if k.startswith("sweep.")})
-    columns = list(ID_COLUMNS) + list(METRIC_COLUMNS) + list(EXTRA_COLUMNS) + sweep_cols
-    rows = sorted(rows, key=lambda r: (r["controller"], r["scenario"], r["sweep_index"], r["seed"], r["key"]))
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    for r in rows:
-        w.writerow([format_value(r.get(c, "")) for c in columns])
-    return buf.getvalue()
+    stored yet, (None, reason) for a damaged one (:func:`experiments.results.load_run`)."""
+    return results.load_run(p.run_dir, p.key)
 
 
 # --------------------------------------------------------------------------- provenance
@@ -304,33 +191,15 @@ def provenance(fmu: Path, fmu_sha: str, command: str, wall_time_s: float) -> dic
 
 
 def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_time_s: float) -> None:
-    """experiment.json, metrics.csv and manifest.json of one experiment from its run records."""
+    """The experiment-level files of one experiment from its run records, sealed
+    (:func:`experiments.results.write_experiment`)."""
     cfg = plan.config
-    atomic_write_json(plan.out_dir / "experiment.json", cfg.to_dict())
-    rows, runs, designs = [], [], {}
+    recs = [records[p.key] for p in plan.runs]
     limits = {"force": cfg.constraints.force, "track": cfg.constraints.track, "angle": cfg.constraints.angle}
-    for p in plan.runs:
-        rec = records[p.key]
-        row = rec["row"]
-        rows.append(row)
-        runs.append({"key": p.key, "controller": row["controller"], "kind": row["kind"],
-                     "scenario": row["scenario"], "seed": row["seed"],
-                     "sweep_index": row["sweep_index"], "sweep": p.run["sweep"]["values"],
-                     "success": row["success"], "failure_reason": row["failure_reason"],
-                     "trajectory": f"runs/{p.key}/trajectory" if rec.get("has_trajectory") else None,
-                     "undefined": undefined_reasons(row, limits)})
-        name = row["controller"]
-        if name not in designs or (not designs[name].get("gains") and rec["design"].get("gains")):
-            designs[name] = {"kind": row["kind"], "gains": {}, "poles": [], "margins": {},
-                             **rec["design"]}
-    atomic_write_bytes(plan.out_dir / "metrics.csv", metrics_csv(rows).encode())
-    atomic_write_json(plan.out_dir / "definitions.json", metric_definitions())
-    atomic_write_json(plan.out_dir / "verdicts.json", _nan_to_none(verdicts_of(cfg, rows)))
-    manifest = {
-        "experiment": cfg.name, "question": cfg.question, "runs": runs, "designs": designs,
-        "provenance": provenance(cfg.plant.fmu, plan.fmu_sha256, command, wall_time_s),
-    }
-    atomic_write_json(plan.out_dir / "manifest.json", _nan_to_none(manifest))
+    results.write_experiment(
+        plan.out_dir, config=cfg.to_dict(), records=recs, limits=limits, definitions=metric_definitions(),
+        verdicts=verdicts_of(cfg, [r["row"] for r in recs]),
+        provenance=provenance(cfg.plant.fmu, plan.fmu_sha256, command, wall_time_s))
 
 
 # --------------------------------------------------------------------------- execution
@@ -364,11 +233,7 @@ class NoWorkers(RuntimeError):
 
 
 def _lost(p: Planned, reason: str) -> dict:
-    from experiments.metrics import failed_metrics
-
-    return {"key": p.key, "run": p.run, "row": _row(p, {"success": False, "failure_reason": reason,
-                                                        "metrics": failed_metrics()}),
-            "design": {}, "wall_time_s": 0.0, "has_trajectory": False, "failure_class": ENVIRONMENT}
+    return results.lost_record(p.key, p.run, reason)
 
 
 def _progress(total: int, enabled: bool):
@@ -454,7 +319,8 @@ def _run_locked(configs, out: Path, jobs, scheduler, progress, command, say, cod
                 pending.append(p)
             elif rec is None:
                 pending.append(p)
-            elif failure_class(rec) == ENVIRONMENT or (rerun_failed and failure_class(rec) == PERMANENT):
+            elif results.failure_class(rec) == ENVIRONMENT or (
+                    rerun_failed and results.failure_class(rec) == PERMANENT):
                 pending.append(p)
             else:
                 records[p.key] = rec

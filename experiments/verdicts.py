@@ -17,8 +17,13 @@ Rules
   (its value counts as +∞); a metric of a failed run, or of an unconfigured limit, is
   ``undefined`` (cannot be evaluated, reason counted in ``undefined_reasons``). ``success``
   passes for a successful run, fails otherwise.
-* ``verdict``: ``pass`` when every run meets every requirement; ``fail`` when no run does;
-  ``partial`` otherwise (``runs_passing`` says how many do).
+* Runs that never executed (an ``environment`` failure: lost with a worker, not run,
+  interrupted, the machine out of memory) say nothing about the controller: they are left
+  out of every count and counted in ``not_executed`` (with ``not_executed_reasons``).
+* ``verdict`` over the executed runs: ``pass`` when every run meets every requirement;
+  ``fail`` when no run does; ``partial`` otherwise (``runs_passing`` says how many do);
+  ``incomplete`` when every executed run passes but some never executed; ``not run`` when
+  no run executed. Only ``pass`` is ranked.
 * ``ranking``: the controllers whose verdict is ``pass``, ordered by the median of the
   objective over their runs (lower is better; never-settled counts as +∞), as groups of
   ties, best first. A controller joins the group of the best controller above it when their
@@ -35,30 +40,27 @@ import math
 from collections import Counter
 from typing import Any, Iterable, Mapping, Sequence
 
-import numpy as np
-
-from experiments.metrics import NOT_SETTLED, row_roles, undefined_reason
+from experiments.failures import ENVIRONMENT
 from experiments.requirements import Bound, Requirements
+from experiments.results.stats import (
+    NOT_SETTLED, TIE_RTOL, objective_summary, quantile, rank, run_value,
+)
 
-#: Two passing controllers whose objective medians differ by less than this fraction of the
-#: larger magnitude are tied (besides ties within the seeds' spread).
-TIE_RTOL = 0.01
-#: Quantiles reported with the objective's median and mean.
-QUANTILES = (0.05, 0.25, 0.75, 0.95)
+__all__ = ["INCOMPLETE", "NOT_RUN", "TIE_RTOL", "VERDICTS", "compute_verdicts", "executed", "verdicts_of"]
+
+#: Verdict of a controller whose executed runs all pass while others never executed.
+INCOMPLETE = "incomplete"
+#: Verdict of a controller none of whose runs executed.
+NOT_RUN = "not run"
+#: Every verdict, worst first.
+VERDICTS = ("fail", "partial", NOT_RUN, INCOMPLETE, "pass")
 
 
-def run_value(row: Mapping[str, Any], metric: str, limits: Mapping[str, float | None]) -> tuple[float, str | None]:
-    """(value, reason): the metric of one run as requirements and rankings see it.
-
-    A defined value is returned as is (reason None); a never-settled settling time is
-    (+∞, ``not settled``); any other undefined value is (NaN, its reason).
-    """
-    value = float(row.get(metric, math.nan))
-    reason = undefined_reason(metric, value, success=bool(row["success"]), limits=dict(limits),
-                              roles=row_roles(dict(row)))
-    if reason == NOT_SETTLED:
-        return math.inf, reason
-    return value, reason
+def executed(row: Mapping[str, Any]) -> bool:
+    """Whether a run ran to a result of its own: False for an ``environment`` failure (lost
+    with its worker, not run, interrupted, out of memory: the machine's fault), which says
+    nothing about the controller and is counted apart (``not_executed``)."""
+    return bool(row["success"]) or row.get("failure_class") != ENVIRONMENT
 
 
 def _check_bound(bound: Bound, rows: Sequence[Mapping], limits) -> dict[str, Any]:
@@ -82,7 +84,7 @@ def _check_bound(bound: Bound, rows: Sequence[Mapping], limits) -> dict[str, Any
                 else max(values)
         else:
             out["worst"] = max(values) if bound.high is not None else min(values)
-        out["median"] = _quantile(np.asarray(values), 0.5)
+        out["median"] = quantile(values, 0.5)
     else:
         out["worst"] = math.nan
         out["median"] = math.nan
@@ -114,81 +116,13 @@ def _run_passes(row: Mapping, req: Requirements, limits) -> bool:
     return True
 
 
-def seed_spread(rows: Sequence[Mapping], metric: str, limits) -> float:
-    """Standard deviation over seeds of ``metric``, pooled over the sweep points (the square
-    root of the mean within-point sample variance; 0 with one seed per point or when a point
-    holds a non-finite value)."""
-    groups: dict[Any, list[float]] = {}
-    for r in rows:
-        groups.setdefault(r.get("sweep_index", 0), []).append(run_value(r, metric, limits)[0])
-    variances = []
-    for vals in groups.values():
-        v = np.asarray(vals, dtype=float)
-        if v.size > 1 and np.all(np.isfinite(v)):
-            variances.append(float(np.var(v, ddof=1)))
-    return math.sqrt(float(np.mean(variances))) if variances else 0.0
-
-
-def objective_summary(rows: Sequence[Mapping], metric: str, limits) -> dict[str, Any]:
-    """Median, mean, quantiles and seeds' spread of the objective over ``rows`` (never-settled
-    as +∞, other undefined values left out and counted)."""
-    vals = [run_value(r, metric, limits)[0] for r in rows]
-    defined = np.asarray([v for v in vals if not math.isnan(v)], dtype=float)
-    out: dict[str, Any] = {"metric": metric, "n": int(defined.size), "undefined": len(vals) - int(defined.size)}
-    if defined.size:
-        out["median"] = _quantile(defined, 0.5)
-        out["mean"] = float(np.mean(defined))
-        for q in QUANTILES:
-            out[f"q{round(q * 100):02d}"] = _quantile(defined, q)
-    else:
-        out.update({"median": math.nan, "mean": math.nan, **{f"q{round(q * 100):02d}": math.nan for q in QUANTILES}})
-    out["spread"] = seed_spread(rows, metric, limits)
-    return out
-
-
-def _quantile(values: np.ndarray, q: float) -> float:
-    """The ``q`` quantile (linear interpolation between order statistics) of ``values``,
-    which may hold +∞ (never settled): +∞ when it falls among the infinite values."""
-    v = np.sort(np.asarray(values, dtype=float))
-    pos = q * (v.size - 1)
-    lo, hi = int(math.floor(pos)), int(math.ceil(pos))
-    if lo == hi or v[lo] == v[hi]:
-        return float(v[lo])
-    if not math.isfinite(v[hi]):
-        return math.inf
-    return float(v[lo] + (pos - lo) * (v[hi] - v[lo]))
-
-
-def tied(a: Mapping[str, float], b: Mapping[str, float], rtol: float = TIE_RTOL) -> bool:
-    """Whether two objective summaries tie: equal medians (also both +∞), a difference within
-    the larger seeds' spread, or below ``rtol`` of the larger magnitude."""
-    x, y = a["median"], b["median"]
-    if x == y:
-        return True
-    if not (math.isfinite(x) and math.isfinite(y)):
-        return False
-    d = abs(x - y)
-    return d <= max(a["spread"], b["spread"]) or d < rtol * max(abs(x), abs(y))
-
-
-def rank(summaries: Mapping[str, Mapping[str, float]]) -> list[list[str]]:
-    """Controllers (name -> objective summary) as groups of ties, best (lowest median) first;
-    each group is led by its best member and holds those tied with it."""
-    order = sorted(summaries, key=lambda c: (math.isnan(summaries[c]["median"]),
-                                             summaries[c]["median"] if not math.isnan(summaries[c]["median"]) else 0.0))
-    groups: list[list[str]] = []
-    for c in order:
-        if groups and tied(summaries[groups[-1][0]], summaries[c]):
-            groups[-1].append(c)
-        else:
-            groups.append([c])
-    return groups
-
-
 def _decisive(entry: dict, req: Requirements) -> dict[str, Any]:
-    """The number that decides a controller's verdict: the objective's median for a pass,
-    else the requirement that the most runs miss, with its worst value."""
-    if entry["verdict"] == "pass" or not req.names:
+    """The number that decides a controller's verdict: the objective's median for a pass or
+    an incomplete pass, the number of runs that never executed when none did, else the
+    requirement that the most runs miss, with its worst value."""
+    if entry["verdict"] == NOT_RUN:
+        return {"kind": "not_executed", "name": "not executed", "value": entry["runs"]}
+    if entry["verdict"] in ("pass", INCOMPLETE) or not req.names:
         return {"kind": "objective", "name": req.objective, "value": entry["objective"]["median"]}
     name = max(req.names, key=lambda n: (entry["requirements"][n]["fail"] + entry["requirements"][n]["undefined"],
                                          -req.names.index(n)))
@@ -210,20 +144,24 @@ def compute_verdicts(experiment: str, requirements: Requirements, controllers: S
     for s in scenarios:
         entries, summaries = [], {}
         for c in controllers:
-            runs = [r for r in rows if r["controller"] == c and r["scenario"] == s]
-            if not runs:
+            every = [r for r in rows if r["controller"] == c and r["scenario"] == s]
+            if not every:
                 continue
+            runs = [r for r in every if executed(r)]
             checks = {b.metric: _check_bound(b, runs, limits) for b in requirements.bounds}
             if requirements.success:
                 checks["success"] = _check_success(runs)
             n_pass = sum(_run_passes(r, requirements, limits) for r in runs)
-            verdict = "pass" if n_pass == len(runs) else ("fail" if n_pass == 0 else "partial")
-            entry = {"controller": c, "runs": len(runs), "verdict": verdict, "runs_passing": n_pass,
-                     "requirements": checks,
+            entry = {"controller": c, "runs": len(every), "verdict": _verdict(n_pass, len(runs), len(every)),
+                     "runs_passing": n_pass, "requirements": checks,
                      "objective": objective_summary(runs, requirements.objective, limits)}
+            if len(runs) < len(every):
+                entry["not_executed"] = len(every) - len(runs)
+                entry["not_executed_reasons"] = list(dict.fromkeys(
+                    str(r.get("failure_reason") or "no reason recorded") for r in every if not executed(r)))[:3]
             entry["decisive"] = _decisive(entry, requirements)
             entries.append(entry)
-            if verdict == "pass":
+            if entry["verdict"] == "pass":
                 summaries[c] = entry["objective"]
         ranking = rank(summaries)
         for e in entries:
@@ -234,6 +172,16 @@ def compute_verdicts(experiment: str, requirements: Requirements, controllers: S
                               "by_pass_rate": [e["controller"] for e in by_rate]})
     return {"experiment": experiment, "objective": requirements.objective,
             "requirements": requirements.to_dict(), "tie_rtol": TIE_RTOL, "scenarios": out_scenarios}
+
+
+def _verdict(n_pass: int, n_executed: int, n_runs: int) -> str:
+    """``pass`` / ``partial`` / ``fail`` over the executed runs; ``incomplete`` when every
+    executed run passes but some runs never executed; ``not run`` when none executed."""
+    if n_executed == 0:
+        return NOT_RUN
+    if n_pass == n_executed:
+        return "pass" if n_executed == n_runs else INCOMPLETE
+    return "fail" if n_pass == 0 else "partial"
 
 
 def verdicts_of(config, rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:

@@ -8,7 +8,9 @@ out of the mean and counted by reason, and a run that never settled counts as +�
 and quantiles, so a controller that rarely settles cannot look fast ("k/n settled").
 
 The verdicts (requirements, pass/fail, ranking) are not computed here: the report shows
-``verdicts.json`` of the results.
+``verdicts.json`` of the results. The quantile, the undefined reasons and the tie rule are
+those of :mod:`experiments.results` (the verdicts' own), so the metrics table's highlight
+never calls a tie what the verdicts rank apart.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from experiments.results import NOT_CONFIGURED, NOT_SETTLED, RUN_FAILED, TIE_RTOL, quantile, rank, tied
 from reports.results import ExperimentResults
 
 #: Metrics the headline ranks, in the order shown; those missing from metrics.csv are skipped.
@@ -26,11 +29,8 @@ KEY_METRICS: tuple[str, ...] = (
     "viol_track_time", "viol_angle_time", "solve_ms_p95",
 )
 
-#: Relative difference below which two means are a tie (as in the verdicts' ranking: 1 %;
-#: a difference within the seeds' spread is a tie too).
-TIE_RTOL = 0.01
-#: The results' reasons for an undefined metric (``experiments.metrics.undefined_reason``).
-NOT_SETTLED, NOT_CONFIGURED, RUN_FAILED = "not settled", "not configured", "run failed"
+__all__ = ["ABS_METRICS", "KEY_METRICS", "NOT_CONFIGURED", "NOT_SETTLED", "RUN_FAILED", "TIE_RTOL", "CellSummary",
+           "MetricLeader", "leader", "lower_is_better", "ranking", "score", "summarize", "undefined_reason"]
 
 #: Metrics compared by magnitude (signed errors): smaller |value| is better.
 ABS_METRICS: frozenset[str] = frozenset({"ss_error_x", "overshoot_x"})
@@ -92,7 +92,7 @@ def summarize(results: ExperimentResults, metric: str, controller: str, scenario
         spread = float(np.std(finite, ddof=1)) if len(finite) > 1 else math.nan
     else:
         mean = spread = math.nan
-    ranked = np.sort(np.asarray(finite + (math.inf,) * undefined.get(NOT_SETTLED, 0), dtype=float))
+    ranked = finite + (math.inf,) * undefined.get(NOT_SETTLED, 0)   # never settled: +inf
     med, q05, q95 = (quantile(ranked, q) for q in (0.5, 0.05, 0.95))
     return CellSummary(mean=mean, spread=spread, n_runs=len(runs), n_failed=len(runs) - len(ok),
                        n_nan=len(raw) - len(finite), values=finite, reasons=reasons, undefined=undefined,
@@ -110,21 +110,6 @@ def undefined_reason(run, metric: str) -> str:
     return NOT_SETTLED if metric.startswith("settling_time") else "n/a"
 
 
-def quantile(sorted_values: np.ndarray, q: float) -> float:
-    """The ``q`` quantile (linear between order statistics) of ascending ``sorted_values``,
-    which may end in +∞ (never settled); NaN when empty."""
-    v = sorted_values
-    if v.size == 0:
-        return math.nan
-    pos = q * (v.size - 1)
-    lo, hi = int(math.floor(pos)), int(math.ceil(pos))
-    if lo == hi or v[lo] == v[hi]:
-        return float(v[lo])
-    if not math.isfinite(v[hi]):
-        return math.inf
-    return float(v[lo] + (pos - lo) * (v[hi] - v[lo]))
-
-
 def lower_is_better(metric: str, definition: dict | None = None) -> bool:
     """Every shipped metric is a cost; a definition may say ``"better": "higher"``."""
     return not (definition and str(definition.get("better", "lower")).lower() == "higher")
@@ -135,21 +120,27 @@ def score(metric: str, value: float) -> float:
     return abs(value) if metric in ABS_METRICS else value
 
 
-def ranking(results: ExperimentResults, metric: str, scenario: str,
-            definition: dict | None = None) -> list[tuple[str, float]]:
-    """Controllers with a finite mean on ``metric`` in ``scenario``, best first.
-
-    Controllers with any failed run in the scenario, or any run that never settled, are left
-    out (a failure is never "best", and a mean over the settled runs only would flatter).
-    """
-    ranked = []
+def _scored(results: ExperimentResults, metric: str, scenario: str, definition: dict | None) -> dict[str, dict]:
+    """Controller -> ``{"median": signed score of its mean, "spread", "mean"}`` for the
+    controllers with a finite mean on ``metric`` in ``scenario`` and no failed or
+    never-settled run (a failure is never "best", and a mean over the settled runs only
+    would flatter); lower is better."""
+    sign = 1.0 if lower_is_better(metric, definition) else -1.0
+    out = {}
     for c in results.controllers:
         cell = summarize(results, metric, c, scenario)
         if cell.n_runs and not cell.n_failed and not cell.n_unsettled and math.isfinite(cell.mean):
-            ranked.append((c, cell.mean))
-    sign = 1.0 if lower_is_better(metric, definition) else -1.0
-    ranked.sort(key=lambda cv: sign * score(metric, cv[1]))
-    return ranked
+            out[c] = {"median": sign * score(metric, cell.mean), "mean": cell.mean,
+                      "spread": cell.spread if math.isfinite(cell.spread) else 0.0}
+    return out
+
+
+def ranking(results: ExperimentResults, metric: str, scenario: str,
+            definition: dict | None = None) -> list[tuple[str, float]]:
+    """Controllers with a finite mean on ``metric`` in ``scenario``, best first (as
+    :func:`experiments.results.rank` orders them); failed or never-settled ones left out."""
+    scored = _scored(results, metric, scenario, definition)
+    return [(c, scored[c]["mean"]) for group in rank(scored) for c in group]
 
 
 @dataclass(frozen=True)
@@ -158,8 +149,9 @@ class MetricLeader:
     (display only: which controllers pass is in the results' verdicts.json).
 
     ``relative`` = (runner-up − best) / |runner-up| in score terms (NaN when undefined, e.g.
-    a single controller or a runner-up of 0); ``tie`` when the two scores differ by less than
-    :data:`TIE_RTOL` relative or by no more than the larger of their seeds' spreads.
+    a single controller or a runner-up of 0); ``tie`` when the two are tied by the results'
+    rule (:func:`experiments.results.tied`: within :data:`TIE_RTOL` relative or the larger of
+    their seeds' spreads).
     """
 
     metric: str
@@ -175,18 +167,18 @@ def leader(results: ExperimentResults, metric: str, scenario: str,
            definition: dict | None = None) -> MetricLeader | None:
     """The best controller on ``metric`` (the metrics table's highlight), or None when no
     controller has a value."""
-    ranked = ranking(results, metric, scenario, definition)
-    if not ranked:
+    scored = _scored(results, metric, scenario, definition)
+    order = [c for group in rank(scored) for c in group]
+    if not order:
         return None
-    best, bv = ranked[0]
-    if len(ranked) == 1:
+    best = order[0]
+    bv = scored[best]["mean"]
+    if len(order) == 1:
         return MetricLeader(metric, best, bv, None, math.nan, math.nan, False)
-    second, sv = ranked[1]
+    second = order[1]
+    sv = scored[second]["mean"]
     b, s = score(metric, bv), score(metric, sv)
-    spreads = [summarize(results, metric, c, scenario).spread for c in (best, second)]
-    spread = max([x for x in spreads if math.isfinite(x)], default=0.0)
-    tie = abs(s - b) <= max(TIE_RTOL * max(abs(b), abs(s)), spread)
     rel = (s - b) / abs(s) if s != 0 and math.isfinite(s) else math.nan
     if not lower_is_better(metric, definition) and b != 0:
         rel = (b - s) / abs(b)
-    return MetricLeader(metric, best, bv, second, sv, rel, tie)
+    return MetricLeader(metric, best, bv, second, sv, rel, tied(scored[best], scored[second]))

@@ -5,9 +5,10 @@ builds the sections (:mod:`reports.sections`: aggregation over seeds and figures
 fills the Jinja2 templates of ``reports/templates/``. The plotly.js bundle of the installed
 plotly package is embedded once per file, so a report opens from the file system offline.
 
-A report is a pure view of its results folder: the metric definitions come from the folder's
-``definitions.json`` and the verdicts from its ``verdicts.json``, both written by the
-experiments runner; nothing of the experiments package is imported.
+A report is a pure view of its results folder, read and verified through
+:mod:`experiments.results` (the owner of the results on disk): the metric definitions come
+from the folder's ``definitions.json`` and the verdicts from its ``verdicts.json``, both
+written by the experiments runner; nothing else of the experiments package is imported.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any, Sequence
 import jinja2
 from markupsafe import Markup, escape
 
+from experiments.results import ResultsError
 from reports import figures as fig
 from reports import sections
 from reports.display import UNDEFINED_MARKS, fmt, json_script
@@ -158,12 +160,16 @@ def build_reports(paths: Sequence[str | Path], out_dir: str | Path) -> BuildResu
             defs = metric_definitions(results)
             path = out / f"{_safe_name(results.name)}.html"
             _write_atomic(path, render_report(results, env, plotly_js, defs))
+        except ResultsError as exc:   # names the file: "<folder>/manifest.json: ..."
+            damaged.append(f"{exc}; no report")
+            rows.append(_broken_row(d, str(exc)))
+            continue
         except Exception as exc:  # noqa: BLE001 -- reported in the index and by the exit code
             reason = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc)
             damaged.append(f"{d}: no report: {reason}")
             rows.append(_broken_row(d, reason))
             continue
-        damaged.extend(f"{d / x.file}: {x.reason}" for x in results.damaged)
+        damaged.extend(f"{d / x.path}: {x.reason}" for x in results.damaged)
         seconds.append(time.perf_counter() - t0)
         reports.append(path)
         rows.append(_index_row(results, path, defs))

@@ -15,8 +15,10 @@ from typing import Any, Mapping
 
 from reports.display import fmt, special_float
 
-#: Verdict order from worst to best (the index shows an experiment's worst scenario).
-VERDICT_ORDER = ("fail", "partial", "pass")
+#: Verdict order from worst to best (the index shows an experiment's worst scenario); runs
+#: that never executed are not counted (``incomplete``: the executed ones all pass; ``not
+#: run``: none executed).
+VERDICT_ORDER = ("fail", "partial", "not run", "incomplete", "pass")
 #: Metrics whose companion (time outside the bound) a failing ``viol_<c>_max`` sentence quotes.
 WHAT_LEAVES = {"track": "off the track", "angle": "beyond the angle limit", "force": "force beyond the limit"}
 
@@ -152,7 +154,18 @@ def headline(verdicts: Mapping[str, Any], units: Mapping[str, str], colors: Mapp
 
 
 def _answer(sc: Mapping[str, Any], entries: Mapping[str, Any], objective: str, unit: str) -> str:
-    """One or two sentences: who passes every requirement and who is best among them."""
+    """One or two sentences: who passes every requirement and who is best among them, and
+    how many runs never executed (so could not count)."""
+    missing = sum(int(e.get("not_executed", 0)) for e in entries.values())
+    text = _passing_text(sc, entries, objective, unit)
+    if missing:
+        reasons = [r for e in entries.values() for r in e.get("not_executed_reasons", [])]
+        text += (f" {missing} run(s) never executed and are not counted"
+                 + (f" ({reasons[0]})" if reasons else "") + "; run the batch again to complete them.")
+    return text
+
+
+def _passing_text(sc: Mapping[str, Any], entries: Mapping[str, Any], objective: str, unit: str) -> str:
     passing = [str(c) for c in sc.get("passing", [])]
     ranking = sc.get("ranking") or []
     if not passing:
@@ -199,10 +212,12 @@ def index_cell(verdicts: Mapping[str, Any], controller: str, href: str, units: M
     if worst is None:
         return None
     _, v, sc, e = worst
-    overall = next(iter(seen)) if len(seen) == 1 else "partial"
+    overall = _overall(seen)
     d = e.get("decisive") or {}
     name = str(d.get("name", ""))
-    if d.get("kind") == "requirement":
+    if d.get("kind") == "not_executed":
+        text = f"{e.get('not_executed', e.get('runs', 0))}/{e.get('runs', 0)} runs never executed"
+    elif d.get("kind") == "requirement":
         text = f"{name}: {value_text(d.get('value'), units.get(name, ''))}" if name != "success" else \
             f"{e.get('runs', 0) - e.get('runs_passing', 0)}/{e.get('runs', 0)} runs failed"
         text += f" ({e.get('runs_passing', 0)}/{e.get('runs', 0)} pass)"
@@ -213,3 +228,15 @@ def index_cell(verdicts: Mapping[str, Any], controller: str, href: str, units: M
     if len(verdicts.get("scenarios") or []) > 1:
         text += f" in {sc.get('scenario', '')}"
     return {"verdict": overall, "text": text, "href": f"{href}#{anchor(str(sc.get('scenario', '')), controller)}"}
+
+
+def _overall(seen: set[str]) -> str:
+    """One verdict over the scenarios: the common one, ``incomplete`` for passes some of
+    which are incomplete, ``fail`` when no scenario has a passing run, else ``partial``."""
+    if len(seen) == 1:
+        return next(iter(seen))
+    if seen <= {"pass", "incomplete"}:
+        return "incomplete"
+    if seen <= {"fail", "not run"}:
+        return "fail"
+    return "partial"

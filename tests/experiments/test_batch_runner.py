@@ -238,7 +238,7 @@ x0 = { theta = 0.4 }
 
 def test_csv_is_deterministic_text():
     from experiments.metrics import METRIC_COLUMNS
-    from experiments.runner import format_value, metrics_csv
+    from experiments.results import format_value, metrics_csv
 
     assert [format_value(v) for v in (0.1, 1 / 3, float("nan"), True, 3, "a")] == [
         "0.1", "0.3333333333333333", "nan", "true", "3", "a"]

@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from experiments import integrity
+from experiments.results import seal as integrity
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -16,7 +16,7 @@ import pytest
 
 from cosim.trajectory import Trajectory
 from experiments.config import load_experiment
-from experiments import integrity
+from experiments.results import seal as integrity
 from experiments.cli import main
 from experiments.failures import ENVIRONMENT, PERMANENT, classify_exception, classify_reason
 
@@ -106,7 +106,7 @@ def test_a_truncated_npz_is_run_again(copy, run_files, capsys):
         Trajectory.load(run_dir / "trajectory")
     assert main(["verify", str(out)]) == 1
     err = capsys.readouterr().err
-    assert f"damaged: {run_dir}: trajectory.npz has {len(data) // 2} bytes" in err
+    assert f"damaged: {run_dir / 'trajectory.npz'}: trajectory.npz has {len(data) // 2} bytes" in err
     report, messages = rerun(run_files, f, out)
     assert_rerun_once(report, messages, run_dir, f"trajectory.npz has {len(data) // 2} bytes, {len(data)} were written")
     assert main(["verify", str(out)]) == 0

@@ -22,7 +22,8 @@ from experiments.metrics import (
     undefined_reason, violation_stats,
 )
 from experiments.requirements import Bound, Requirements
-from experiments.verdicts import compute_verdicts, rank, tied
+from experiments.results import rank, tied
+from experiments.verdicts import compute_verdicts
 
 REPO = Path(__file__).resolve().parents[2]
 LIMITS = {"force": 20.0, "track": 0.3, "angle": None}
@@ -146,6 +147,53 @@ def test_ties_within_one_percent_or_the_seeds_spread():
     v, by = _verdicts(rows, Requirements(objective="effort_u2"))
     assert by["X"]["objective"]["spread"] == pytest.approx(1.0)
     assert v["scenarios"][0]["ranking"] == [["X", "Y"]]
+
+
+def test_three_tied_controllers_tie_with_the_leader_not_with_the_last_member():
+    """Efforts 100, 100.9 and 101.8 with no spread: the second ties with the first (0.9 % of
+    the larger), the third ties with the second (0.88 %) but not with the first (1.77 %): the
+    group is the leader's, so the third starts a group of its own."""
+    rows = [_row(c, k, effort=e) for c, e in (("A", 100.0), ("B", 100.9), ("C", 101.8)) for k in range(3)]
+    v, by = _verdicts(rows, Requirements(objective="effort_u2"))
+    assert [by[c]["objective"]["spread"] for c in "ABC"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
+    assert v["scenarios"][0]["ranking"] == [["A", "B"], ["C"]]
+    assert [by[c]["rank"] for c in "ABC"] == [1, 1, 2]
+
+
+def test_the_relative_tie_is_taken_of_the_larger_magnitude():
+    """100 and 101.005 differ by 1.005: under 1 % of the larger (1.01005), over 1 % of the
+    smaller (1.0): tied."""
+    assert tied({"median": 100.0, "spread": 0.0}, {"median": 101.005, "spread": 0.0})
+    assert tied({"median": -101.005, "spread": 0.0}, {"median": -100.0, "spread": 0.0})
+    rows = [_row(c, k, effort=e) for c, e in (("A", 100.0), ("B", 101.005)) for k in range(3)]
+    v, _ = _verdicts(rows, Requirements(objective="effort_u2"))
+    assert v["scenarios"][0]["ranking"] == [["A", "B"]]
+
+
+def test_runs_that_never_executed_are_no_controller_failures():
+    """Environment failures (a worker lost, a run not run) are counted apart: they neither
+    fail a requirement nor count as passing; a controller whose executed runs all pass is
+    'incomplete', one without an executed run is 'not run', and neither is ranked."""
+    def lost(c, k):
+        r = _row(c, k, success=False, settle=math.nan, effort=math.nan)
+        r.update(failure_reason="worker_error: BrokenProcessPool: a worker died", failure_class="environment")
+        return r
+
+    rows = [*[_row("A", k) for k in range(3)],
+            _row("B", 0), _row("B", 1), lost("B", 2),
+            lost("C", 0), lost("C", 1), lost("C", 2),
+            _row("D", 0, success=False, settle=math.nan), _row("D", 1), lost("D", 2)]
+    rows[9]["failure_class"] = "permanent"
+    v, by = _verdicts(rows)
+    assert [by[c]["verdict"] for c in "ABCD"] == ["pass", "incomplete", "not run", "partial"]
+    assert [by[c].get("not_executed", 0) for c in "ABCD"] == [0, 1, 3, 1]
+    assert by["B"]["runs"] == 3 and by["B"]["runs_passing"] == 2
+    assert by["B"]["requirements"]["success"] == {"pass": 2, "fail": 0, "undefined": 0, "worst": True}
+    assert by["B"]["requirements"]["settling_time_theta"]["fail"] == 0
+    assert by["D"]["requirements"]["success"]["fail"] == 1          # its own failure counts
+    assert by["C"]["decisive"] == {"kind": "not_executed", "name": "not executed", "value": 3}
+    assert by["B"]["not_executed_reasons"] == ["worker_error: BrokenProcessPool: a worker died"]
+    assert v["scenarios"][0]["ranking"] == [["A"]]
 
 
 BODY = '''

@@ -1,4 +1,5 @@
-"""A small but real results folder for the report tests, written without the experiments runner.
+"""A small but real results folder for the report tests, written without the experiments runner
+(through its writer, :mod:`experiments.results`).
 
 Closed loops of the nonlinear cart-pole (the CasADi twin, RK4 on the communication grid) under
 sampled LQR-type controllers designed with ``designs.dlqr`` on the exact ZOH discretization,
@@ -9,8 +10,6 @@ are simple stand-ins for the experiments' metrics, computed on the full data.
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ import scipy.linalg
 
 from cosim.trajectory import Trajectory
 from designs import dlqr
+from experiments import results
 from experiments.requirements import Bound, Requirements
 from experiments.verdicts import compute_verdicts
 from plants.casadi_model import cartpole_model
@@ -156,23 +156,24 @@ METRIC_UNITS = {"effort_u2": "N²·s", "effort_abs": "N·s", "u_peak": "N", "sat
                 "cost_J": "s"}
 
 
-def _strict(obj):
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
-
-
 def make_results(root: Path, *, name: str = "synthetic", seeds=(0, 1, 2), duration: float = 3.0,
-                 with_designs: bool = True) -> Path:
-    """Write a results folder ``root/name`` in the runner's layout; return its path."""
+                 with_designs: bool = True, with_provenance: bool = True, with_config: bool = True,
+                 undefined: tuple[tuple[str, str], ...] = ()) -> Path:
+    """Write a results folder ``root/name`` through :mod:`experiments.results` (the writer the
+    runner uses: records, experiment files, seal); return its path.
+
+    Without designs, provenance or config (only the name), the folder is as sparse as the
+    results of a batch can be; ``undefined`` lists (controller, metric) pairs written as NaN."""
     model = cartpole_model()
     A, B, Ad, Bd = _linear(model)
     exp = Path(root) / name
-    rows, runs, designs = [], [], {}
+    records = []
     for cname, (kind, q, r, est) in CONTROLLERS.items():
         design = dlqr(Ad, Bd, np.diag(q), np.array([[r]]), dt=PERIOD)
+        summary = {}
         if with_designs and cname != "mpc":
-            designs[cname] = {
-                "kind": kind, "dt": PERIOD,
-                "gains": {"K": design.K.tolist()},
+            summary = {
+                "dt": PERIOD, "gains": {"K": design.K.tolist()},
                 "poles": [[float(p.real), float(p.imag)] for p in design.poles],
                 "margins": {"sampled": {"gain_margin_db": 12.3, "phase_margin_deg": 41.0}},
             }
@@ -180,13 +181,14 @@ def make_results(root: Path, *, name: str = "synthetic", seeds=(0, 1, 2), durati
             for seed in seeds:
                 traj = simulate(model, design, Ad, Bd, theta0, seed, duration, est, predictions=kind == "mpc-osqp")
                 key = f"{cname}-{sname}-{seed}"
-                traj.save(exp / "runs" / key / "trajectory")
+                run = {"experiment": name, "controller": {"name": cname, "kind": kind}, "scenario": {"name": sname},
+                       "seed": seed, "sweep": {"index": 0, "values": {}}}
                 m = metrics(traj)
-                rows.append({"experiment": name, "controller": cname, "scenario": sname, "seed": seed,
-                             "success": traj.success, "failure_reason": traj.failure_reason, **m})
-                runs.append({"key": key, "controller": cname, "kind": kind, "scenario": sname, "seed": seed,
-                             "success": traj.success, "failure_reason": traj.failure_reason,
-                             "trajectory": f"runs/{key}/trajectory"})
+                m.update({metric: math.nan for c, metric in undefined if c == cname})
+                records.append(results.store_run(exp / "runs" / key, key, run, {
+                    "success": traj.success, "failure_reason": traj.failure_reason, "metrics": m,
+                    "trajectory": traj, "design": summary, "wall_time_s": 0.1, "output": "",
+                    "roles": {"position": "x [m]", "angle": "theta [rad]"}}))
     config = {
         "name": name, "question": "Which controller balances the pole with the least effort under a 20 N limit?",
         "source": f"experiments/{name}.toml", "duration": duration, "control_period": PERIOD, "comm_step": COMM,
@@ -194,31 +196,42 @@ def make_results(root: Path, *, name: str = "synthetic", seeds=(0, 1, 2), durati
         "controllers": [{"name": c, "kind": v[0], "params": {}} for c, v in CONTROLLERS.items()],
         "scenarios": [{"name": s, "x0": {"theta": th}} for s, th in SCENARIOS.items()],
     }
-    manifest = {
-        "experiment": name, "question": config["question"], "runs": runs, "designs": designs,
-        "provenance": {"git_commit": "0123456789abcdef0123456789abcdef01234567", "git_dirty": True,
-                       "date": "2026-12-13T03:00:00Z", "machine": "test-host (x86_64, 2 cores)",
-                       "python": "3.11.2", "packages": {"numpy": np.__version__, "casadi": "3.8"},
-                       "fmu": {"path": "build/fmus/CartPole.fmu", "sha256": "ab" * 32},
-                       "command": f"python -m experiments run experiments/{name}.toml --out build/results",
-                       "wall_time_s": 12.5},
-    }
-    (exp / "experiment.json").write_text(json.dumps(config, indent=1))
-    (exp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    provenance = {"git_commit": "0123456789abcdef0123456789abcdef01234567", "git_dirty": True,
+                  "date": "2026-12-13T03:00:00Z", "machine": "test-host (x86_64, 2 cores)",
+                  "python": "3.11.2", "packages": {"numpy": np.__version__, "casadi": "3.8"},
+                  "fmu": {"path": "build/fmus/CartPole.fmu", "sha256": "ab" * 32},
+                  "command": f"python -m experiments run experiments/{name}.toml --out build/results",
+                  "wall_time_s": 12.5}
     # What the runner writes next to metrics.csv: the metric definitions and the verdicts,
     # here of "never beyond the track, every run succeeds", ranked on effort.
     definitions = {m: {"unit": u, "doc": f"{m}: a stand-in of the experiments' metric.", "better": "lower",
                        "order": i} for i, (m, u) in enumerate(METRIC_UNITS.items())}
-    (exp / "definitions.json").write_text(json.dumps(definitions, indent=1))
+    limits = {"force": F_MAX, "track": X_MAX, "angle": THETA_MAX}
     requirements = Requirements(bounds=(Bound("viol_track_max", high=0.0),), success=True, objective="effort_u2")
     verdicts = compute_verdicts(name, requirements, list(CONTROLLERS), list(SCENARIOS),
-                                [{**r, "sweep_index": 0} for r in rows],
-                                {"force": F_MAX, "track": X_MAX, "angle": THETA_MAX})
-    (exp / "verdicts.json").write_text(json.dumps(verdicts, indent=1, default=_strict))
-    columns = ["experiment", "controller", "scenario", "seed", "success", "failure_reason", *METRIC_UNITS]
-    with (exp / "metrics.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns)
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+                                [r["row"] for r in records], limits)
+    results.write_experiment(exp, config=config if with_config else {"name": name}, records=records,
+                             limits=limits, definitions=definitions, verdicts=verdicts,
+                             provenance=provenance if with_provenance else {})
+    return exp
+
+
+def write_rows(exp: Path, rows: list[dict], *, config: dict | None = None) -> Path:
+    """A results folder ``exp`` of runs without trajectories, written through the runner's
+    writer: each row gives ``controller``, ``scenario``, ``seed``, ``success``,
+    ``failure_reason``, ``metrics`` ({column: float}) and optionally ``sweep_index`` and
+    ``sweep`` ({path: value})."""
+    exp = Path(exp)
+    records = []
+    for i, r in enumerate(rows):
+        key = f"run{i}"
+        run = {"experiment": exp.name, "controller": {"name": r["controller"], "kind": "lqr"},
+               "scenario": {"name": r["scenario"]}, "seed": r["seed"],
+               "sweep": {"index": r.get("sweep_index", 0), "values": r.get("sweep", {})}}
+        records.append(results.store_run(exp / "runs" / key, key, run, {
+            "success": r["success"], "failure_reason": r["failure_reason"], "metrics": r["metrics"],
+            "design": {}, "output": "", "roles": {"position": "x [m]", "angle": "theta [rad]"}}))
+    limits = {"force": None, "track": None, "angle": None}
+    results.write_experiment(exp, config=config or {"name": exp.name}, records=records, limits=limits,
+                             definitions={}, verdicts={}, provenance={})
     return exp

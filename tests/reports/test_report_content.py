@@ -16,6 +16,7 @@ import pytest
 from reports import build_reports
 from reports.__main__ import main as cli_main
 from reports.results import load_experiment
+from synthetic_results import make_results, write_rows
 
 
 def _page(built, name: str):
@@ -249,36 +250,22 @@ def test_undefined_metrics_are_marked_by_their_reason(built_reports, real_result
     assert "run failed" in reasons
 
 
-def test_missing_optional_pieces_render_as_na(tmp_path, synthetic_results):
-    exp = tmp_path / "broken"
-    shutil.copytree(synthetic_results, exp)
-    manifest = json.loads((exp / "manifest.json").read_text())
-    manifest["designs"] = {}
-    manifest["provenance"] = {}
-    manifest["experiment"] = "broken"
-    (exp / "manifest.json").write_text(json.dumps(manifest))
+def test_missing_optional_pieces_render_as_na(tmp_path):
+    exp = make_results(tmp_path, name="broken", seeds=(0,), duration=1.0, with_designs=False,
+                       with_provenance=False, with_config=False, undefined=(("lqg", "cost_J"),))
     for npz in sorted(exp.glob("runs/lqr-*/trajectory.npz")):
         npz.unlink()  # trajectories of one controller lost
-    rows = _csv_rows(exp)
-    for r in rows:
-        if r["controller"] == "lqg":
-            r["cost_J"] = "nan"
-    with (exp / "metrics.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (exp / "experiment.json").unlink()
     built = build_reports([exp], tmp_path / "out")
     doc = lxml.html.fromstring(built.reports[0].read_text(encoding="utf-8"))
     assert "n/a: the manifest records no designs." in doc.text_content()
-    # a trajectory listed in the manifest but gone is damage: those runs are listed, left out
+    # a sealed trajectory that is gone is damage: those runs are listed, left out
     damaged = doc.xpath('//table[@id="damaged-table"]/tbody/tr')
     assert damaged and len(damaged) == len(built.damaged)
     assert all(tr.xpath("string(td[1])") in ("lqr", "lqr-soft") and "trajectory.npz" in tr.xpath("string(td[4])") for tr in damaged)
     assert not doc.xpath('//table[@id="metrics-table"]/tbody/tr[@data-controller="lqr"]')
     assert doc.xpath('string(//table[@id="provenance-table"])').count("n/a") >= 5
     lqg_cost = doc.xpath('//table[@id="metrics-table"]/tbody/tr[@data-controller="lqg"]/td')
-    assert any(td.text_content().strip() == "n/a" for td in lqg_cost)
+    assert any(td.text_content().strip().startswith("n/a") for td in lqg_cost)
 
 
 def test_loader_counts_runs(real_results):
@@ -325,25 +312,33 @@ def test_truncated_failed_runs_are_drawn_to_where_they_stopped(built_reports, sy
         ends = [t for t in figure["data"] if t.get("hovertemplate", "").startswith(f"{c} (failed) stopped:")]
         n_failed = sum(r.controller == c for r in failed)
         assert len(ends) == 2 * n_failed  # position and angle rows of every failed seed
-        reason = next(r.failure_reason for r in failed if r.controller == c and r.seed == "0")
+        reason = next(r.failure_reason for r in failed if r.controller == c and r.seed == 0)
         assert reason in ends[0]["hovertemplate"]
 
 
 def test_folders_with_almost_nothing_still_render(tmp_path):
-    only_manifest = tmp_path / "results" / "empty"
-    only_manifest.mkdir(parents=True)
-    (only_manifest / "manifest.json").write_text("{}")
-    only_csv = tmp_path / "results" / "csv_only"
-    only_csv.mkdir()
-    (only_csv / "metrics.csv").write_text(
-        "experiment,controller,scenario,seed,success,failure_reason,effort_u2\n"
-        "csv_only,A,s1,0,false,solver diverged,\ncsv_only,B,s1,0,true,,nan\n")
+    """A sealed experiment with no run, and one with only a failed run and an undefined value
+    (no config, no definitions, no verdicts), each get a report; an unsealed folder gets an
+    index row saying why it has none."""
+    write_rows(tmp_path / "results" / "empty", [])
+    write_rows(tmp_path / "results" / "bare", [
+        {"controller": "A", "scenario": "s1", "seed": 0, "success": False, "failure_reason": "solver diverged",
+         "metrics": {"effort_u2": math.nan}},
+        {"controller": "B", "scenario": "s1", "seed": 0, "success": True, "failure_reason": "",
+         "metrics": {"effort_u2": math.nan}}])
+    unsealed = tmp_path / "results" / "unsealed"
+    unsealed.mkdir()
+    (unsealed / "manifest.json").write_text("{}")
     built = build_reports([tmp_path / "results"], tmp_path / "out")
-    assert sorted(p.name for p in built.reports) == ["csv_only.html", "empty.html"]
-    doc = lxml.html.fromstring((tmp_path / "out" / "csv_only.html").read_text(encoding="utf-8"))
+    assert sorted(p.name for p in built.reports) == ["bare.html", "empty.html"]
+    (line,) = built.damaged
+    assert line.startswith(str(unsealed / "seal.json")) and "never sealed" in line
+    doc = lxml.html.fromstring((tmp_path / "out" / "bare.html").read_text(encoding="utf-8"))
     assert "solver diverged" in doc.xpath('string(//table[@id="failures-table"])')
     cells = doc.xpath('//table[@id="metrics-table"]/tbody/tr/td[4]')
-    assert [c.text_content().strip() for c in cells] == ["✕ failed", "n/a"]
+    assert [c.text_content().strip() for c in cells] == ["✕ failed", "n/a no samples"]
+    index = (tmp_path / "out" / "index.html").read_text(encoding="utf-8")
+    assert "unsealed" in index and "never sealed" in index
 
 
 def test_setpoint_drawn_from_the_scenario(built_reports, real_results):
@@ -377,11 +372,11 @@ def test_units_in_headers_and_no_dimensionless_one(built_reports, synthetic_resu
 def test_failed_sweep_runs_name_their_draw(tmp_path):
     """In a Monte Carlo experiment the seed alone does not say which plant failed: the failed-runs
     table shows the draw and its values."""
-    exp = tmp_path / "results" / "mc"
-    exp.mkdir(parents=True)
-    (exp / "metrics.csv").write_text(
-        "experiment,controller,scenario,seed,success,failure_reason,effort_u2,sweep_index,sweep.plant.parameters.m\n"
-        "mc,A,s1,0,false,pole fell,,3,0.25\nmc,A,s1,0,true,,1.0,4,0.125\n")
+    write_rows(tmp_path / "results" / "mc", [
+        {"controller": "A", "scenario": "s1", "seed": 0, "success": False, "failure_reason": "pole fell",
+         "metrics": {"effort_u2": math.nan}, "sweep_index": 3, "sweep": {"plant.parameters.m": 0.25}},
+        {"controller": "A", "scenario": "s1", "seed": 0, "success": True, "failure_reason": "",
+         "metrics": {"effort_u2": 1.0}, "sweep_index": 4, "sweep": {"plant.parameters.m": 0.125}}])
     build_reports([tmp_path / "results"], tmp_path / "out")
     doc = lxml.html.fromstring((tmp_path / "out" / "mc.html").read_text(encoding="utf-8"))
     heads = [th.text_content() for th in doc.xpath('//table[@id="failures-table"]/thead//th')]

@@ -132,16 +132,24 @@ def test_margin_table_puts_the_sample_time_in_the_column_name():
     assert table["rows"] == [("pm_deg", ["74.92", "55.04"]), ("gm_high", ["∞", "2.826"])]
 
 
-def test_reports_import_nothing_from_experiments():
-    """A report is a pure view of the results folder: building one loads no experiments module."""
+def test_reports_read_the_results_through_their_owner_only():
+    """A report is a pure view of the results folder: building one loads, of the experiments
+    package, only the results' owner (experiments.results, with the metric definitions and
+    failure classes it names), never the runner, the configuration or a QP solver."""
     import subprocess
     import sys
 
     code = ("import sys, reports.build, reports.__main__; "
-            "print(sorted(m for m in sys.modules if m == 'experiments' or m.startswith('experiments.')))")
+            "print(sorted(m for m in sys.modules if m == 'experiments' or m.startswith('experiments.')));"
+            "print(sorted(m for m in ('osqp', 'cvxpy', 'clarabel') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "[]"
+    loaded, solvers = proc.stdout.splitlines()
+    allowed = {"experiments", "experiments.failures", "experiments.metrics", "experiments.results",
+               "experiments.results.layout", "experiments.results.seal", "experiments.results.stats",
+               "experiments.results.store"}
+    assert set(eval(loaded)) <= allowed and "experiments.results" in loaded
+    assert solvers == "[]"
 
 
 def test_pareto_front_and_pole_window():
