@@ -339,7 +339,7 @@ def load_side(path: str | Path) -> dict[str, ExperimentResults]:
         if res.name in out:
             raise ComparisonError(f"{p}: two experiment folders are named {res.name!r} "
                                   f"({out[res.name].path}, {d})")
-        damaged += [f"{d / x.file}: {x.reason}" for x in res.damaged]
+        damaged += [f"{d / x.path}: {x.reason}" for x in res.damaged]
         out[res.name] = res
     if damaged:
         raise ComparisonError(f"{p}: {len(damaged)} damaged run(s); rerun `python -m experiments run` on it "

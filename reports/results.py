@@ -16,10 +16,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments.results import Damage, RunResult, experiment_dirs, read_experiment
+from experiments.results import Damage, RunResult, experiment_dirs, is_experiment_dir, read_experiment
 
 #: One run of the matrix (:class:`experiments.results.RunResult`).
 Run = RunResult
+
+__all__ = ["ExperimentResults", "Run", "find_experiment_dirs", "is_experiment_dir", "load_experiment"]
 
 
 @dataclass(frozen=True)

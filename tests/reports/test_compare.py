@@ -193,6 +193,10 @@ def test_one_side_only_is_listed_not_an_error(sides, tmp_path):
     manifest = json.loads((two / "another" / "manifest.json").read_text())
     manifest["experiment"] = "another"
     (two / "another" / "manifest.json").write_text(json.dumps(manifest))
+    # the renamed copy is sealed anew through the results' owner (an edit without it is damage)
+    from experiments.results.seal import seal_experiment
+
+    seal_experiment(two / "another", list(json.loads((two / "another" / "seal.json").read_text())["runs"]))
     assert other["name"] == "review_tilt"
     out = tmp_path / "cmp"
     assert run_cli(sides["base"], two, "--out", out) == 0
@@ -209,7 +213,7 @@ def test_usage_errors_exit_2_and_name_the_folder_or_the_damaged_file(sides, tmp_
     empty.mkdir()
     assert run_cli(sides["base"], empty, "--out", out) == 2
     err = capsys.readouterr().err
-    assert str(empty) in err and "holds no experiment" in err
+    assert str(empty) in err and "holds no results" in err
     assert not (out / "compare.html").exists() and not (out / "compare.json").exists()  # no stale verdict left
 
     damaged = tmp_path / "damaged"
