@@ -505,11 +505,11 @@ def bound_columns(name: str) -> tuple[str, ...]:
 
 
 def metric_columns(bound_names=()) -> tuple[str, ...]:
-    """The metric columns of an experiment, in order: :data:`METRIC_COLUMNS` with the columns
-    of its other bounds (``bound_names``, e.g. ``["motor.i"]``) after the shorthands'."""
-    extra = tuple(c for n in bound_names if n not in SHORTHAND_BOUNDS for c in bound_columns(n))
-    i = METRIC_COLUMNS.index(_TIMING[0][0])
-    return METRIC_COLUMNS[:i] + extra + METRIC_COLUMNS[i:]
+    """The metric columns of an experiment, in order: :data:`METRIC_COLUMNS`, then the columns of
+    its other bounds (``bound_names``, e.g. ``["motor.i"]``) sorted, as ``metrics.csv`` holds
+    them (:func:`experiments.results.layout.columns`)."""
+    extra = sorted(c for n in bound_names if n not in SHORTHAND_BOUNDS for c in bound_columns(n))
+    return METRIC_COLUMNS + tuple(extra)
 
 
 #: The metric columns every metrics.csv has, in order (after :data:`ID_COLUMNS`); an
@@ -551,14 +551,16 @@ def _table(problem: Problem | None, bound_names=()) -> list[tuple[str, str, Call
     """(column, unit, function) of every metric column; units from the problem's plant."""
     table = [(name, _compose(_role_unit(problem, role), suffix) if role else suffix, fn)
              for name, (role, suffix), fn in _SIMPLE]
-    names = list(SHORTHAND_BOUNDS) + [n for n in bound_names if n not in SHORTHAND_BOUNDS]
-    for c in names:
+    def viol(c: str) -> list[tuple[str, str, Callable]]:
         unit = _bound_unit(problem, c)
-        for stat, fn in _VIOL:
-            u = {"count": "1", "time": "s", "max": unit, "integral": _compose(unit, "·s")}[stat]
-            table.append((f"viol_{c}_{stat}", u, _bind(fn, c)))
+        return [(f"viol_{c}_{stat}", {"count": "1", "time": "s", "max": unit, "integral": _compose(unit, "·s")}[stat],
+                 _bind(fn, c)) for stat, fn in _VIOL]
+
+    for c in SHORTHAND_BOUNDS:
+        table += viol(c)
     table.extend(_TIMING)
-    return table
+    others = [row for n in bound_names if n not in SHORTHAND_BOUNDS for row in viol(n)]
+    return table + sorted(others, key=lambda row: row[0])   # as metric_columns orders them
 
 
 def _bind(fn: Callable[[Trajectory, MetricSettings, str], float], c: str):

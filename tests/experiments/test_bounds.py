@@ -52,7 +52,8 @@ def test_the_current_bound_is_a_bound_of_the_problem(motor_fmu):
 def test_lqr_exceeds_the_current_bound_the_mpcs_and_the_nmpc_keep_it(current_results):
     rows = _rows(current_results)
     header = (current_results / "metrics.csv").read_text().splitlines()[0].split(",")
-    assert [c for c in header if "motor.i" in c] == [f"viol_motor.i_{s}" for s in ("count", "time", "max", "integral")]
+    assert [c for c in header if "motor.i" in c] == [f"viol_motor.i_{s}" for s in ("count", "integral", "max", "time")]
+    assert header.index("viol_motor.i_count") > header.index("cost_J")          # after the fixed columns
     defs = json.loads((current_results / "definitions.json").read_text())
     assert defs["viol_motor.i_max"]["unit"] == "A" and defs["viol_motor.i_integral"]["unit"] == "A·s"
     assert defs["u_peak"]["unit"] == "V" and defs["effort_u2"]["unit"] == "V²·s"
