@@ -7,7 +7,9 @@ from designs.lqi import IntegralLQRDesign, lqi
 from designs.kalman import KalmanDesign, KalmanFilter, kalman
 from designs.pole_placement import PolePlacementDesign, place
 from designs.analysis import (Margins, closed_loop_poles, integral_margins, loop_margins, margins, pid_loop,
-                              pid_margins)
+                              pid_margins, sampled_margins)
+from designs.loops import (LinearLaw, SampledLoop, integral_law, lqg_law, pid_law, sampled_loop,
+                           state_feedback_law)
 from designs.pid import CascadePIDTuning, PIDGains, default_cascade_tuning
 from designs.controllers import LQGController, LQIController, PIDController, StateFeedbackController
 
@@ -15,7 +17,8 @@ __all__ = ["LinearModel", "discretize", "LQRDesign", "bryson", "dlqr", "lqr"]
 __all__ += [
     "linearize", "linearize_fmu", "IntegralLQRDesign", "lqi", "KalmanDesign", "KalmanFilter", "kalman",
     "PolePlacementDesign", "place", "Margins", "closed_loop_poles", "integral_margins", "loop_margins", "margins",
-    "pid_loop", "pid_margins",
+    "pid_loop", "pid_margins", "sampled_margins", "LinearLaw", "SampledLoop", "integral_law", "lqg_law",
+    "pid_law", "sampled_loop", "state_feedback_law",
     "CascadePIDTuning", "PIDGains", "default_cascade_tuning",
     "LQGController", "LQIController", "PIDController", "StateFeedbackController",
 ]

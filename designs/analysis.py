@@ -1,12 +1,14 @@
-"""Closed-loop eigenvalues and stability margins of a state-feedback loop broken at the plant input.
+"""Closed-loop eigenvalues and stability margins of a loop broken at the plant input.
 
 For u = −K x the loop transfer function at the plant input is
 
     L(s) = K (sI − A)⁻¹ B            (continuous design)
     L(z) = K (zI − Ad)⁻¹ Bd          (sampled loop: ZOH plant at the sample time, gain applied
-                                     at the samples, no computation delay)
+                                     at the samples)
 
-and the loop is stable for a gain k inserted at the input iff eig(A − k B K) is stable.
+and the loop is stable for a gain k inserted at the input iff eig(A − k B K) is stable. Any
+linear controller's loop has this form on a larger state (:mod:`designs.loops`: the
+controller's own states, a filter, the computation delay of whole samples as z^{−d}).
 
 Gain margin of an open-loop-unstable plant
     The stable gains form an interval [gm_low, gm_high] around 1 (gm_low > 0 because k = 0 is the
@@ -20,7 +22,26 @@ Gain margin of an open-loop-unstable plant
 Phase margin: |180° + ∠L(jω)| (angle wrapped to (−180°, 180°]) at the gain crossover(s) |L| = 1,
 the smallest phase change of either sign that makes L pass through −1; the smallest over the
 crossovers is reported (python-control reports the signed value; they agree when it is positive).
-Stability (disk) margin: min_ω |1 + L(jω)|; an LQR loop has ≥ 1, hence GM ⊇ [0.5, ∞), PM ≥ 60°.
+
+Stability margin ``sm``: min_ω |1 + L(jω)| = 1/‖S‖∞; an LQR loop has ≥ 1, hence GM ⊇ [0.5, ∞),
+PM ≥ 60°.
+
+Disk margin ``disk_margin`` (balanced, skew σ = 0; Seiler, Packard & Gahinet 2020): the largest α
+such that the loop stays stable for every input perturbation u → f u with f in the disk whose
+real-axis diameter is [(1 − α/2)/(1 + α/2), (1 + α/2)/(1 − α/2)], i.e. for simultaneous gain
+and phase changes: α = 1 / max_ω |S − ½| = min_ω 2|1 + L| / |1 − L|, with S = 1/(1 + L). It
+guarantees the gains of that interval and a phase of ±2 atan(α/2); in the Nyquist plane L stays
+outside the disk whose diameter is [−1/γ_low, −1/γ_high] (:func:`exclusion_disk`).
+
+Delay margin ``delay_margin`` [s]: the smallest extra input delay δ for which L(e^{jωT}) e^{−jωδ}
+passes through −1: δ = min over the gain crossovers ω_c of φ(ω_c)/ω_c, φ ∈ [0, 2π) the phase lag
+that takes L(ω_c) to −1 (PM/ω_c at the crossover that sets it). For a sampled loop it is the
+continuous delay margin of the discrete loop's frequency response: exact for δ a whole number
+of samples (z^{−δ/T} = e^{−jωδ} on the unit circle), an approximation in between (a fractional
+delay changes the ZOH response, not only its phase). A computation delay of d samples is part of
+L (z^{−d}, :func:`designs.loops.sampled_loop`), so ``delay_margin`` is what is left on top of it:
+d more samples take the same crossovers' phase by ω_c d T, so the margin drops by d T. Infinite
+when |L| never crosses 1.
 """
 
 from __future__ import annotations
@@ -47,6 +68,9 @@ class Margins:
     wpc_low, wpc_high : phase crossover frequencies setting gm_low / gm_high [rad/s] (nan if none)
     sm : stability margin min_ω |1 + L(jω)| (dimensionless)
     dt : 0 continuous, else the sample time [s]
+    disk_margin : balanced disk margin α = 1 / max_ω |S − ½| (dimensionless, module doc)
+    delay_margin : extra input delay the loop tolerates [s] (module doc; inf without a gain crossover)
+    delay_periods : the computation delay of whole samples contained in L
     """
 
     gm_low: float
@@ -57,6 +81,9 @@ class Margins:
     wpc_high: float
     sm: float
     dt: float
+    disk_margin: float = math.nan
+    delay_margin: float = math.nan
+    delay_periods: int = 0
 
     @property
     def gm_low_db(self) -> float:
@@ -71,7 +98,9 @@ class Margins:
         return {
             "gm_low": self.gm_low, "gm_high": self.gm_high, "gm_low_db": self.gm_low_db,
             "gm_high_db": self.gm_high_db, "pm_deg": self.pm_deg, "wgc_rad_s": self.wgc,
-            "wpc_low_rad_s": self.wpc_low, "wpc_high_rad_s": self.wpc_high, "sm": self.sm, "dt": self.dt,
+            "wpc_low_rad_s": self.wpc_low, "wpc_high_rad_s": self.wpc_high, "sm": self.sm,
+            "disk_margin": self.disk_margin, "delay_margin_s": self.delay_margin,
+            "delay_periods": self.delay_periods, "dt": self.dt,
         }
 
 
@@ -111,8 +140,9 @@ def _roots_on_grid(func, w: np.ndarray, vals: np.ndarray) -> list[float]:
     return roots
 
 
-def loop_margins(A, B, K, dt: float = 0.0, n_grid: int = 20000) -> Margins:
-    """Gain interval, phase margin and stability margin of L = K (sI − A)⁻¹ B (or the z-domain one).
+def loop_margins(A, B, K, dt: float = 0.0, n_grid: int = 20000, delay_periods: int = 0) -> Margins:
+    """Gain interval, phase, stability, disk and delay margins of L = K (sI − A)⁻¹ B (or the
+    z-domain one); ``delay_periods`` only records how many samples of delay L contains.
 
     Parameters
     ----------
@@ -162,16 +192,58 @@ def loop_margins(A, B, K, dt: float = 0.0, n_grid: int = 20000) -> Margins:
     # that makes L pass through −1 at this crossover.
     pms = [(abs(math.degrees(np.angle(-L_at(x)))), x) for x in w_gc]
     pm_deg, wgc = min(pms) if pms else (math.nan, math.nan)
+    # the phase lag in [0, 2π) that takes L to −1 at each crossover, over its frequency
+    lags = [((np.angle(L_at(x)) + math.pi) % (2 * math.pi)) / x for x in w_gc if x > 0]
+    delay_margin = min(lags) if lags else math.inf
 
-    dist = np.abs(1.0 + Lw)
-    i = int(np.argmin(dist))
-    lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
-    res = scipy.optimize.minimize_scalar(lambda x: abs(1.0 + L_at(x)), bounds=(lo, hi), method="bounded")
-    sm = float(min(dist[i], res.fun))
+    sm = _grid_min(lambda x: abs(1.0 + L_at(x)), w, np.abs(1.0 + Lw))
+    # balanced disk margin: 1 / max |S − 1/2| = min 2|1 + L| / |1 − L| (1/2 as L → 0 or ∞)
+    half_s = np.abs(1.0 - Lw) / (2.0 * np.abs(1.0 + Lw))
+    worst = _grid_min(lambda x: -abs(1.0 - L_at(x)) / (2.0 * abs(1.0 + L_at(x))), w, -half_s)
+    disk = 1.0 / max(-worst, 0.5)
     return Margins(
         gm_low=float(gm_low), gm_high=float(gm_high), pm_deg=float(pm_deg), wgc=float(wgc),
         wpc_low=float(wpc_low), wpc_high=float(wpc_high), sm=sm, dt=float(dt),
+        disk_margin=float(disk), delay_margin=float(delay_margin), delay_periods=int(delay_periods),
     )
+
+
+def _grid_min(func, w: np.ndarray, values: np.ndarray) -> float:
+    """min of ``func`` over the frequencies: the grid's smallest ``values`` refined between its
+    neighbours."""
+    i = int(np.argmin(values))
+    lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
+    res = scipy.optimize.minimize_scalar(func, bounds=(lo, hi), method="bounded")
+    return float(min(values[i], res.fun))
+
+
+def exclusion_disk(disk_margin: float) -> tuple[float, float] | None:
+    """(center, radius) on the real axis of the disk of the Nyquist plane that a loop with
+    balanced disk margin α just touches: its diameter is [−1/γ_low, −1/γ_high] with
+    γ = (1 ∓ α/2)/(1 ± α/2) the disk's gain margins (module doc). None for α ≥ 2 (the disk
+    becomes a half plane) or an undefined α."""
+    a = float(disk_margin)
+    if not (math.isfinite(a) and 0 < a < 2):
+        return None
+    g_low, g_high = (1 - a / 2) / (1 + a / 2), (1 + a / 2) / (1 - a / 2)
+    left, right = -1.0 / g_low, -1.0 / g_high
+    return (left + right) / 2, (right - left) / 2
+
+
+def nyquist_response(A, B, K, dt: float, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    """(ω [rad/s], L) of the sampled loop L(e^{jωT}) = K (zI − A)⁻¹ B on ``n`` frequencies from
+    10⁻³ π/T to the Nyquist frequency π/T (geometric: the curve's detail is at the high end
+    as much as near zero), for a Nyquist plot (the mirror image is L at −ω)."""
+    if not dt > 0:
+        raise ValueError("nyquist_response is for a sampled loop (dt > 0)")
+    A, B, K = as_matrix("A", A), as_matrix("B", B), as_matrix("K", K)
+    w = np.geomspace(1e-3 * math.pi / dt, math.pi / dt, n)
+    return w, _loop_response(A, B, K, dt, w)
+
+
+def sampled_margins(loop) -> Margins:
+    """Margins of a :class:`designs.loops.SampledLoop` (its computation delay included)."""
+    return loop_margins(loop.A, loop.B, loop.K, loop.dt, delay_periods=loop.delay_periods)
 
 
 def margins(model: LinearModel, K, dt: float | None = None) -> Margins:
