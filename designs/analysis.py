@@ -39,9 +39,11 @@ that takes L(ω_c) to −1 (PM/ω_c at the crossover that sets it). For a sample
 continuous delay margin of the discrete loop's frequency response: exact for δ a whole number
 of samples (z^{−δ/T} = e^{−jωδ} on the unit circle), an approximation in between (a fractional
 delay changes the ZOH response, not only its phase). A computation delay of d samples is part of
-L (z^{−d}, :func:`designs.loops.sampled_loop`), so ``delay_margin`` is what is left on top of it:
-d more samples take the same crossovers' phase by ω_c d T, so the margin drops by d T. Infinite
-when |L| never crosses 1.
+L (:func:`designs.loops.sampled_loop`), so ``delay_margin`` is what is left on top of it. For a
+law that does not read the applied input (state feedback, LQI, PID) L is z^{−d} times the
+undelayed loop: the crossovers stay, their phase drops by ω_c d T and the margin by d T exactly;
+an LQG's filter is told the delayed input, so its loop changes otherwise (it lost 12 ms of its
+33 ms for one 20 ms sample on noisy_partial). Infinite when |L| never crosses 1.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ import numpy as np
 
 from experiments.capture import captured_output
 from experiments.failures import classify_exception, classify_reason
+from experiments.margins import margin_metrics
 from experiments.metrics import (
     VIOLATION_RTOL, MetricSettings, compute_metrics, failed_metrics, setpoint_values,
 )
@@ -123,7 +124,7 @@ def design_context(run: dict, fmu_path: str, linear: bool = True) -> DesignConte
         control_period=run["control_period"], Q=np.asarray(run["cost"]["Q"], dtype=float),
         R=np.asarray(run["cost"]["R"], dtype=float), force=c["force"], track=c["track"],
         angle=c["angle"], rate=c["rate"], plant=iface, fmu_path=fmu_path,
-        design_parameters=dict(design["parameters"]),
+        design_parameters=dict(design["parameters"]), delay_periods=int(run.get("delay_periods", 0)),
         reference=reference_function(run["scenario"]["setpoints"],
                                      before=iface.op(iface.position) if iface.position else 0.0),
     )
@@ -256,7 +257,7 @@ def _execute_run(task: dict) -> dict:
             "experiment": run["experiment"], "controller": ctl["name"], "kind": ctl["kind"],
             "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
             "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": loop.context.plant.as_dict()})
-        metrics = compute_metrics(traj, metric_settings(run))
+        metrics = {**compute_metrics(traj, metric_settings(run)), **margin_metrics(design_info)}
         success, reason = bool(traj.success), str(traj.failure_reason)
         failure_class = classify_reason(success, reason)
     except Exception as exc:  # a design that cannot be made, a bad combination, memory, ...

@@ -22,6 +22,9 @@ Conventions shared by all metrics
 * An undefined (NaN) value always has one reason (:func:`undefined_reason`): ``not settled``
   (a settling time whose error is still outside its band at the end), ``not configured``
   (a violation metric of a limit the experiment does not set) or ``run failed``.
+* The stability-margin columns (``gain_margin_low`` … ``delay_margin_s``) are not functions of
+  the trajectory but of the run's design: :mod:`experiments.margins` defines them and their
+  reasons (``no linear law``, ``loop unstable``); they follow the trajectory metrics.
 * A bound is violated only beyond a tolerance: |s| > (1 + tol) · limit with
   tol = ``violation_tolerance`` (default 1e-6, ``[constraints] violation_tolerance``), so a
   solver that meets a hard bound to its own tolerance is not counted as violating it.
@@ -40,6 +43,7 @@ from cosim.protocol import (
     STATUS_ERROR, STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK_RETRY, STATUS_SOLVER_FAILED,
 )
 from cosim.trajectory import Trajectory
+from experiments.margins import MARGIN_COLUMNS, margin_definitions, margin_undefined_reason
 
 #: Controller statuses counted by ``solver_failures`` (``ok_retry`` is not one: it is counted
 #: by ``solver_retries``).
@@ -485,8 +489,10 @@ for _c in CONSTRAINTS:
     for _stat, _, _fn in _VIOL:
         _DOC_FN[f"viol_{_c}_{_stat}"] = _fn
 
-#: The metric columns of metrics.csv, in order (after :data:`ID_COLUMNS`).
-METRIC_COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in _TABLE)
+#: The metric columns of metrics.csv, in order (after :data:`ID_COLUMNS`): the trajectory's, then
+#: the design's stability margins (:data:`experiments.margins.MARGIN_COLUMNS`).
+TRAJECTORY_COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in _TABLE)
+METRIC_COLUMNS: tuple[str, ...] = TRAJECTORY_COLUMNS + MARGIN_COLUMNS
 
 
 def undefined_reasons(row: dict, limits: dict[str, float | None]) -> dict[str, str]:
@@ -494,7 +500,8 @@ def undefined_reasons(row: dict, limits: dict[str, float | None]) -> dict[str, s
     out = {}
     for name in METRIC_COLUMNS:
         reason = undefined_reason(name, float(row.get(name, math.nan)), success=bool(row["success"]),
-                                  limits=limits, roles=row_roles(row))
+                                  limits=limits, roles=row_roles(row), kind=row.get("kind"),
+                                  failure_reason=str(row.get("failure_reason", "")))
         if reason is not None:
             out[name] = reason
     return out
@@ -538,8 +545,12 @@ def constraint_of(column: str) -> str | None:
 
 
 def undefined_reason(column: str, value: float, *, success: bool,
-                     limits: dict[str, float | None], roles: dict[str, bool] | None = None) -> str | None:
+                     limits: dict[str, float | None], roles: dict[str, bool] | None = None,
+                     kind: str | None = None, failure_reason: str = "") -> str | None:
     """Why ``value`` of ``column`` is undefined, or None when it is a number.
+
+    A margin column's reason is :func:`experiments.margins.margin_undefined_reason` of the
+    run's controller ``kind`` and ``failure_reason``; for the others:
 
     ``no such role`` for a metric of a role (position, angle) that the plant does not have
     (``roles[role]`` false; ``roles`` None: every role present); ``not configured`` for a violation metric whose limit (``limits[force|track|angle]``) is
@@ -548,6 +559,8 @@ def undefined_reason(column: str, value: float, *, success: bool,
     """
     if not (isinstance(value, float) and math.isnan(value)):
         return None
+    if column in MARGIN_COLUMNS:
+        return margin_undefined_reason(kind, failure_reason)
     role = role_of(column)
     if roles is not None and role is not None and not roles.get(role, True):
         return NO_SUCH_ROLE
@@ -581,11 +594,13 @@ def metric_definitions() -> dict[str, dict[str, object]]:
             reasons.append(NOT_SETTLED)
         reasons.append(RUN_FAILED)
         out[name] = {"unit": unit, "doc": doc, "better": "lower", "undefined": reasons, "order": order}
+    out.update(margin_definitions(len(out)))
     return out
 
 
 def compute_metrics(traj: Trajectory, s: MetricSettings) -> dict[str, float]:
-    """All metric columns of one run, {column: value} in :data:`METRIC_COLUMNS` order."""
+    """The trajectory's metric columns of one run, {column: value} in :data:`TRAJECTORY_COLUMNS`
+    order (the margin columns come from the design: :func:`experiments.margins.margin_metrics`)."""
     return {name: float(fn(traj, s)) for name, _, fn in _TABLE}
 
 

@@ -6,8 +6,11 @@ cosim ``Controller``, the design-order states it measures, and a JSON summary of
 for the manifest: ``gains``, ``poles`` (closed loop at the control period, z-plane, [[re, im], ...]),
 ``poles_continuous`` (s-plane poles of the continuous design with the same weights or poles, where
 one exists), ``margins`` ({"sampled": ..., "continuous": ...} of the loop broken at the plant
-input, integrators and PID filters included). ``designs`` is imported inside the factories only,
-so reading and validating experiment files stays light.
+input: the linear law at the operating point with its integrators, filter or PID states, the
+sampled one with the experiment's computation delay, :mod:`designs.loops`) and ``nyquist`` (the
+sampled loop's frequency response and exclusion disk, for the report's Nyquist plot), for every
+kind with a linear law (:attr:`Kind.linear_law`). ``designs`` is imported inside the factories
+only, so reading and validating experiment files stays light.
 """
 
 from __future__ import annotations
@@ -140,6 +143,7 @@ class DesignContext:
     force, track, angle, rate : constraints in the input's unit, |position − op|, |angle − op|,
         input unit/s (None = none)
     reference : position setpoint as a function of time [s] (None = regulation)
+    delay_periods : the computation delay of the run [samples] (the margins' loops contain it)
     """
 
     linear: Any
@@ -156,6 +160,7 @@ class DesignContext:
     plant: Any = None
     fmu_path: str | None = None
     design_parameters: Mapping[str, float] | None = None
+    delay_periods: int = 0
 
     def __post_init__(self) -> None:
         if self.plant is None:  # the cart-pole, as plants/cartpole/model.toml describes it
@@ -187,6 +192,7 @@ class Kind:
     cartpole_only: bool = False      # assumes the cart-pole's 4-state layout (cascade PID)
     fmu_derivatives: bool = False    # on design.model = "fmu": needs the FMU's directional derivatives
     linear_model: bool = True        # designs on the linearization (all kinds but open-loop)
+    linear_law: bool = True          # a linear feedback law at the operating point (margins exist)
 
     def check(self, params, *, plant, design, constraints):
         """None if consistent with the rest of the file, else (key, problem, allowed)."""
@@ -268,16 +274,57 @@ def _variants(**loops: Callable[[], Any]) -> dict:
     return out
 
 
-def _margins(ctx: DesignContext, K) -> dict:
-    """Margins of u = −K x broken at the plant input: sampled at the control period, and the same
-    gain on the continuous plant."""
+def _loop(ctx: DesignContext, law, continuous: Callable[[], Any] | None = None) -> dict:
+    """{"margins": {"sampled": ..., "continuous": ...}, "nyquist": ...} of ``law``'s loop broken
+    at the plant input: sampled at the control period with the run's computation delay
+    (:func:`designs.loops.sampled_loop`) and, where ``continuous`` gives them, the margins of the
+    same law on the continuous plant. ``nyquist`` is None when the sampled loop has no margins."""
+    from designs.analysis import sampled_margins
+    from designs.loops import sampled_loop
+
+    try:
+        loop = sampled_loop(ctx.linear_d, law, ctx.delay_periods)
+    except ValueError as exc:     # not single-input, ...: recorded, not fatal
+        return {"margins": {"sampled": {"error": str(exc)}}, "nyquist": None}
+
+    def compute() -> dict:
+        loops = {"sampled": lambda: sampled_margins(loop)}
+        if continuous is not None:
+            loops["continuous"] = continuous
+        margins = _variants(**loops)
+        return {"margins": margins, "nyquist": _nyquist(loop, margins["sampled"])}
+
+    return _cached_margins((loop.A, loop.B, loop.K, loop.dt, loop.delay_periods, ctx.linear.A, ctx.linear.B),
+                           compute)
+
+
+#: Frequencies of a recorded Nyquist curve, and its significant digits.
+NYQUIST_POINTS = 240
+NYQUIST_DIGITS = 5
+
+
+def _nyquist(loop, sampled: dict) -> dict | None:
+    """The sampled loop's L(e^{jωT}) on :data:`NYQUIST_POINTS` frequencies up to π/T and the
+    exclusion disk of its disk margin ({"center", "radius"} on the real axis, None for α ≥ 2)."""
+    from designs.analysis import exclusion_disk, nyquist_response
+
+    if "error" in sampled:
+        return None
+    w, L = nyquist_response(loop.A, loop.B, loop.K, loop.dt, n=NYQUIST_POINTS)
+    r = lambda values: [float(f"{v:.{NYQUIST_DIGITS}g}") for v in values]
+    disk = exclusion_disk(sampled["disk_margin"])
+    return {"w_rad_s": r(w), "re": r(L.real), "im": r(L.imag),
+            "disk": None if disk is None else {"center": disk[0], "radius": disk[1]},
+            "disk_margin": sampled["disk_margin"], "delay_periods": loop.delay_periods, "dt": loop.dt}
+
+
+def _state_feedback(ctx: DesignContext, K) -> dict:
+    """:func:`_loop` of u = −K x, with the same gain on the continuous plant."""
     from designs.analysis import margins
+    from designs.loops import state_feedback_law
 
     K = np.asarray(K, dtype=float)
-    return _cached_margins(
-        (ctx.linear.A, ctx.linear.B, K, ctx.control_period),
-        lambda: _variants(sampled=lambda: margins(ctx.linear, K, dt=ctx.control_period),
-                          continuous=lambda: margins(ctx.linear, K)))
+    return _loop(ctx, state_feedback_law(K), continuous=lambda: margins(ctx.linear, K))
 
 
 def _continuous_augmented(ctx: DesignContext, C_track) -> tuple[np.ndarray, np.ndarray]:
@@ -289,15 +336,14 @@ def _continuous_augmented(ctx: DesignContext, C_track) -> tuple[np.ndarray, np.n
     return A, B
 
 
-def _lqi_margins(ctx: DesignContext, d) -> dict:
-    """Margins of the integral LQR loop with its integrators (``designs.integral_margins``),
+def _lqi_loop(ctx: DesignContext, d) -> dict:
+    """:func:`_loop` of the integral LQR with its integrators (:func:`designs.loops.integral_law`),
     and of the same gain [Kx Ki] on the continuous plant with continuous integrators."""
-    from designs import integral_margins, loop_margins
+    from designs import loop_margins
+    from designs.loops import integral_law
 
     A_c, B_c = _continuous_augmented(ctx, d.C_track)
-    return _cached_margins(
-        (d.model_d.A, d.model_d.B, d.C_track, d.K, d.dt, A_c, B_c),
-        lambda: _variants(sampled=lambda: integral_margins(d), continuous=lambda: loop_margins(A_c, B_c, d.K)))
+    return _loop(ctx, integral_law(d), continuous=lambda: loop_margins(A_c, B_c, d.K))
 
 
 def _continuous_lqr_poles(A, B, Q, R) -> list[list[float]] | None:
@@ -342,7 +388,7 @@ def build_lqr(ctx: DesignContext, params) -> Built:
     d = dlqr(ctx.linear_d.A, ctx.linear_d.B, Q, R, dt=ctx.control_period)
     ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference,
                                    reference_state=_position(ctx))
-    summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K)}
+    summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), **_state_feedback(ctx, d.K)}
     return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
@@ -354,7 +400,7 @@ def build_pole_placement(ctx: DesignContext, params) -> Built:
     d = place(ctx.linear_d.A, ctx.linear_d.B, np.exp(s * ctx.control_period), dt=ctx.control_period)
     ctrl = StateFeedbackController(d, ctx.linear_d, u_max=ctx.force, reference=ctx.reference,
                                    reference_state=_position(ctx))
-    summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), "margins": _margins(ctx, d.K),
+    summary = {"gains": _gain_dict(K=d.K), "poles": _poles(d.poles), **_state_feedback(ctx, d.K),
                "poles_continuous": _poles(place(ctx.linear.A, ctx.linear.B, s).poles)}
     return Built(ctrl, ctx.plant.states, summary)
 
@@ -367,7 +413,7 @@ def build_lqi(ctx: DesignContext, params) -> Built:
     d = lqi(ctx.linear, Q, R, params["q_int"], dt=ctx.control_period, tracked=(ctx.plant.position,))
     ctrl = LQIController(d, u_max=ctx.force, reference=ctx.reference, anti_windup=params["anti_windup"])
     summary = {"gains": _gain_dict(K=d.K, Kx=d.Kx, Ki=d.Ki), "poles": _poles(d.poles),
-               "margins": _lqi_margins(ctx, d)}
+               **_lqi_loop(ctx, d)}
     A_c, B_c = _continuous_augmented(ctx, d.C_track)
     return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(
         A_c, B_c, np.block([[d.Q, np.zeros((d.Q.shape[0], d.Q_int.shape[0]))],
@@ -378,6 +424,7 @@ def build_lqg(ctx: DesignContext, params) -> Built:
     """Discrete LQR on a steady-state Kalman estimate from the measured variables (states or
     FMU outputs; default plant.measured)."""
     from designs import LQGController, dlqr, kalman
+    from designs.loops import lqg_law
 
     Q, R = _weights(ctx, params)
     measured = tuple(params["measured"] or ctx.plant.measured)
@@ -388,8 +435,9 @@ def build_lqg(ctx: DesignContext, params) -> Built:
                 force_input=ctx.plant.control_input)
     ctrl = LQGController(reg, kf, u_max=ctx.force, reference=ctx.reference, form=params["form"],
                          reference_state=_position(ctx))
+    # the loop with the filter in it (the LQR's margins are not the LQG's)
     summary = {"gains": _gain_dict(K=reg.K, M=kf.M), "poles": _poles(reg.poles),
-               "estimator_poles": _poles(kf.poles), "margins": _margins(ctx, reg.K)}
+               "estimator_poles": _poles(kf.poles), **_loop(ctx, lqg_law(reg.K, kf, params["form"]))}
     return Built(ctrl, measured, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
@@ -405,7 +453,7 @@ def build_mpc_osqp(ctx: DesignContext, params) -> Built:
                    angle_state=ctx.plant.angle)
     ctrl = OsqpMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
     summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
-               "margins": _margins(ctx, d.lqr.K)}
+               **_state_feedback(ctx, d.lqr.K)}
     return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
@@ -421,7 +469,7 @@ def build_mpc_active_set(ctx: DesignContext, params) -> Built:
                    angle_state=ctx.plant.angle)
     ctrl = ActiveSetMPC(d, reference=ctx.reference, on_failure=params["on_failure"])
     summary = {"gains": _gain_dict(K_unconstrained=d.lqr.K), "poles": _poles(d.lqr.poles), "horizon": d.horizon,
-               "margins": _margins(ctx, d.lqr.K)}
+               **_state_feedback(ctx, d.lqr.K)}
     return Built(ctrl, ctx.plant.states, _with_continuous(summary, _continuous_lqr_poles(ctx.linear.A, ctx.linear.B, Q, R)))
 
 
@@ -486,7 +534,7 @@ def build_pid(ctx: DesignContext, params) -> Built:
     gains = {f"{k}_{loop_}": getattr(getattr(tuning, g), k) for g, loop_ in (("angle", "theta"), ("position", "x"))
              for k in ("kp", "ki", "kd", "tf")}
     return Built(ctrl, measured, {"gains": gains, "poles": _pid_poles(ctx, tuning),
-                                  "theta_ref_max": tuning.theta_ref_max, "margins": _pid_margins(ctx, tuning)})
+                                  "theta_ref_max": tuning.theta_ref_max, **_pid_loop(ctx, tuning, measured)})
 
 
 def _pid_poles(ctx: DesignContext, tuning) -> list[list[float]]:
@@ -498,13 +546,14 @@ def _pid_poles(ctx: DesignContext, tuning) -> list[list[float]]:
     return _poles(p[np.lexsort((p.imag, p.real))])
 
 
-def _pid_margins(ctx: DesignContext, tuning) -> dict:
-    """Margins of the sampled cascade PID loop broken at the plant input (filters and integrators
-    in the loop, ``designs.pid_margins``); the cascade is a sampled design, so no continuous variant."""
-    from designs import pid_loop, pid_margins
+def _pid_loop(ctx: DesignContext, tuning, measured: tuple[str, str]) -> dict:
+    """:func:`_loop` of the sampled cascade PID (filters and integrators in the loop,
+    :func:`designs.loops.pid_law`) reading the ``measured`` (position, angle) states; the
+    cascade is a sampled design, so no continuous variant."""
+    from designs.loops import pid_law
 
-    return _cached_margins(pid_loop(tuning, ctx.linear_d) + (ctx.control_period,),
-                           lambda: _variants(sampled=lambda: pid_margins(tuning, ctx.linear_d)))
+    rows = np.eye(len(ctx.plant.states))[[ctx.plant.states.index(m) for m in measured]]
+    return _loop(ctx, pid_law(tuning, ctx.control_period, rows))
 
 
 _QR = {"Q": ParamSpec("Q", None, "state weight (default [cost] Q)"),
@@ -536,13 +585,15 @@ KINDS: dict[str, Kind] = {
     "nmpc-casadi": Kind({**_QR, "horizon": ParamSpec("int", 15, "prediction horizon N [samples]"),
                          "solver": ParamSpec("string", None, "CasADi solver (default: the MPC module's)"),
                          "on_failure": _ON_FAILURE},
-                        build_nmpc_casadi, build_nmpc_casadi.__doc__, needs=("force",), fmu_derivatives=True),
+                        build_nmpc_casadi, build_nmpc_casadi.__doc__, needs=("force",), fmu_derivatives=True,
+                        linear_law=False),
     "pid": Kind({**{k: ParamSpec("number", None, f"cascade PID gain {k} (default: the baseline tuning)")
                     for k in ("kp_theta", "ki_theta", "kd_theta", "kp_x", "ki_x", "kd_x")},
                  "tf": ParamSpec("positive", None, "derivative filter time constant [s] (default 0.01)"),
                  "theta_ref_max": ParamSpec("positive", None, "limit of the angle setpoint [rad] (default 0.3)")},
                 build_pid, build_pid.__doc__, roles=("position", "angle"), cartpole_only=True),
-    "open-loop": Kind({}, build_open_loop, build_open_loop.__doc__, needs_input=False, linear_model=False),
+    "open-loop": Kind({}, build_open_loop, build_open_loop.__doc__, needs_input=False, linear_model=False,
+                      linear_law=False),
 }
 
 #: Kinds that apply no feedback (baselines); every other kind is a feedback controller.

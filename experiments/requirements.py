@@ -9,6 +9,7 @@ requirement are ranked::
     viol_track_max = { max = 0.0 }          # "never leaves the track"
     u_peak = { max = 15.0 }
     success = true
+    delay_margin_s = { min = 0.02 }         # a stability margin of the design's sampled loop
     objective = "effort_u2"                 # how passing controllers are ranked
 
 A run meets ``metric = { min = a, max = b }`` when the metric is defined and a ≤ value ≤ b
@@ -29,6 +30,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from experiments.checks import check_number
+from experiments.margins import MARGIN_COLUMNS
 from experiments.metrics import METRIC_COLUMNS, constraint_of
 
 #: The keys of a metric requirement's table.
@@ -110,8 +112,12 @@ def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> R
                 table.fail(path, f"must be a boolean, got {value!r}", "true (every run must succeed) or false")
             success = value
         elif key == "objective":
+            costs = tuple(m for m in METRIC_COLUMNS if m not in MARGIN_COLUMNS)
+            if isinstance(value, str) and value in MARGIN_COLUMNS:
+                table.fail(path, f"{value!r} is a stability margin, not a cost: the ranking takes the lowest "
+                           f"objective first; bound it instead (e.g. {value} = {{ min = ... }})", ", ".join(costs))
             if not isinstance(value, str) or value not in METRIC_COLUMNS:
-                table.fail(path, f"unknown metric {value!r}", ", ".join(METRIC_COLUMNS))
+                table.fail(path, f"unknown metric {value!r}", ", ".join(costs))
             objective = value
         elif key in METRIC_COLUMNS:
             bounds.append(_bound(table, path, key, value, constraints))

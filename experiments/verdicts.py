@@ -55,7 +55,8 @@ def run_value(row: Mapping[str, Any], metric: str, limits: Mapping[str, float | 
     """
     value = float(row.get(metric, math.nan))
     reason = undefined_reason(metric, value, success=bool(row["success"]), limits=dict(limits),
-                              roles=row_roles(dict(row)))
+                              roles=row_roles(dict(row)), kind=row.get("kind"),
+                              failure_reason=str(row.get("failure_reason", "")))
     if reason == NOT_SETTLED:
         return math.inf, reason
     return value, reason

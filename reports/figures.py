@@ -797,6 +797,54 @@ def poles_figure(poles: dict[str, np.ndarray], colors: dict[str, str], discrete:
     return _fit_legend({"data": data, "layout": layout}, 560)
 
 
+def nyquist_figure(name: str, nyquist: dict, color: str | None) -> dict[str, Any] | None:
+    """The Nyquist plot of one design's sampled loop broken at the plant input, as the design
+    summary records it (``nyquist``: ``re``, ``im``, ``w_rad_s`` of L(e^{jωT}) for 0 < ω ≤ π/T,
+    the exclusion ``disk`` {center, radius} of its disk margin, ``delay_periods``): the curve
+    for ω > 0 and its mirror image for ω < 0, the critical point −1, the disk, which the curve
+    touches at its worst frequency, and the unit circle. A window around −1 (the curve of an unstable plant
+    runs far out at low frequencies). None when nothing was recorded."""
+    if not isinstance(nyquist, dict) or not nyquist.get("re"):
+        return None
+    re = np.asarray(nyquist["re"], dtype=float)
+    im = np.asarray(nyquist["im"], dtype=float)
+    w = np.asarray(nyquist.get("w_rad_s", np.full(re.size, np.nan)), dtype=float)
+    data = [
+        {"type": "scatter", "mode": "lines", "name": "L(e^{jωT}), ω > 0", "x": typed(re), "y": typed(im),
+         "customdata": typed(w), "line": {"color": color, "width": 1.8},
+         "hovertemplate": "ω = %{customdata:.4g} rad/s<br>L = %{x:.4g} %{y:+.4g}j<extra></extra>"},
+        {"type": "scatter", "mode": "lines", "name": "ω < 0", "x": typed(re), "y": typed(-im),
+         "line": {"color": color, "width": 1.0, "dash": "dot"}, "hoverinfo": "skip"},
+        {"type": "scatter", "mode": "markers", "name": "−1", "x": [-1.0], "y": [0.0],
+         "marker": {"symbol": "cross", "size": 9, "color": DEADLINE_COLOR}, "hoverinfo": "skip"},
+    ]
+    shapes = []
+    disk = nyquist.get("disk")
+    title = f"Nyquist, {name}"
+    delay = nyquist.get("delay_periods")
+    if delay:
+        title += f" (delay {delay} sample{'s' if delay != 1 else ''})"
+    if isinstance(disk, dict):
+        c, r = float(disk["center"]), float(disk["radius"])
+        shapes.append({"type": "circle", "xref": "x", "yref": "y", "x0": c - r, "x1": c + r, "y0": -r, "y1": r,
+                       "line": {"color": BOUND_COLOR, "width": 1}, "fillcolor": "rgba(85,85,85,0.15)"})
+        title += f", disk margin {float(nyquist.get('disk_margin', math.nan)):.3g}"
+        lo, hi = min(-3.0, c - 1.2 * r), max(1.0, c + 1.2 * r)
+    else:
+        lo, hi = -3.0, 1.0
+    # the unit circle: where it meets the curve, the phase margin is read off against −1
+    shapes.append({"type": "circle", "xref": "x", "yref": "y", "x0": -1, "x1": 1, "y0": -1, "y1": 1,
+                   "line": {"color": BOUND_COLOR, "width": 0.8, "dash": "dot"}})
+    half = (hi - lo) / 2
+    layout = _base_layout(title, 320)
+    layout.update({"showlegend": False, "shapes": shapes,
+                   "xaxis": {"title": {"text": "Re L"}, "range": [lo, hi], "zerolinecolor": "#999",
+                             "gridcolor": "#eee"},
+                   "yaxis": {"title": {"text": "Im L"}, "range": [-half, half], "zerolinecolor": "#999",
+                             "gridcolor": "#eee", "scaleanchor": "x"}})
+    return {"data": data, "layout": layout}
+
+
 def pole_window(poles: np.ndarray, pad: float = 0.15) -> tuple[tuple[float, float], tuple[float, float]]:
     """Axis ranges (re, im) that hold every pole with ``pad`` of the spread on each side
     (at least 0.02 wide, so a cluster near z = 1 is not squeezed into a point)."""

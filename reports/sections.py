@@ -487,21 +487,23 @@ def is_discrete(entry: dict, poles: np.ndarray) -> bool:
     return bool(np.all(np.abs(poles) <= 1 + 1e-9) and np.any(poles.real > 0))
 
 
-def _design_card(name: str, entry: dict) -> dict[str, Any]:
+def _design_card(name: str, entry: dict, nyquist_id: str | None = None) -> dict[str, Any]:
     gains = entry.get("gains") if isinstance(entry.get("gains"), dict) else {}
     margins = entry.get("margins") if isinstance(entry.get("margins"), dict) else {}
     poles = poles_array(entry.get("poles"))
     estimator = poles_array(entry.get("estimator_poles"))
-    extra = {k: v for k, v in entry.items() if k not in ("kind", "gains", "margins", "poles", "estimator_poles")}
+    extra = {k: v for k, v in entry.items()
+             if k not in ("kind", "gains", "margins", "poles", "estimator_poles", "nyquist")}
     return {"name": name, "kind": str(entry.get("kind", "")),
             "gains": [(k, matrix_text(v)) for k, v in gains.items()],
             "poles": [] if poles is None else [complex_text(p) for p in poles],
             "estimator_poles": [] if estimator is None else [complex_text(p) for p in estimator],
-            "margins": margin_table(margins), "extra": flatten(extra)}
+            "margins": margin_table(margins), "extra": flatten(extra), "nyquist_id": nyquist_id}
 
 
 def designs(ctx: Context, figures: FigureBag) -> dict[str, Any]:
-    """A card per design (controller order) and pole maps (s-plane and z-plane as recorded)."""
+    """A card per design (controller order) with the Nyquist plot of its sampled loop where one
+    was recorded, and pole maps (s-plane and z-plane as recorded)."""
     order = {c: i for i, c in enumerate(ctx.results.controllers)}
     items = sorted(((n, e) for n, e in ctx.results.designs.items() if isinstance(e, dict)),
                    key=lambda ne: (order.get(ne[0], len(order)), ne[0]))
@@ -514,7 +516,9 @@ def designs(ctx: Context, figures: FigureBag) -> dict[str, Any]:
     colors = fig.colors_for([n for n, _ in items])
     colors.update(ctx.colors)
     pole_ids = [figures.add(fig.poles_figure(planes[d], colors, discrete=d)) for d in (False, True) if planes[d]]
-    return {"cards": [_design_card(n, e) for n, e in items], "pole_ids": pole_ids}
+    cards = [_design_card(n, e, figures.add(fig.nyquist_figure(n, e.get("nyquist"), colors.get(n))))
+             for n, e in items]
+    return {"cards": cards, "pole_ids": pole_ids}
 
 
 # ----------------------------------------------------------------------------- 7 provenance

@@ -219,6 +219,34 @@ def test_lqg_margins_against_the_lqrs_on_noisy_partial(lin_d):
     assert p.pm_deg < g.pm_deg and p.disk_margin < g.disk_margin and p.gm_high < g.gm_high
 
 
+def test_lqg_with_a_computation_delay_tells_its_filter_the_delayed_input(lin_d, dlqr_K):
+    """With one sample of delay the LQG's filter predicts with the command of the sample
+    before (the master tells it the delayed input), so its loop is not z⁻¹ times the undelayed
+    one. It equals the compensator written here with the command in flight as its extra state,
+    and the LQGController simulated with the master's delay diverges just outside the gain
+    interval and not just inside."""
+    kf = kalman(lin_d, [0.002 ** 2, 0.002 ** 2], force_noise_var=1.0, measured=("x", "theta"))
+    loop = sampled_loop(lin_d, lqg_law(dlqr_K, kf, "current"), delay_periods=1)
+    Ad, Bd, C, M, K = lin_d.A, lin_d.B, kf.model_d.C, kf.M, dlqr_K
+    n, post = Ad.shape[0], np.eye(Ad.shape[0]) - kf.M @ kf.model_d.C
+    # compensator states [x̂[k|k−1]; c[k−1]], output a[k] = c[k−1]
+    comp = control.ss(np.block([[Ad @ post, Bd], [-K @ post, np.zeros((1, 1))]]),
+                      np.vstack([Ad @ M, -K @ M]), np.hstack([np.zeros((1, n)), np.ones((1, 1))]),
+                      np.zeros((1, C.shape[0])), DT)
+    by_hand = -control.series(control.ss(Ad, Bd, C, np.zeros((C.shape[0], 1)), DT), comp)
+    z = np.exp(1j * np.linspace(0.1, math.pi / DT, 60) * DT)
+    ours, theirs = control.ss(loop.A, loop.B, loop.K, 0, DT)(z), by_hand(z)
+    np.testing.assert_allclose(ours, theirs, rtol=1e-8, atol=1e-10 * np.abs(theirs).max())
+    m0 = _margins(sampled_loop(lin_d, lqg_law(dlqr_K, kf, "current")))
+    m1 = _margins(loop)
+    assert m0.delay_margin - DT < m1.delay_margin < m0.delay_margin
+    design = dlqr(lin_d.A, lin_d.B, Q_SEED, R_SEED, dt=DT)
+    for k in (m1.gm_low, m1.gm_high):
+        inside, outside = (k * 0.98, k * 1.02) if k > 1 else (k * 1.02, k * 0.98)
+        assert not _lqg_grows(lin_d, design, kf, inside, delay=1)
+        assert _lqg_grows(lin_d, design, kf, outside, delay=1)
+
+
 def test_exclusion_disk_is_touched_by_the_nyquist_curve(lin_d, dlqr_K):
     """The disk of :func:`exclusion_disk` lies on the real axis between −1/γ_low and −1/γ_high,
     holds −1, and the loop's Nyquist curve comes no closer to it than its rim (the disk margin

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from experiments.config import ConfigError, expand_runs, load_experiment, sweep_points
+from experiments.margins import MARGIN_COLUMNS
 from experiments.metrics import METRIC_COLUMNS
 from experiments.registry import FEEDBACK_KINDS
 
@@ -59,7 +60,11 @@ EXPECTED = {
                                         "viol_track_max is never defined; allowed: set constraints.track, or "
                                         "bound another metric"),
     "requirements_bad_objective": ("requirements.objective", "unknown metric 'effort'; allowed: "
-                                   + ", ".join(METRIC_COLUMNS)),
+                                   + ", ".join(m for m in METRIC_COLUMNS if m not in MARGIN_COLUMNS)),
+    "requirements_margin_objective": ("requirements.objective", "'delay_margin_s' is a stability margin, not a "
+                                      "cost: the ranking takes the lowest objective first; bound it instead "
+                                      "(e.g. delay_margin_s = { min = ... }); allowed: "
+                                      + ", ".join(m for m in METRIC_COLUMNS if m not in MARGIN_COLUMNS)),
     "negative_violation_tolerance": ("constraints.violation_tolerance", "must be >= 0, got -1e-06; "
                                      "allowed: a number >= 0"),
 }

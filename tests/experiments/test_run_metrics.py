@@ -20,6 +20,8 @@ REQUIRED = [
     *[f"viol_{c}_{s}" for c in ("force", "track", "angle") for s in ("count", "time", "max", "integral")],
     "solve_ms_median", "solve_ms_p95", "solve_ms_max", "deadline_misses", "solver_failures", "solver_retries",
     "cost_J",
+    # of the design, not the trajectory (experiments.margins)
+    "gain_margin_low", "gain_margin_high", "phase_margin_deg", "disk_margin", "delay_margin_s",
 ]
 
 
@@ -52,6 +54,9 @@ def test_columns_and_definitions():
         assert d["unit"] and len(d["doc"]) > 20, name
     assert "MATLAB" in defs["settling_time_x"]["doc"] and "python-control" in defs["settling_time_x"]["doc"]
     assert defs["cost_J"]["unit"] == "s"     # Bryson weights: a dimensionless integrand over time
+    assert defs["delay_margin_s"]["unit"] == "s" and defs["delay_margin_s"]["better"] == "higher"
+    assert defs["gain_margin_low"]["better"] == "lower"
+    assert [d["order"] for d in defs.values()] == list(range(len(REQUIRED)))
 
 
 def test_constant_force():
