@@ -77,11 +77,15 @@ def margin_metrics(design: Mapping) -> dict[str, float]:
     return out
 
 
+#: The controller kinds without a linear law at the operating point: the registry's kinds with
+#: ``linear_law = False`` (a test holds them equal; the reports read this module without the
+#: registry).
+NO_LINEAR_LAW_KINDS = ("nmpc-casadi", "open-loop")
+
+
 def has_linear_law(kind: str | None) -> bool:
     """Whether a controller kind has a linear law at the operating point (None: unknown, yes)."""
-    from experiments.registry import KINDS
-
-    return kind is None or kind not in KINDS or KINDS[kind].linear_law
+    return kind not in NO_LINEAR_LAW_KINDS
 
 
 def margin_undefined_reason(kind: str | None, failure_reason: str = "") -> str:

@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from designs import discretize, linearize
-from experiments.margins import LOOP_UNSTABLE, MARGIN_COLUMNS, NO_LINEAR_LAW
+from experiments.margins import LOOP_UNSTABLE, MARGIN_COLUMNS, NO_LINEAR_LAW, NO_LINEAR_LAW_KINDS, RUN_FAILED
+from experiments.metrics import RUN_FAILED as METRICS_RUN_FAILED
+from experiments.registry import KINDS
 from plants import cartpole_model
 
 PERIOD = 0.02
@@ -130,6 +132,11 @@ def test_undefined_margins_have_their_reason(batch):
     assert unstable["designs"]["LQR"]["nyquist"] is None
     defs = json.loads((batch / "delay0" / "definitions.json").read_text())
     assert defs["delay_margin_s"]["unit"] == "s" and defs["delay_margin_s"]["better"] == "higher"
+
+
+def test_the_kinds_without_a_linear_law_are_the_registrys():
+    assert set(NO_LINEAR_LAW_KINDS) == {k for k, kind in KINDS.items() if not kind.linear_law}
+    assert RUN_FAILED == METRICS_RUN_FAILED
 
 
 def test_a_delay_margin_requirement(batch):

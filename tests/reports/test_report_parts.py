@@ -145,7 +145,8 @@ def test_reports_read_the_results_through_their_owner_only():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     loaded, solvers = proc.stdout.splitlines()
-    allowed = {"experiments", "experiments.failures", "experiments.metrics", "experiments.results",
+    allowed = {"experiments", "experiments.failures", "experiments.metrics", "experiments.margins",
+               "experiments.results",
                "experiments.results.layout", "experiments.results.seal", "experiments.results.stats",
                "experiments.results.store"}
     assert set(eval(loaded)) <= allowed and "experiments.results" in loaded
