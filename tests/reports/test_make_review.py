@@ -61,7 +61,7 @@ x0 = { theta = 0.05 }
 noise = { x = 0.0005, theta = 0.0005 }
 """
 
-#: The summary line of ``python -m experiments run``: "4 runs: 0 cached, 4 run, 0 failed in 1.2 s".
+#: The summary line ``python -m experiments run`` prints on stderr: "4 runs: 0 cached, 4 run, 0 failed in 1.2 s".
 SUMMARY = re.compile(r"(\d+) runs: (\d+) cached, (\d+) run, (\d+) failed")
 
 
@@ -97,8 +97,8 @@ def test_make_review_of_head_on_a_clean_tree(clean_clone, tmp_path):
     sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=clean_clone, capture_output=True, text=True).stdout.strip()
     base = clean_clone / "build" / "review" / sha
     assert (base / ".git").is_file() and (base / "build" / "fmus" / "CartPole.fmu").is_file()
-    summaries = [tuple(map(int, m)) for m in SUMMARY.findall(first.stdout)]
-    assert summaries == [(4, 0, 4, 0), (4, 0, 4, 0)], first.stdout     # base, then the working tree
+    summaries = [tuple(map(int, m)) for m in SUMMARY.findall(first.stderr)]
+    assert summaries == [(4, 0, 4, 0), (4, 0, 4, 0)], first.stderr     # base, then the working tree
 
     data = json.loads((clean_clone / "build" / "review" / "compare.json").read_text())
     assert data["regressions"] == [] and data["improvements"] == [] and data["changed"] == []
@@ -112,8 +112,8 @@ def test_make_review_of_head_on_a_clean_tree(clean_clone, tmp_path):
 
     second = make_review(clean_clone, small)
     assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
-    summaries = [tuple(map(int, m)) for m in SUMMARY.findall(second.stdout)]
-    assert summaries == [(4, 4, 0, 0), (4, 4, 0, 0)], second.stdout    # both sides from their caches
+    summaries = [tuple(map(int, m)) for m in SUMMARY.findall(second.stderr)]
+    assert summaries == [(4, 4, 0, 0), (4, 4, 0, 0)], second.stderr    # both sides from their caches
 
 
 def test_make_review_without_a_valid_base_is_a_usage_error(clean_clone, tmp_path):
