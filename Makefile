@@ -45,7 +45,8 @@ bench: $(FMU) $(FMU3) native
 # build/review/compare.html and compare.json. BASE's code runs with this .venv (BASE's packages
 # first on the path) when its pyproject.toml is the same, else with its own .venv. The recipe
 # ends with the comparison's exit status: 0 nothing regressed, 1 something did (make reports
-# "Error 1" and exits 2), 2 the results cannot be compared.
+# "Error 1" and exits 2), 2 the results cannot be compared. <sha>.venv-stamp, newer than BASE's
+# pyproject.toml, is the STAMP given to BASE's Makefile: it never installs BASE into this .venv.
 REVIEW := build/review
 EXPERIMENTS ?= experiments/*.toml
 ifneq ($(filter review,$(MAKECMDGOALS)),)
