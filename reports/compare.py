@@ -37,7 +37,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from reports.aggregate import ABS_METRICS, NOT_SETTLED, quantile, undefined_reason
+from experiments.results import objective_summary, tied
+from reports.aggregate import ABS_METRICS
 from reports.compare_diff import (Difference, config_changes, design_changes, provenance_changes,
                                   side_facts, union)
 from reports.results import ExperimentResults, Run, find_experiment_dirs, is_experiment_dir, load_experiment
@@ -90,9 +91,11 @@ class Change:
 def judge(before: float, after: float, spread_before: float, spread_after: float, tolerance: float,
           lower_is_better: bool = True, magnitude: bool = False) -> Change:
     """Whether ``before`` → ``after`` is a change: both undefined (NaN) or equal (also both
-    +∞) is none; defined on one side only, or finite against +∞, is one; otherwise the
-    difference must exceed the larger of the two spreads (NaN spreads count as 0) and
-    ``tolerance`` × the larger magnitude. ``magnitude``: compare |value| (signed errors)."""
+    +∞) is none; defined on one side only, or finite against +∞, is one; otherwise it is one
+    when the two do not tie by the results' tie rule (:func:`experiments.results.tied` with
+    ``tolerance`` as its relative tolerance): the difference exceeds the larger of the two
+    spreads (NaN spreads count as 0) and is at least ``tolerance`` × the larger magnitude.
+    ``magnitude``: compare |value| (signed errors)."""
     def score(v: float) -> float:
         return abs(v) if magnitude else v
 
@@ -105,43 +108,28 @@ def judge(before: float, after: float, spread_before: float, spread_after: float
     if before == after:
         return Change(before, after, spread_before, spread_after, False, None, rel)
     b, a = score(before), score(after)
-    if math.isfinite(b) and math.isfinite(a):
-        spread = max([s for s in (spread_before, spread_after) if math.isfinite(s)], default=0.0)
-        d = abs(a - b)
-        changed = d > spread and d > tolerance * max(abs(a), abs(b))
-    else:
-        changed = a != b
+    spreads = [x if math.isfinite(x) else 0.0 for x in (spread_before, spread_after)]
+    changed = not tied({"median": b, "spread": spreads[0]}, {"median": a, "spread": spreads[1]}, rtol=tolerance)
     if not changed:
         return Change(before, after, spread_before, spread_after, False, None, rel)
     worse = a > b if lower_is_better else a < b
     return Change(before, after, spread_before, spread_after, True, "worse" if worse else "better", rel)
 
 
-def run_value(run: Run, metric: str) -> float:
-    """A metric of one successful run as medians see it: +∞ when it never settled, NaN when
-    undefined otherwise."""
-    v = run.metrics.get(metric, math.nan)
-    if math.isfinite(v):
-        return v
-    if undefined_reason(run, metric) == NOT_SETTLED:
-        return math.inf
-    return math.nan if math.isnan(v) else v
+def limits_of(results: ExperimentResults) -> dict[str, float | None]:
+    """The experiment's ``force``, ``track`` and ``angle`` limits (None = not configured), as
+    the undefined reasons of its metrics need them."""
+    c = results.config.get("constraints") if isinstance(results.config.get("constraints"), dict) else {}
+    return {k: c.get(k) for k in ("force", "track", "angle")}
 
 
-def median_and_spread(runs: Sequence[Run], metric: str) -> tuple[float, float]:
-    """(median, seeds' spread) of ``metric`` over the successful ``runs``: the median with a
-    never-settled run as +∞ (NaN when no run has a value), the spread the square root of the
-    mean sample variance within each sweep point (0 when no point has two finite values)."""
-    values = [run_value(r, metric) for r in runs if r.success]
-    defined = np.sort(np.asarray([v for v in values if not math.isnan(v)], dtype=float))
-    med = quantile(defined, 0.5)
-    groups: dict[int, list[float]] = {}
-    for r in runs:
-        if r.success:
-            groups.setdefault(r.sweep_index, []).append(run_value(r, metric))
-    variances = [float(np.var(v, ddof=1)) for v in map(np.asarray, groups.values())
-                 if v.size > 1 and np.all(np.isfinite(v))]
-    return med, (math.sqrt(float(np.mean(variances))) if variances else 0.0)
+def median_and_spread(runs: Sequence[Run], metric: str, limits: Mapping[str, float | None]) -> tuple[float, float]:
+    """(median, seeds' spread) of ``metric`` over ``runs``, as the verdicts summarize their
+    objective (:func:`experiments.results.objective_summary`): a never-settled run counts as
+    +∞, other undefined values (a failed run's) are left out; the spread is pooled over the
+    sweep points."""
+    summary = objective_summary([r.row for r in runs], metric, limits)
+    return summary["median"], summary["spread"]
 
 
 # ----------------------------------------------------------------------------- what is compared
@@ -427,6 +415,7 @@ def _compare_experiment(name: str, base: ExperimentResults, cand: ExperimentResu
     bounds = {**(vb.get("requirements") or {}), **(va.get("requirements") or {})}
     requirements = union(va.get("requirements") or {}, vb.get("requirements") or {})
     metrics = [m for m in base.metric_columns if m in cand.metric_columns]
+    limits_b, limits_a = limits_of(base), limits_of(cand)
 
     only_b, only_a = [], []
     for c in base.controllers:
@@ -471,8 +460,8 @@ def _compare_experiment(name: str, base: ExperimentResults, cand: ExperimentResu
             for m in metrics:
                 if m == objective:
                     continue
-                mb, sb = median_and_spread(runs_b, m)
-                ma, sa = median_and_spread(runs_a, m)
+                mb, sb = median_and_spread(runs_b, m, limits_b)
+                ma, sa = median_and_spread(runs_a, m, limits_a)
                 ch = judge(mb, ma, sb, sa, tolerance, _lower_is_better(defs, m), magnitude=m in ABS_METRICS)
                 if not ch.changed:
                     continue

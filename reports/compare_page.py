@@ -176,7 +176,9 @@ def render_comparison(comp: Comparison, plotly_js: str) -> str:
     env = environment()
     figures = FigureBag()
     objective_of = {e.name: e.objective for e in comp.experiments if e.objective}
-    experiments = [_experiment_view(e, figures) for e in comp.experiments]
+    # the experiments with a flip or a change first, each group in the order of the results
+    ordered = sorted(comp.experiments, key=lambda e: not any(c.flagged for c in e.cells))
+    experiments = [_experiment_view(e, figures) for e in ordered]
     changed = comp.changed
     return env.get_template("compare.html").render(
         base=_side_text(comp.base_path, comp.base_facts), candidate=_side_text(comp.candidate_path,
