@@ -19,6 +19,7 @@ import numpy as np
 
 from experiments.capture import captured_output
 from experiments.failures import classify_exception, classify_reason
+from experiments.margins import margin_metrics
 from experiments.metrics import MetricSettings, compute_metrics, failed_metrics, setpoint_values
 from experiments.registry import KINDS, DesignContext
 from plants.problem import problem_from_run
@@ -125,7 +126,7 @@ def design_context(run: dict, fmu_path: str, linear: bool = True) -> DesignConte
     return DesignContext(
         linear=lin, linear_d=None if lin is None else discretize(lin, run["control_period"]), nonlinear=nonlinear,
         control_period=run["control_period"], problem=problem, fmu_path=fmu_path,
-        design_parameters=dict(design["parameters"]),
+        design_parameters=dict(design["parameters"]), delay_periods=int(run.get("delay_periods", 0)),
         reference=reference_function(run["scenario"]["setpoints"],
                                      before=iface.op(iface.position) if iface.position else 0.0),
     )
@@ -268,7 +269,7 @@ def _execute_run(task: dict) -> dict:
             "scenario": run["scenario"]["name"], "seed": run["seed"], "run_key": task["key"],
             "sweep": run["sweep"], "fmu_sha256": task["fmu_sha256"], "plant": iface.as_dict(),
             **({"bounds": [b.as_dict() for b in problem.bounds]} if problem.bounds else {})})
-        metrics = compute_metrics(traj, metric_settings(run, problem))
+        metrics = {**compute_metrics(traj, metric_settings(run, problem)), **margin_metrics(design_info)}
         success, reason = bool(traj.success), str(traj.failure_reason)
         failure_class = classify_reason(success, reason)
     except Exception as exc:  # a design that cannot be made, a bad combination, memory, ...

@@ -23,6 +23,9 @@ Conventions shared by all metrics
 * An undefined (NaN) value always has one reason (:func:`undefined_reason`): ``not settled``
   (a settling time whose error is still outside its band at the end), ``not configured``
   (a violation metric of a limit the experiment does not set) or ``run failed``.
+* The stability-margin columns (``gain_margin_low`` … ``delay_margin_s``) are not functions of
+  the trajectory but of the run's design: :mod:`experiments.margins` defines them and their
+  reasons (``no linear law``, ``loop unstable``); they follow the trajectory metrics.
 * Every bound of the problem (``plants.problem.Bound``: the shorthands ``force``, ``track``,
   ``angle`` and each ``[constraints.bounds]`` variable) has four violation columns
   ``viol_<name>_count|time|max|integral``. A bound is violated only beyond a tolerance,
@@ -44,6 +47,7 @@ from cosim.protocol import (
     STATUS_ERROR, STATUS_FALLBACK_LQR, STATUS_HOLD_LAST, STATUS_OK_RETRY, STATUS_SOLVER_FAILED,
 )
 from cosim.trajectory import Trajectory
+from experiments.margins import MARGIN_COLUMNS, margin_definitions, margin_undefined_reason
 from plants.problem import SHORTHANDS, Bound, Problem
 
 #: Controller statuses counted by ``solver_failures`` (``ok_retry`` is not one: it is counted
@@ -505,18 +509,21 @@ def bound_columns(name: str) -> tuple[str, ...]:
 
 
 def metric_columns(bound_names=()) -> tuple[str, ...]:
-    """The metric columns of an experiment, in order: :data:`METRIC_COLUMNS`, then the columns of
-    its other bounds (``bound_names``, e.g. ``["motor.i"]``) sorted, as ``metrics.csv`` holds
-    them (:func:`experiments.results.layout.columns`)."""
+    """The metric columns of an experiment, in order: :data:`METRIC_COLUMNS` (the trajectory's,
+    then the design's margins), then the columns of its other bounds (``bound_names``, e.g.
+    ``["motor.i"]``) sorted, as ``metrics.csv`` holds them (:func:`experiments.results.layout.columns`)."""
     extra = sorted(c for n in bound_names if n not in SHORTHAND_BOUNDS for c in bound_columns(n))
     return METRIC_COLUMNS + tuple(extra)
 
 
-#: The metric columns every metrics.csv has, in order (after :data:`ID_COLUMNS`); an
-#: experiment's other bounds add theirs (:func:`metric_columns`).
-METRIC_COLUMNS: tuple[str, ...] = (tuple(name for name, _, _ in _SIMPLE)
-                                   + tuple(c for n in SHORTHAND_BOUNDS for c in bound_columns(n))
-                                   + tuple(name for name, _, _ in _TIMING))
+#: The trajectory's metric columns every metrics.csv has, in order (after :data:`ID_COLUMNS`).
+TRAJECTORY_COLUMNS: tuple[str, ...] = (tuple(name for name, _, _ in _SIMPLE)
+                                       + tuple(c for n in SHORTHAND_BOUNDS for c in bound_columns(n))
+                                       + tuple(name for name, _, _ in _TIMING))
+#: The metric columns every metrics.csv has, in order: the trajectory's, then the design's
+#: stability margins (:data:`experiments.margins.MARGIN_COLUMNS`); an experiment's other bounds
+#: add theirs after them (:func:`metric_columns`).
+METRIC_COLUMNS: tuple[str, ...] = TRAJECTORY_COLUMNS + MARGIN_COLUMNS
 
 
 def _compose(unit: str, suffix: str) -> str:
@@ -589,7 +596,8 @@ def undefined_reasons(row: dict, limits: dict[str, float | None]) -> dict[str, s
     out = {}
     for name in metric_columns(tuple(limits)):
         reason = undefined_reason(name, float(row.get(name, math.nan)), success=bool(row["success"]),
-                                  limits=limits, roles=row_roles(row))
+                                  limits=limits, roles=row_roles(row), kind=row.get("kind"),
+                                  failure_reason=str(row.get("failure_reason", "")))
         if reason is not None:
             out[name] = reason
     return out
@@ -629,8 +637,12 @@ def constraint_of(column: str) -> str | None:
 
 
 def undefined_reason(column: str, value: float, *, success: bool,
-                     limits: dict[str, float | None], roles: dict[str, bool] | None = None) -> str | None:
+                     limits: dict[str, float | None], roles: dict[str, bool] | None = None,
+                     kind: str | None = None, failure_reason: str = "") -> str | None:
     """Why ``value`` of ``column`` is undefined, or None when it is a number.
+
+    A margin column's reason is :func:`experiments.margins.margin_undefined_reason` of the
+    run's controller ``kind`` and ``failure_reason``; for the others:
 
     ``no such role`` for a metric of a role (position, angle) that the plant does not have
     (``roles[role]`` false; ``roles`` None: every role present); ``not configured`` for a
@@ -640,6 +652,8 @@ def undefined_reason(column: str, value: float, *, success: bool,
     """
     if not (isinstance(value, float) and math.isnan(value)):
         return None
+    if column in MARGIN_COLUMNS:
+        return margin_undefined_reason(kind, failure_reason)
     role = role_of(column)
     if roles is not None and role is not None and not roles.get(role, True):
         return NO_SUCH_ROLE
@@ -661,7 +675,12 @@ def metric_definitions(problem: Problem | None = None) -> dict[str, dict[str, ob
     ``undefined`` lists the reasons the column can be NaN (see :func:`undefined_reason`) and
     ``order`` is the column's position in metrics.csv (JSON readers may sort the keys)."""
     out = {}
-    for order, (name, unit, _) in enumerate(_table(problem, _other_bounds(problem))):
+    rows = _table(problem, _other_bounds(problem))
+    n_trajectory = len(TRAJECTORY_COLUMNS)
+    for order, (name, unit, _) in enumerate(rows):
+        if order == n_trajectory:      # the design's margins follow the trajectory's columns
+            out.update(margin_definitions(len(out)))
+        order = len(out)
         doc = " ".join(inspect.getdoc(_doc_fn(name)).split())
         c = constraint_of(name)
         if c is not None:
@@ -675,12 +694,15 @@ def metric_definitions(problem: Problem | None = None) -> dict[str, dict[str, ob
             reasons.append(NOT_SETTLED)
         reasons.append(RUN_FAILED)
         out[name] = {"unit": unit, "doc": doc, "better": "lower", "undefined": reasons, "order": order}
+    if len(rows) == n_trajectory:
+        out.update(margin_definitions(len(out)))
     return out
 
 
 def compute_metrics(traj: Trajectory, s: MetricSettings) -> dict[str, float]:
-    """All metric columns of one run, {column: value} in :func:`metric_columns` order (the
-    problem's bounds included)."""
+    """The trajectory's metric columns of one run, {column: value} in :data:`TRAJECTORY_COLUMNS`
+    order, then the problem's other bounds' (the margin columns come from the design:
+    :func:`experiments.margins.margin_metrics`)."""
     return {name: float(fn(traj, s)) for name, _, fn in _table(s.problem, _other_bounds(s.problem))}
 
 
