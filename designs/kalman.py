@@ -71,9 +71,9 @@ def kalman(
     V,
     force_noise_var: float | None = None,
     W_x=None,
-    measured=("x", "theta"),
+    measured=None,
     dt: float | None = None,
-    force_input: str = "F",
+    force_input: str | None = None,
 ) -> KalmanDesign:
     """Steady-state discrete Kalman filter for the measured states of ``model``.
 
@@ -83,9 +83,11 @@ def kalman(
         Continuous (``dt`` required, exact ZOH) or discrete.
     V : measurement noise covariance, (n_y, n_y) [units² of the outputs]; a 1-D list of
         variances is made diagonal.
-    force_noise_var : variance σ_F² [N²] of a random force on input ``force_input``, held over a sample
+    force_noise_var : variance σ_u² [input unit²] of a random input on ``force_input`` (default the
+        model's first input), held over a sample
     W_x : additional process noise covariance directly on the states, (n_x, n_x)
-    measured : names of the measured states (default cart position and pole angle)
+    measured : names of the measured states or outputs of ``model`` (**required**: which of them a
+        plant's sensors give is part of the problem, not of the model)
     dt : sample time [s] for a continuous model
 
     Raises
@@ -95,7 +97,12 @@ def kalman(
         not exciting an unstable mode on the unit circle (no stabilizing DARE solution).
     """
     model_d = as_discrete(model, dt, "kalman")
+    if measured is None:
+        raise ValueError("measured: name the measured states or outputs of the model, e.g. "
+                         f"{list(model_d.output_names[:2])}")
     measured = (measured,) if isinstance(measured, str) else tuple(measured)
+    if force_input is None:
+        force_input = model_d.input_names[0]
     model_d = model_d.with_outputs(measured)
     n_x, n_y = model_d.n_x, model_d.n_y
     Vm = as_weight("V", V)
@@ -103,11 +110,11 @@ def kalman(
         raise ValueError(f"V has shape {Vm.shape}, expected ({n_y}, {n_y}) for measured {list(measured)}")
     check_symmetric_psd("V", Vm, strict=True)
     if force_noise_var is None and W_x is None:
-        raise ValueError("give force_noise_var [N²] and/or W_x: the filter needs a process noise model")
+        raise ValueError("give force_noise_var [input unit²] and/or W_x: the filter needs a process noise model")
     W = np.zeros((n_x, n_x))
     if force_noise_var is not None:
         if not np.isfinite(force_noise_var) or force_noise_var < 0:
-            raise ValueError(f"force_noise_var must be a finite number >= 0 [N²], got {force_noise_var}")
+            raise ValueError(f"force_noise_var must be a finite number >= 0 [input unit²], got {force_noise_var}")
         if force_input not in model_d.input_names:
             raise ValueError(f"force_input {force_input!r} is not an input of the model {list(model_d.input_names)}")
         b = model_d.B[:, [model_d.input_names.index(force_input)]]

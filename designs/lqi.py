@@ -67,7 +67,7 @@ def augmented_system(model_d: LinearModel, C_track: np.ndarray) -> tuple[np.ndar
     return A_aug, B_aug
 
 
-def lqi(model: LinearModel, Q, R, Q_int, dt: float | None = None, tracked=("x",)) -> IntegralLQRDesign:
+def lqi(model: LinearModel, Q, R, Q_int, dt: float | None = None, tracked=None) -> IntegralLQRDesign:
     """Discrete integral LQR: u[k] = u_op − Kx (x[k] − x_op) − Ki q[k].
 
     Parameters
@@ -78,7 +78,7 @@ def lqi(model: LinearModel, Q, R, Q_int, dt: float | None = None, tracked=("x",)
     Q_int : (n_t, n_t) weight on the integrator states (a scalar or 1-D list is made diagonal)
     dt : sample time [s] for a continuous ``model``; must equal ``model.dt`` if given for a discrete one
     tracked : names of the tracked outputs; each is an output of ``model`` or one of its states
-        (default the cart position ``("x",)``)
+        (default the model's first state)
 
     Raises
     ------
@@ -87,6 +87,8 @@ def lqi(model: LinearModel, Q, R, Q_int, dt: float | None = None, tracked=("x",)
         stabilizable (a tracked output with a transmission zero at z = 1).
     """
     model_d = as_discrete(model, dt, "lqi")
+    if tracked is None:
+        tracked = (model.state_names[0],)
     tracked = (tracked,) if isinstance(tracked, str) else tuple(tracked)
     if not tracked:
         raise ValueError("tracked must name at least one output")

@@ -107,7 +107,7 @@ class OsqpMPC(LinearMPCController):
     Parameters
     ----------
     design : MPCDesign
-    reference : cart-position setpoint [m] as a function of time [s], held over the horizon
+    reference : setpoint of the design's reference state as a function of time [s], held over the horizon
         (None = the operating point)
     on_failure : "raise" (MPCSolverError), "hold_last" (repeat the last applied force) or
         "fallback_lqr" (u = u_op − K x, clipped to the force bounds); recorded as the status

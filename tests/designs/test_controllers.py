@@ -24,7 +24,7 @@ def _q_r():
 def test_all_controllers_implement_the_protocol(lin):
     ld = discretize(lin, DT)
     lq = dlqr(ld.A, ld.B, *_q_r(), dt=DT)
-    kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25)
+    kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25, measured=("x", "theta"))
     ctrls = [
         StateFeedbackController(lq, ld),
         LQIController(lqi(lin, *_q_r(), Q_int=[4.0], dt=DT)),
@@ -119,7 +119,7 @@ def test_lqi_and_lqg_on_the_nonlinear_twin(twin, lin):
     ctrl = LQIController(d, u_max=20.0, reference=lambda t: 0.2)
     _, X, _, _ = simulate_nonlinear(twin, ctrl, X0, 20.0, DT, f_dist=0.5)
     assert X[-1, 0] == pytest.approx(0.2, abs=1e-4)  # integral action on the nonlinear plant
-    kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25)
+    kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25, measured=("x", "theta"))
     lq = dlqr(ld.A, ld.B, *_q_r(), dt=DT)
 
     class Measured(LQGController):  # the simulator hands over the full state; measure x, θ
@@ -169,7 +169,7 @@ def test_bad_arguments(lin):
     with pytest.raises(ValueError, match="−K > 0"):
         cascade_from_state_feedback(-K)
     ld = discretize(lin, DT)
-    kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25)
+    kd = kalman(ld, V=[1e-4, 1e-4], force_noise_var=0.25, measured=("x", "theta"))
     with pytest.raises(ValueError, match="differs from the filter's dt"):
         LQGController(dlqr(ld.A, ld.B, *_q_r(), dt=0.01), kd)
     LQGController(dlqr(ld.A, ld.B, *_q_r()), kd)  # a gain of unknown sample time is not checked

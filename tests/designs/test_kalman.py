@@ -21,7 +21,7 @@ def ld(lin):
 
 @pytest.fixture(scope="module")
 def kd(ld):
-    return kalman(ld, V=SIGMA_Y**2, force_noise_var=SIGMA_F**2)
+    return kalman(ld, V=SIGMA_Y**2, force_noise_var=SIGMA_F**2, measured=("x", "theta"))
 
 
 def _model(A, B, n_y):
@@ -192,20 +192,22 @@ def test_predictor_form_uses_the_prior(kd):
 
 def test_bad_arguments(lin, ld):
     with pytest.raises(ValueError, match=r"V has shape \(1, 1\), expected \(2, 2\)"):
-        kalman(ld, V=[0.1], force_noise_var=1.0)
+        kalman(ld, V=[0.1], force_noise_var=1.0, measured=("x", "theta"))
     with pytest.raises(ValueError, match="V must be positive definite"):
-        kalman(ld, V=[0.1, 0.0], force_noise_var=1.0)
+        kalman(ld, V=[0.1, 0.0], force_noise_var=1.0, measured=("x", "theta"))
+    with pytest.raises(ValueError, match="measured: name the measured states or outputs"):
+        kalman(ld, V=[0.1, 0.1], force_noise_var=1.0)          # which sensors: the problem's, no default
     with pytest.raises(ValueError, match="process noise model"):
-        kalman(ld, V=[0.1, 0.1])
+        kalman(ld, V=[0.1, 0.1], measured=("x", "theta"))
     with pytest.raises(ValueError, match="not detectable"):
         kalman(ld, V=[0.1], force_noise_var=1.0, measured=("theta",))
     with pytest.raises(ValueError, match="output 'y' is not a state"):
         kalman(ld, V=[0.1], force_noise_var=1.0, measured=("y",))
     with pytest.raises(ValueError, match="dt .* is required"):
-        kalman(lin, V=[0.1, 0.1], force_noise_var=1.0)
+        kalman(lin, V=[0.1, 0.1], force_noise_var=1.0, measured=("x", "theta"))
     with pytest.raises(ValueError, match="force_noise_var"):
-        kalman(ld, V=[0.1, 0.1], force_noise_var=np.nan)
+        kalman(ld, V=[0.1, 0.1], force_noise_var=np.nan, measured=("x", "theta"))
     with pytest.raises(ValueError, match="W_x must be positive semidefinite"):
-        kalman(ld, V=[0.1, 0.1], W_x=-np.eye(4))
+        kalman(ld, V=[0.1, 0.1], W_x=-np.eye(4), measured=("x", "theta"))
     with pytest.raises(ValueError, match="form must be one of"):
-        KalmanFilter(kalman(ld, V=[0.1, 0.1], force_noise_var=1.0), form="smoother")
+        KalmanFilter(kalman(ld, V=[0.1, 0.1], force_noise_var=1.0, measured=("x", "theta")), form="smoother")

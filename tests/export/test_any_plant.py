@@ -126,3 +126,35 @@ def test_the_lqg_ssp_equals_our_master_in_libcosim_and_fmpy(motor_export, tmp_pa
     for got, spec in zip(_engines(specs, tmp_path), specs):
         assert got.shape == expected.shape, spec["engine"]
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9, err_msg=spec["engine"])
+
+
+def test_the_rotary_pendulums_controllers_come_out_in_rad_and_volt(rotary_fmu, tmp_path):
+    """A second plant of another shape: the rotary pendulum (FMI 3.0, four states it exposes as
+    outputs, arm angle in rad, voltage input motor.u): its controllers export with its names
+    and units, equal their Python twins in our master, and every full-state one gets an SSP."""
+    text = (REPO / "tests" / "fixtures" / "experiments" / "rotary_pendulum.toml").read_text()
+    text = text.replace("duration = 4.0", "duration = 1.5")
+    text = text.split('[[controllers]]\nname = "NMPC')[0] + text[text.index("[[scenarios]]"):]
+    text = text.replace('[[controllers]]\nname = "open loop"\nkind = "open-loop"\n\n', "")
+    source = tmp_path / "rotary.toml"
+    source.write_text(text)
+    config = load_experiment(source, root=REPO)
+    manifest = export_experiment(config, tmp_path / "out")
+    entries = {e["name"]: e for e in manifest["controllers"]}
+    assert set(entries) == {"LQR", "pole placement", "LQI", "LQG on the encoders", "MPC (OSQP)", "MPC (active set)"}
+    states = ["arm.phi", "arm.w", "pendulum.alpha", "pendulum.w"]
+    for name, e in entries.items():
+        assert e["inputs"] == (["arm.phi", "pendulum.alpha"] if name.startswith("LQG") else states) + ["ref"]
+        md = read_model_description(e["fmu3"])
+        by_name = {v.name: v for v in md.modelVariables}
+        assert by_name["motor.u"].causality == "output" and by_name["motor.u"].unit == "V"
+        assert by_name["arm.phi"].unit == "rad" and by_name["ref"].unit == "rad"
+        assert list(e["ssp"]) == [s.name for s in config.scenarios], (name, e["ssp_skipped"])
+        s = setup(config, name)
+        python = closed_loop(s)
+        fmu = closed_loop(s, fmu_controller(s, e, fmi3=True))
+        assert python.success and fmu.success, name
+        tol = 1e-6 if name.startswith("MPC") else 1e-12
+        np.testing.assert_allclose(fmu.u, python.u, rtol=0, atol=tol, err_msg=name)
+    params = {v.name: v for v in read_model_description(entries["MPC (active set)"]["fmu"]).modelVariables}
+    assert float(params["bound_upper[1]"].start) == 1.0 and params["bound_upper[1]"].unit == "rad"   # track ±1 rad
