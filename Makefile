@@ -81,5 +81,7 @@ review: $(FMU) $(FMU3) native
 	$(PY) -m reports compare "$$base/build/results" $(REVIEW)/working/results --out $(REVIEW) \
 	  || { status=$$?; [ $$status -ne 1 ] || echo "make review: regressed against $(BASE), see $(REVIEW)/compare.html" >&2; exit $$status; }
 
+# (the review's worktrees under build/review/ go with build/; git forgets them)
 clean:
 	rm -rf build
+	-git worktree prune 2>/dev/null

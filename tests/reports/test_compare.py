@@ -281,3 +281,40 @@ def test_compare_page_opens_offline_without_script_errors(sides, tmp_path):
                            "--window-size=1400,1000", "--hide-scrollbars", url],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and shot.stat().st_size > 20_000
+
+
+def test_the_fmus_generation_tool_is_read_only_from_the_file_that_ran(cartpole_fmu, tmp_path):
+    import hashlib
+
+    from fmpy import read_model_description
+
+    from reports.compare_diff import generation_tool
+
+    sha = hashlib.sha256(cartpole_fmu.read_bytes()).hexdigest()
+    assert generation_tool(cartpole_fmu, sha) == read_model_description(str(cartpole_fmu)).generationTool
+    assert generation_tool(cartpole_fmu, "0" * 64) is None          # another file than the one that ran
+    assert generation_tool(tmp_path / "gone.fmu", sha) is None
+
+
+def test_differences_key_by_key():
+    from reports.compare_diff import MISSING, diff_tree, provenance_changes
+
+    before = {"duration": 5.0, "controllers": [{"name": "LQR", "kind": "lqr"}, {"name": "MPC", "horizon": 40}],
+              "cost": {"Q": [4.0, 0.25, 100.0, 1.0]}, "seeds": [0, 1]}
+    after = {"duration": 5.0 * (1 + 1e-12), "controllers": [{"name": "MPC", "horizon": 10}, {"name": "PID"}],
+             "cost": {"Q": [4.0, 0.25, 50.0, 1.0]}, "seeds": [0, 1], "delay_periods": 1}
+    assert diff_tree(before, after) == [
+        ('controllers["LQR"]', {"name": "LQR", "kind": "lqr"}, MISSING),
+        ('controllers["MPC"].horizon', 40, 10),
+        ('controllers["PID"]', MISSING, {"name": "PID"}),
+        ("cost.Q", [4.0, 0.25, 100.0, 1.0], [4.0, 0.25, 50.0, 1.0]),     # a gain or weight is one value
+        ("delay_periods", MISSING, 1),
+    ]                                                                    # 1e-12 relative is no change
+    facts = {"packages": {"osqp": "1.1.3"}, "fmu": {"name": "P.fmu", "sha256": "a", "generation_tool": "T 1"},
+             "git_commit": "c1"}
+    moved = {"packages": {"osqp": "1.2.0"}, "fmu": {"name": "P.fmu", "sha256": "b", "generation_tool": "T 2"},
+             "git_commit": "c1"}
+    rows = provenance_changes({"e1": facts, "e2": facts}, {"e1": moved, "e2": facts})
+    assert [(d.key, d.before, d.after, d.experiments) for d in rows] == [
+        ("P.fmu sha256", "a", "b", ("e1",)), ("P.fmu generation tool", "T 1", "T 2", ("e1",)),
+        ("package osqp", "1.1.3", "1.2.0", ("e1",))]
