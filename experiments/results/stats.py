@@ -47,7 +47,8 @@ def undefined_reason(row: Mapping[str, Any], metric: str, limits: Mapping[str, f
     limits : the experiment's ``force``, ``track``, ``angle`` limits (None = not configured)
     """
     return _undefined_reason(metric, float(row.get(metric, math.nan)), success=bool(row["success"]),
-                             limits=dict(limits), roles=row_roles(dict(row)))
+                             limits=dict(limits), roles=row_roles(dict(row)), kind=row.get("kind"),
+                             failure_reason=str(row.get("failure_reason", "")))
 
 
 def run_value(row: Mapping[str, Any], metric: str, limits: Mapping[str, float | None]) -> tuple[float, str | None]:
