@@ -31,7 +31,7 @@ from typing import Any, Mapping
 
 from experiments.checks import check_number
 from experiments.margins import MARGIN_COLUMNS
-from experiments.metrics import METRIC_COLUMNS, constraint_of
+from experiments.metrics import constraint_of, metric_columns
 
 #: The keys of a metric requirement's table.
 BOUND_KEYS = ("min", "max")
@@ -96,12 +96,13 @@ class Requirements:
 def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> Requirements:
     """Validate the ``[requirements]`` table read by ``table`` (empty when absent).
 
-    ``constraints`` maps the constrained signals (force, track, angle) to their limits: a
-    requirement on ``viol_<c>_*`` needs the limit ``c`` configured, or it could never be
-    evaluated.
+    ``constraints`` maps every bound's metric stem (force, track, angle and each
+    ``[constraints.bounds]`` variable) to its limit: a requirement on ``viol_<c>_*`` needs the
+    bound ``c`` configured, or it could never be evaluated.
     """
     data = table.data
-    allowed = ("success", "objective") + METRIC_COLUMNS
+    columns = metric_columns(tuple(constraints))
+    allowed = ("success", "objective") + columns
     bounds = []
     success = True
     objective = DEFAULT_OBJECTIVE
@@ -112,14 +113,14 @@ def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> R
                 table.fail(path, f"must be a boolean, got {value!r}", "true (every run must succeed) or false")
             success = value
         elif key == "objective":
-            costs = tuple(m for m in METRIC_COLUMNS if m not in MARGIN_COLUMNS)
+            costs = tuple(m for m in columns if m not in MARGIN_COLUMNS)
             if isinstance(value, str) and value in MARGIN_COLUMNS:
                 table.fail(path, f"{value!r} is a stability margin, not a cost: the ranking takes the lowest "
                            f"objective first; bound it instead (e.g. {value} = {{ min = ... }})", ", ".join(costs))
-            if not isinstance(value, str) or value not in METRIC_COLUMNS:
+            if not isinstance(value, str) or value not in columns:
                 table.fail(path, f"unknown metric {value!r}", ", ".join(costs))
             objective = value
-        elif key in METRIC_COLUMNS:
+        elif key in columns:
             bounds.append(_bound(table, path, key, value, constraints))
         else:
             table.fail(path, "unknown key (not a metric column)", ", ".join(allowed))
@@ -127,6 +128,8 @@ def parse_requirements(table: Any, constraints: Mapping[str, float | None]) -> R
 
 
 def _bound(table: Any, path: str, metric: str, value: Any, constraints) -> Bound:
+    if "." in metric or "[" in metric:
+        path = f"{table.key('')[:-1]}.{metric!r}"
     what = "a table { min = number } and/or { max = number }, e.g. { max = 3.0 }"
     if not isinstance(value, dict) or not value:
         table.fail(path, f"must be a table with min and/or max, got {value!r}", what)

@@ -49,7 +49,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 from cosim.fmu_plant import file_sha256
 from experiments import results, workers
-from experiments.config import ExperimentConfig, expand_runs, load_experiment
+from experiments.config import ExperimentConfig, expand_runs, experiment_problem, load_experiment
 from experiments.execute import close_plants, execute_run
 from experiments.failures import ENVIRONMENT, PERMANENT
 from experiments.lock import FolderLock
@@ -195,9 +195,9 @@ def write_experiment(plan: Plan, records: dict[str, dict], command: str, wall_ti
     (:func:`experiments.results.write_experiment`)."""
     cfg = plan.config
     recs = [records[p.key] for p in plan.runs]
-    limits = {"force": cfg.constraints.force, "track": cfg.constraints.track, "angle": cfg.constraints.angle}
     results.write_experiment(
-        plan.out_dir, config=cfg.to_dict(), records=recs, limits=limits, definitions=metric_definitions(),
+        plan.out_dir, config=cfg.to_dict(), records=recs, limits=cfg.constraints.limits(),
+        definitions=metric_definitions(experiment_problem(cfg)),
         verdicts=verdicts_of(cfg, [r["row"] for r in recs]),
         provenance=provenance(cfg.plant.fmu, plan.fmu_sha256, command, wall_time_s))
 

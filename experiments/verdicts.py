@@ -186,7 +186,5 @@ def _verdict(n_pass: int, n_executed: int, n_runs: int) -> str:
 
 def verdicts_of(config, rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     """:func:`compute_verdicts` for an :class:`~experiments.config.ExperimentConfig`."""
-    c = config.constraints
     return compute_verdicts(config.name, config.requirements, [x.name for x in config.controllers],
-                            [x.name for x in config.scenarios], rows,
-                            {"force": c.force, "track": c.track, "angle": c.angle})
+                            [x.name for x in config.scenarios], rows, config.constraints.limits())

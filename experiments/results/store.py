@@ -97,7 +97,7 @@ def lost_record(key: str, run: Mapping[str, Any], reason: str) -> dict:
     from experiments.metrics import failed_metrics
 
     row = run_row(run, key, {"success": False, "failure_reason": reason, "failure_class": ENVIRONMENT,
-                             "metrics": failed_metrics()})
+                             "metrics": failed_metrics(tuple(run["constraints"].get("bounds") or ()))})
     return {"key": key, "run": run, "row": row, "design": {}, "wall_time_s": 0.0, "has_trajectory": False,
             "failure_class": ENVIRONMENT}
 
